@@ -1,0 +1,36 @@
+# vascmesh: `make demo` runs the main job on a bundled example, `make test` runs the suite.
+# Both create .venv with the pinned packages of requirements.lock when it is missing.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: venv demo test test-fast bench openfoam clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml requirements.lock
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -c requirements.lock -e '.[test]'
+	touch $(STAMP)
+
+# Debian's OpenFOAM (v1912) for the checkMesh / simpleFoam validation tests.
+openfoam:
+	@command -v checkMesh >/dev/null 2>&1 || test -x /usr/bin/checkMesh || \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq openfoam >/dev/null)
+
+demo: venv
+	$(VENV)/bin/vascmesh demo --output demo-output
+
+test: venv openfoam
+	$(PY) -m pytest -q
+
+test-fast: venv
+	$(PY) -m pytest -q -m "not openfoam and not slow"
+
+bench: venv
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
+
+clean:
+	rm -rf $(VENV) demo-output .pytest_cache
