@@ -1,0 +1,94 @@
+"""Reading and writing files: ``read(path) -> Network`` and ``write(obj, path)``, dispatched by suffix.
+
+Each format lives in its own module with plain ``read(path, **options)`` and
+``write(obj, path, **options)`` functions, registered below with the suffixes it
+owns (as meshio does).  Adding a format touches one module and one line here.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+from vascmesh.errors import FormatError, ReadError
+
+# suffix -> module (relative to vascmesh.io) for centerline networks.
+_NETWORK_FORMATS = {
+    ".swc": "swc",
+    ".vtp": "vmtk",
+    ".vtk": "vmtk",
+    ".txt": "text",  # ideal-network file, or a vascularmd *_nds.txt / *_edg.txt pair
+    ".csv": "graphs",
+    ".gxl": "graphs",
+    ".xml": "graphs",
+}
+
+
+def _suffix(path: Path) -> str:
+    name = path.name.lower()
+    if name.endswith(".gxl.xml"):
+        return ".gxl"
+    return path.suffix.lower()
+
+
+def _module(path: Path, table: dict[str, str]):
+    suffix = _suffix(path)
+    if suffix not in table:
+        known = ", ".join(sorted(table))
+        raise FormatError(f"{path}: unknown suffix {suffix!r} (known: {known})")
+    return importlib.import_module(f"vascmesh.io.{table[suffix]}")
+
+
+def read(path, units: str = "mm", inlet: int | None = None, **options):
+    """Read a centerline network from ``path``.
+
+    Parameters
+    ----------
+    path : file to read; the suffix picks the format (``.swc``, ``.vtp``/``.vtk``
+        VMTK polylines, ``.txt`` ideal network or vascularmd node/edge pair,
+        ``.csv`` VesselVio/VesselGraph tables, ``.gxl``/``.gxl.xml`` VascuSynth).
+    units : length unit of the file, ``"mm"`` (default), ``"cm"`` or ``"m"``;
+        coordinates and radii are converted to millimetres.
+    inlet : for formats without a flow direction, the index of the inlet point
+        (default: the end point with the largest radius).
+
+    Returns
+    -------
+    Network, in millimetres, edges in the flow direction.
+
+    Raises
+    ------
+    ReadError : the file is missing, empty or malformed (the message names the line).
+    FormatError : the suffix is unknown.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ReadError(path, "file does not exist")
+    if path.is_dir():
+        raise ReadError(path, "is a folder, not a file")
+    module = _module(path, _NETWORK_FORMATS)
+    network = module.read(path, inlet=inlet, **options)
+    from vascmesh.io.units import apply_units
+
+    return apply_units(network, units, path)
+
+
+def write(obj, path, **options):
+    """Write a Network (centerline formats), a NetworkModel (``.vtp``) or a HexMesh.
+
+    The file is written to a temporary file and renamed, so a failure never leaves
+    a half-written file.
+    """
+    path = Path(path)
+    kind = type(obj).__name__
+    if kind == "Network":
+        return _module(path, _NETWORK_FORMATS).write(obj, path, **options)
+    if kind == "NetworkModel":
+        from vascmesh.io import model_vtp
+
+        return model_vtp.write(obj, path, **options)
+    if kind == "HexMesh":
+        from vascmesh.export import write_mesh
+
+        return write_mesh(obj, path, **options)
+    raise FormatError(f"{path}: cannot write a {kind}")

@@ -1,0 +1,135 @@
+"""Safe repairs shared by the readers, each reported as a warning on the Network.
+
+- :func:`merge_coincident`: points closer than a tolerance are one point (BraVa
+  ``records`` files repeat every furcation point; ``vmtkcenterlines`` repeats the
+  shared trunk once per outlet).  Zero-length edges disappear with them.
+- :func:`repair_zero_radii`: a radius of 0 becomes the mean of its neighbours'.
+- :func:`orient_from_inlets`: undirected edges are directed away from the inlet of
+  each tree (the end point with the largest radius unless one is named).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+from scipy.spatial import cKDTree
+
+from vascmesh.network import Network
+
+
+def merge_coincident(network: Network, rel_tol: float = 1e-6, abs_tol: float = 1e-9,
+                     what: str = "coincident points") -> Network:
+    """Merge points closer than ``max(abs_tol, rel_tol * radius)`` into one.
+
+    The kept point is the lowest index of each group (the upstream one in file
+    order) with its radius; edges are remapped, self-loops and duplicate edges
+    dropped.  Returns the network unchanged when nothing coincides.
+    """
+    pos = network.positions
+    if network.n_points < 2:
+        return network
+    tol = np.maximum(abs_tol, rel_tol * network.radii)
+    tree = cKDTree(pos)
+    pairs = tree.query_pairs(float(tol.max()), output_type="ndarray")
+    if pairs.size:
+        d = np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1)
+        pairs = pairs[d <= np.minimum(tol[pairs[:, 0]], tol[pairs[:, 1]])]
+    if pairs.size == 0:
+        return network
+    n = network.n_points
+    graph = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = csgraph.connected_components(graph, directed=False)
+    # Representative: the smallest index in each group; new indices in order of representatives.
+    rep = np.full(label.max() + 1, n, dtype=np.int64)
+    np.minimum.at(rep, label, np.arange(n))
+    keep = np.zeros(n, dtype=bool)
+    keep[rep] = True
+    new_index = np.cumsum(keep) - 1
+    old_to_new = new_index[rep[label]]
+    edges = old_to_new[network.edges]
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    edges = _unique_rows(edges)
+    merged = n - int(keep.sum())
+    message = f"merged {merged} {what} (closer than {float(tol.max()):.3g} mm) into their twins"
+    return Network(pos[keep], network.radii[keep], edges, network.warnings + (message,), network.source)
+
+
+def _unique_rows(edges: np.ndarray) -> np.ndarray:
+    if edges.size == 0:
+        return edges.reshape(0, 2)
+    _, first = np.unique(edges, axis=0, return_index=True)
+    return edges[np.sort(first)]
+
+
+def repair_zero_radii(network: Network, lines: np.ndarray | None = None, path=None) -> Network:
+    """Replace radii equal to 0 by the mean of the neighbours' non-zero radii.
+
+    ``lines`` (N,) gives the file line of each point for the warning.
+    """
+    zero = np.flatnonzero(network.radii == 0)
+    if zero.size == 0:
+        return network
+    radii = network.radii.copy()
+    e = network.edges
+    good = radii > 0
+    sums = np.zeros(network.n_points)
+    counts = np.zeros(network.n_points)
+    for a, b in ((0, 1), (1, 0)):
+        ok = good[e[:, b]]
+        np.add.at(sums, e[ok, a], radii[e[ok, b]])
+        np.add.at(counts, e[ok, a], 1)
+    fallback = float(np.median(radii[good])) if good.any() else 1.0
+    radii[zero] = np.where(counts[zero] > 0, sums[zero] / np.maximum(counts[zero], 1), fallback)
+    where = [f"line {int(lines[i])}" if lines is not None else f"point {int(i)}" for i in zero[:10]]
+    more = f" and {zero.size - 10} more" if zero.size > 10 else ""
+    message = (f"radius 0 at {', '.join(where)}{more}: replaced by the mean of the neighbours' radii "
+               f"({', '.join(f'{radii[i]:.4g}' for i in zero[:10])} mm)")
+    return network.replace(radii=radii, warnings=network.warnings + (message,))
+
+
+def orient_from_inlets(positions: np.ndarray, radii: np.ndarray, undirected: np.ndarray,
+                       inlet: int | None = None) -> tuple[np.ndarray, list[str]]:
+    """Direct undirected edges (E, 2) downstream, breadth first from each tree's inlet.
+
+    The inlet of a tree is ``inlet`` when it lies in that tree, else its end point
+    (degree 1) with the largest radius (its point with the largest radius when the
+    tree has no end point).  Edges that close a loop point from the point nearer
+    the inlet (in edges) to the farther one.  Returns the directed edges and notes.
+    """
+    n = positions.shape[0]
+    notes: list[str] = []
+    if undirected.size == 0:
+        return undirected.reshape(0, 2).astype(np.int64), notes
+    und = _unique_rows(np.sort(undirected, axis=1))
+    und = und[und[:, 0] != und[:, 1]]
+    graph = sparse.coo_matrix((np.ones(len(und)), (und[:, 0], und[:, 1])), shape=(n, n)).tocsr()
+    graph = graph + graph.T
+    n_trees, label = csgraph.connected_components(graph, directed=False)
+    degree = np.diff(graph.indptr)
+    # Inlet per tree: largest-radius end point; ties broken by lowest index.
+    score = np.where(degree == 1, radii, -np.inf)
+    score = np.where(degree == 0, -np.inf, score)
+    order = np.lexsort((np.arange(n), -score, label))
+    first_in_tree = order[np.r_[True, label[order][1:] != label[order][:-1]]]
+    roots = first_in_tree.copy()
+    no_end = ~np.isfinite(score[roots])
+    if no_end.any():
+        for t in np.flatnonzero(no_end):
+            members = np.flatnonzero(label == label[roots[t]])
+            roots[t] = members[np.argmax(radii[members])]
+    if inlet is not None:
+        if not 0 <= inlet < n:
+            raise ValueError(f"inlet {inlet} is not a point of the network (0..{n - 1})")
+        roots[label[roots] == label[inlet]] = inlet
+    # Breadth-first depth from the roots (one virtual source joined to every root).
+    source = n
+    aug = sparse.bmat([[graph, None], [sparse.coo_matrix((np.ones(len(roots)), (np.zeros(len(roots)), roots)),
+                                                         shape=(1, n)), None]], format="csr")
+    depth = csgraph.shortest_path(aug, indices=source, unweighted=True, directed=True)[:n]
+    a, b = und[:, 0], und[:, 1]
+    forward = (depth[a] < depth[b]) | ((depth[a] == depth[b]) & (a < b))
+    edges = np.where(forward[:, None], und, und[:, ::-1])
+    # Keep the downstream point's order so branch ids follow the file order.
+    edges = edges[np.argsort(edges[:, 1], kind="stable")]
+    return edges.astype(np.int64), notes

@@ -1,0 +1,64 @@
+"""HexMesh: the exchange object between meshing and export.
+
+Conventions (every producer and consumer relies on them)
+--------------------------------------------------------
+- ``points`` (P, 3) float64 in millimetres.
+- ``hexahedra`` (H, 8) int64 in VTK order (bottom quad 0-1-2-3, top quad 4-5-6-7,
+  node k+4 above node k) and right-handed: the bottom quad 0-1-2-3 seen from the
+  top face turns counter-clockwise, so every valid cell has a positive volume.
+- ``cell_region`` (H,) int: index into ``regions``, a list of ``(kind, id)`` with
+  kind ``"vessel"`` or ``"furcation"`` and the model's vessel / furcation id.
+- ``cell_section`` (H,) int: the section (slice along the flow) a cell belongs to
+  inside its region, so a GUI can colour one whole section.
+- ``boundary_faces`` (F, 4) int: the boundary quads, ordered so that their
+  right-hand normal points out of the domain.
+- ``boundary_patch`` (F,) int: index into ``patch_names`` (``"wall"``,
+  ``"inlet_0"``, ``"outlet_0"``, ``"outlet_1"``, ...).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(eq=False)
+class HexMesh:
+    points: np.ndarray
+    hexahedra: np.ndarray
+    cell_region: np.ndarray
+    cell_section: np.ndarray
+    regions: list[tuple[str, int]]
+    boundary_faces: np.ndarray
+    boundary_patch: np.ndarray
+    patch_names: list[str]
+    repaired: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.hexahedra.shape[0])
+
+    @property
+    def n_points(self) -> int:
+        return int(self.points.shape[0])
+
+    def patch_face_counts(self) -> dict[str, int]:
+        """Number of boundary faces in each patch, by name."""
+        counts = np.bincount(self.boundary_patch, minlength=len(self.patch_names))
+        return {name: int(c) for name, c in zip(self.patch_names, counts)}
+
+    def patch_faces(self, name: str) -> np.ndarray:
+        """The boundary quads (outward) of one patch."""
+        return self.boundary_faces[self.boundary_patch == self.patch_names.index(name)]
+
+    def quality(self):
+        """Scaled-Jacobian report; see :func:`vascmesh.mesh.quality.report`."""
+        from vascmesh.mesh.quality import report
+
+        return report(self)
+
+    def __repr__(self) -> str:
+        return (f"HexMesh({self.n_cells} hexahedra, {self.n_points} points, "
+                f"patches {self.patch_face_counts()})")
