@@ -1,0 +1,147 @@
+"""The NetworkModel data contract between modeling (``vascmesh.model``) and meshing (``vascmesh.mesh``).
+
+A NetworkModel describes the lumen as smooth pieces that join C1-continuously:
+
+- one :class:`VesselModel` per topology branch (plus any virtual vessels): a 4-D
+  curve (x, y, z, r) over a normalised chord-length parameter ``t`` in [0, 1],
+  from the branch's upstream key point (t = 0) to its downstream key point (t = 1);
+- one :class:`FurcationModel` per furcation: where the parent vessel and its
+  daughters meet, the vessels are cut (the parent at ``t_end``, each daughter at
+  ``t_start``) and the furcation surface between the cuts is the union of
+  :attr:`FurcationModel.tubes`, one tube per daughter, from the inlet section to
+  that daughter's outlet section (Zakaria et al. 2008; Decroocq et al. 2023).
+
+Meshing sweeps each vessel over ``[t_start, t_end]`` and builds a dedicated block
+for each furcation from its sections, tubes and apex points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(eq=False)
+class Section:
+    """A circular cross section of the lumen.
+
+    ``center`` (3,) mm; ``normal`` (3,) unit vector pointing downstream (in the
+    flow direction); ``radius`` mm.
+    """
+
+    center: np.ndarray
+    normal: np.ndarray
+    radius: float
+
+
+class Curve4D:
+    """Anything with ``evaluate(t, derivative=0) -> (n, 4)`` over t in [0, 1]: (x, y, z, r) and their
+    derivatives with respect to t."""
+
+    def evaluate(self, t, derivative: int = 0) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def points(self, t) -> np.ndarray:
+        """Centerline positions (n, 3) at parameters ``t``."""
+        return self.evaluate(np.atleast_1d(t))[:, :3]
+
+    def radius(self, t) -> np.ndarray:
+        """Lumen radius (n,) at parameters ``t``."""
+        return self.evaluate(np.atleast_1d(t))[:, 3]
+
+    def tangent(self, t) -> np.ndarray:
+        """Unit tangents (n, 3) at parameters ``t``, downstream."""
+        d = self.evaluate(np.atleast_1d(t), derivative=1)[:, :3]
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@dataclass(eq=False)
+class VesselModel(Curve4D):
+    """A vessel: the model of one branch between two key points.
+
+    Attributes
+    ----------
+    id : index in ``NetworkModel.vessels``.
+    branch : the topology branch it models, or -1 for a virtual vessel made by the
+        model (e.g. when an n-furcation is decomposed into successive bifurcations).
+    start_point, end_point : network point indices of the branch ends.
+    upstream_furcation, downstream_furcation : furcation ids at the ends, or -1
+        (inlet / outlet).
+    t_start, t_end : the part of the vessel swept as a plain tube; outside it
+        (at furcation ends) the furcation block takes over.
+    length_mm : arc length of the centerline over [0, 1].
+    lambda_s, lambda_r : the smoothing weights used (space, radius).
+    """
+
+    id: int
+    branch: int
+    start_point: int
+    end_point: int
+    upstream_furcation: int = -1
+    downstream_furcation: int = -1
+    t_start: float = 0.0
+    t_end: float = 1.0
+    length_mm: float = 0.0
+    lambda_s: float = 0.0
+    lambda_r: float = 0.0
+
+
+@dataclass(eq=False)
+class FurcationModel:
+    """The parametric model of one furcation.
+
+    Attributes
+    ----------
+    id : furcation id (index in ``NetworkModel.furcations``).
+    point : network point index of the furcation.
+    parent : id of the vessel that flows in; ``daughters``: ids of the vessels that
+        flow out, ordered around the parent's axis.
+    inlet : the inlet section (the parent vessel at its ``t_end``).
+    outlets : the outlet sections, one per daughter (each daughter at its ``t_start``).
+    tubes : one 4-D curve per daughter, from the inlet centre (t = 0, tangent along
+        ``inlet.normal``, radius ``inlet.radius``) to that outlet's centre (t = 1,
+        tangent along its normal, its radius); the furcation surface is the union
+        of these tubes.
+    apex : (degree - 1, 3) or (degree, 3) apex points, where neighbouring
+        daughters separate (apex k between daughters k and k+1 in ``daughters`` order).
+    apical_sections : one Section per apex, the cross sections there.
+    """
+
+    id: int
+    point: int
+    parent: int
+    daughters: list[int]
+    inlet: Section
+    outlets: list[Section]
+    tubes: list[Curve4D]
+    apex: np.ndarray
+    apical_sections: list[Section] = field(default_factory=list)
+
+    @property
+    def degree(self) -> int:
+        return len(self.daughters)
+
+
+@dataclass(eq=False)
+class NetworkModel:
+    """The model of a whole network.
+
+    Attributes
+    ----------
+    network : the Network that was fitted.
+    vessels : the VesselModels, ``vessels[i].id == i``; those with ``branch >= 0`` model
+        topology branches, ``branch == -1`` marks virtual vessels.
+    furcations : the FurcationModels.
+    options : the fitting options used.
+    warnings : what the fitting reported.
+    """
+
+    network: object
+    vessels: list[VesselModel]
+    furcations: list[FurcationModel]
+    options: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    def __repr__(self) -> str:
+        return f"NetworkModel({len(self.vessels)} vessels, {len(self.furcations)} furcations)"
