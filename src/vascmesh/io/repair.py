@@ -124,8 +124,8 @@ def orient_from_inlets(positions: np.ndarray, radii: np.ndarray, undirected: np.
         roots[label[roots] == label[inlet]] = inlet
     # Breadth-first depth from the roots (one virtual source joined to every root).
     source = n
-    aug = sparse.bmat([[graph, None], [sparse.coo_matrix((np.ones(len(roots)), (np.zeros(len(roots)), roots)),
-                                                         shape=(1, n)), None]], format="csr")
+    to_roots = sparse.coo_matrix((np.ones(len(roots)), (np.zeros(len(roots)), roots)), shape=(1, n))
+    aug = sparse.bmat([[graph, sparse.coo_matrix((n, 1))], [to_roots, sparse.coo_matrix((1, 1))]], format="csr")
     depth = csgraph.shortest_path(aug, indices=source, unweighted=True, directed=True)[:n]
     a, b = und[:, 0], und[:, 1]
     forward = (depth[a] < depth[b]) | ((depth[a] == depth[b]) & (a < b))
