@@ -1,0 +1,271 @@
+"""Hexahedron quality: the scaled Jacobian (Verdict definition) and a per-region report.
+
+The scaled Jacobian of a trilinear hexahedron is evaluated, as in the Verdict
+library (Stimpson, Ernst, Knupp, Pébay, Thompson, *The Verdict Geometric Quality
+Library*, SAND2007-1751, section 5.3), at the 8 corners and at the centre: at
+each point the Jacobian determinant (the triple product of the three edge
+vectors) divided by the product of their lengths; the metric is the minimum.
+A valid cell has 0 < scaled Jacobian <= 1, a cube has 1, an inverted corner
+makes it negative.
+
+Everything is vectorised with ``einsum`` over chunks of cells, so the memory
+used is bounded (about 60 MB per chunk) whatever the mesh size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Verdict's guards: a squared edge length at or below DBL_MIN means a collapsed
+# edge; results are clamped to +-DBL_MAX.
+VERDICT_DBL_MIN = 1.0e-30
+VERDICT_DBL_MAX = 1.0e30
+
+# For each corner of a VTK-ordered hexahedron, the three neighbouring corners
+# whose edge vectors (xi, eta, zeta) form a right-handed frame in a valid cell
+# (Verdict's J(0,0,0) ... J(0,1,1) corner frames).
+_CORNER = np.array([0, 1, 2, 3, 4, 5, 6, 7])
+_XI = np.array([1, 2, 3, 0, 7, 4, 5, 6])
+_ETA = np.array([3, 0, 1, 2, 5, 6, 7, 4])
+_ZETA = np.array([4, 5, 6, 7, 0, 1, 2, 3])
+
+# The principal axes at the centre (Verdict's calc_hex_efg 1, 2, 3): sums of the
+# four nodes on the +side minus the four on the -side of each parametric axis.
+_CENTRE_PLUS = np.array([[1, 2, 5, 6], [2, 3, 6, 7], [4, 5, 6, 7]])
+_CENTRE_MINUS = np.array([[0, 3, 4, 7], [0, 1, 4, 5], [0, 1, 2, 3]])
+
+DEFAULT_CHUNK = 1 << 18  # cells per chunk: 262 144 cells, ~50 MB of float64 work arrays
+
+
+def _chunk_scaled_jacobian(corners: np.ndarray, degenerate_value: float) -> np.ndarray:
+    """Scaled Jacobian of a chunk of cells given their corner coordinates (n, 8, 3)."""
+    origin = corners[:, _CORNER]
+    xi = corners[:, _XI] - origin
+    eta = corners[:, _ETA] - origin
+    zeta = corners[:, _ZETA] - origin
+    plus = corners[:, _CENTRE_PLUS].sum(axis=2)
+    minus = corners[:, _CENTRE_MINUS].sum(axis=2)
+    axes = plus - minus  # (n, 3 axes, 3 coords)
+    # Stack the centre frame as a 9th evaluation point.
+    xi = np.concatenate([xi, axes[:, None, 0]], axis=1)
+    eta = np.concatenate([eta, axes[:, None, 1]], axis=1)
+    zeta = np.concatenate([zeta, axes[:, None, 2]], axis=1)
+
+    determinant = np.einsum("nkj,nkj->nk", xi, np.cross(eta, zeta))
+    len_xi = np.einsum("nkj,nkj->nk", xi, xi)
+    len_eta = np.einsum("nkj,nkj->nk", eta, eta)
+    len_zeta = np.einsum("nkj,nkj->nk", zeta, zeta)
+    collapsed = ((len_xi <= VERDICT_DBL_MIN) | (len_eta <= VERDICT_DBL_MIN)
+                 | (len_zeta <= VERDICT_DBL_MIN)).any(axis=1)
+    lengths = np.sqrt(len_xi * len_eta * len_zeta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normalised = determinant / lengths
+    result = normalised.min(axis=1)
+    result[collapsed] = degenerate_value
+    return np.clip(result, -VERDICT_DBL_MAX, VERDICT_DBL_MAX)
+
+
+def scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, chunk: int = DEFAULT_CHUNK,
+                    degenerate_value: float = 0.0) -> np.ndarray:
+    """Scaled Jacobian of every hexahedron (Verdict definition).
+
+    Parameters
+    ----------
+    points : (P, 3) float array, node coordinates (any length unit; the metric is
+        dimensionless).
+    hexahedra : (H, 8) int array, node indices in VTK order (bottom quad 0-1-2-3,
+        node k+4 above node k).
+    chunk : number of cells processed at once; bounds the working memory
+        (about 200 bytes per cell).
+    degenerate_value : value given to a cell with a collapsed edge (zero length).
+        Verdict returns ``VERDICT_DBL_MAX`` (1e30) there, which would hide a
+        collapsed cell among perfect ones; vascmesh reports 0 by default so that
+        such cells count as invalid (``<= 0``). Pass ``VERDICT_DBL_MAX`` to get
+        Verdict's value.
+
+    Returns
+    -------
+    (H,) float64 array: per cell, the minimum over the 8 corners and the centre of
+    the Jacobian determinant divided by the product of the three edge-vector
+    lengths; in [-1, 1], <= 0 for an inverted or degenerate cell.
+
+    Raises
+    ------
+    MeshError : ``hexahedra`` is not (H, 8) or indexes outside ``points``.
+
+    Examples
+    --------
+    >>> cube = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+    ...                  [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    >>> scaled_jacobian(cube, np.arange(8)[None])
+    array([1.])
+    """
+    from vascmesh.errors import MeshError
+
+    points = np.asarray(points, dtype=np.float64)
+    hexahedra = np.asarray(hexahedra)
+    if hexahedra.ndim != 2 or hexahedra.shape[1] != 8:
+        raise MeshError(f"hexahedra must be an (H, 8) array, got shape {hexahedra.shape}")
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise MeshError(f"points must be a (P, 3) array, got shape {points.shape}")
+    n_cells = hexahedra.shape[0]
+    out = np.empty(n_cells, dtype=np.float64)
+    if n_cells == 0:
+        return out
+    lo, hi = int(hexahedra.min()), int(hexahedra.max())
+    if lo < 0 or hi >= points.shape[0]:
+        bad = int(np.flatnonzero((hexahedra < 0).any(1) | (hexahedra >= points.shape[0]).any(1))[0])
+        raise MeshError(f"hexahedron {bad} references node {hexahedra[bad].tolist()} outside the "
+                        f"{points.shape[0]} points")
+    for start in range(0, n_cells, chunk):
+        stop = min(start + chunk, n_cells)
+        out[start:stop] = _chunk_scaled_jacobian(points[hexahedra[start:stop]], degenerate_value)
+    return out
+
+
+def _gauss_derivatives() -> np.ndarray:
+    """d(shape function)/d(xi, eta, zeta) of the 8 trilinear shape functions at the 2x2x2 Gauss points."""
+    ref = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                    [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=float)
+    g = 0.5 + np.array([-0.5, 0.5]) / np.sqrt(3.0)  # Gauss-Legendre points on [0, 1]
+    gauss = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T  # (8, 3)
+    # N_k(x) = prod_a (ref_ka x_a + (1 - ref_ka)(1 - x_a)); its derivative along axis a.
+    factor = ref[None] * gauss[:, None] + (1 - ref[None]) * (1 - gauss[:, None])  # (g, k, a)
+    slope = 2 * ref - 1  # (k, a)
+    deriv = np.empty((gauss.shape[0], 3, 8))
+    for a in range(3):  # three axes, not a hot loop
+        others = [b for b in range(3) if b != a]
+        deriv[:, a, :] = slope[None, :, a] * factor[:, :, others[0]] * factor[:, :, others[1]]
+    return deriv
+
+
+_GAUSS_DERIV = _gauss_derivatives()
+
+
+def hexahedron_volumes(points: np.ndarray, hexahedra: np.ndarray, chunk: int = 1 << 16) -> np.ndarray:
+    """Volume of every hexahedron, exact for trilinear cells (warped faces included).
+
+    The Jacobian determinant of the trilinear map is a polynomial of degree <= 2
+    in each parametric coordinate, so 2x2x2 Gauss-Legendre quadrature integrates
+    it exactly.
+
+    Parameters
+    ----------
+    points : (P, 3) coordinates in mm.
+    hexahedra : (H, 8) node indices, VTK order.
+    chunk : cells processed at once (bounds memory).
+
+    Returns
+    -------
+    (H,) volumes in mm^3 (negative where the cell is inverted).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    hexahedra = np.asarray(hexahedra)
+    out = np.empty(hexahedra.shape[0])
+    for start in range(0, hexahedra.shape[0], chunk):
+        corners = points[hexahedra[start:start + chunk]]
+        jac = np.einsum("gak,nkj->ngaj", _GAUSS_DERIV, corners)
+        out[start:start + chunk] = np.linalg.det(jac).sum(axis=1) / 8.0
+    return out
+
+
+@dataclass(eq=False)
+class QualityReport:
+    """Scaled-Jacobian statistics of a HexMesh.
+
+    Attributes
+    ----------
+    scaled_jacobian : (H,) per-cell scaled Jacobian.
+    min, mean : over all cells.
+    histogram : ``(counts, bin_edges)``, 20 bins over [-1, 1] (values outside
+        are counted in the end bins).
+    n_nonpositive : number of cells with scaled Jacobian <= 0 (inverted or degenerate).
+    invalid_by_region : ``{(kind, id): cell indices}`` of the invalid cells, one
+        entry per vessel or furcation that has some, so a GUI can colour the whole
+        region red.
+    invalid_sections : ``{(kind, id): section indices}``, the distinct sections
+        of each region holding invalid cells (a GUI colours those whole sections).
+    threshold : cells with scaled Jacobian <= threshold are invalid (0).
+    """
+
+    scaled_jacobian: np.ndarray
+    min: float
+    mean: float
+    histogram: tuple[np.ndarray, np.ndarray]
+    n_nonpositive: int
+    invalid_by_region: dict = field(default_factory=dict)
+    invalid_sections: dict = field(default_factory=dict)
+    threshold: float = 0.0
+
+    @property
+    def valid(self) -> bool:
+        return self.n_nonpositive == 0
+
+    @property
+    def invalid_regions(self) -> list[dict]:
+        """The invalid regions as JSON-ready dicts: kind, id, number of cells, sections."""
+        return [{"kind": kind, "id": int(rid), "cells": int(cells.size),
+                 "sections": [int(s) for s in self.invalid_sections.get((kind, rid), [])]}
+                for (kind, rid), cells in self.invalid_by_region.items()]
+
+    def to_dict(self) -> dict:
+        counts, edges = self.histogram
+        return {"min": self.min, "mean": self.mean, "n_nonpositive": self.n_nonpositive,
+                "histogram": {"counts": counts.tolist(), "bin_edges": edges.tolist()},
+                "invalid_regions": self.invalid_regions}
+
+    def describe_invalid(self, limit: int = 10) -> str:
+        """One line naming the invalid regions, e.g. for an error message."""
+        parts = [f"{kind} {rid}: {cells.size} cells"
+                 for (kind, rid), cells in list(self.invalid_by_region.items())[:limit]]
+        more = len(self.invalid_by_region) - limit
+        if more > 0:
+            parts.append(f"and {more} more regions")
+        return "; ".join(parts)
+
+
+def report(mesh, scaled_jacobian_values: np.ndarray | None = None, threshold: float = 0.0,
+           bins: int = 20) -> QualityReport:
+    """Quality report of a HexMesh: min / mean / histogram and invalid cells per region.
+
+    Parameters
+    ----------
+    mesh : HexMesh.
+    scaled_jacobian_values : (H,) precomputed scaled Jacobian, to avoid computing it twice.
+    threshold : cells with scaled Jacobian <= threshold are reported invalid (default 0).
+    bins : number of histogram bins over [-1, 1].
+
+    Returns
+    -------
+    QualityReport.
+    """
+    sj = (scaled_jacobian(mesh.points, mesh.hexahedra) if scaled_jacobian_values is None
+          else np.asarray(scaled_jacobian_values, dtype=np.float64))
+    edges = np.linspace(-1.0, 1.0, bins + 1)
+    counts, _ = np.histogram(np.clip(sj, -1.0, 1.0), bins=edges)
+    bad = np.flatnonzero(sj <= threshold)
+    by_region: dict = {}
+    sections: dict = {}
+    if bad.size:
+        region_of_bad = np.asarray(mesh.cell_region)[bad]
+        order = np.argsort(region_of_bad, kind="stable")
+        bad_sorted = bad[order]
+        unique, starts = np.unique(region_of_bad[order], return_index=True)
+        section = np.asarray(mesh.cell_section)
+        for region, cells in zip(unique, np.split(bad_sorted, starts[1:])):
+            key = tuple(mesh.regions[int(region)]) if len(mesh.regions) > region else ("unknown", int(region))
+            by_region[key] = cells
+            sections[key] = np.unique(section[cells])
+    n = sj.size
+    return QualityReport(
+        scaled_jacobian=sj,
+        min=float(sj.min()) if n else float("nan"),
+        mean=float(sj.mean()) if n else float("nan"),
+        histogram=(counts, edges),
+        n_nonpositive=int(bad.size) if threshold == 0.0 else int(np.count_nonzero(sj <= 0.0)),
+        invalid_by_region=by_region,
+        invalid_sections=sections,
+        threshold=threshold,
+    )

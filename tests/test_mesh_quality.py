@@ -1,0 +1,177 @@
+"""Scaled Jacobian (Verdict definition) cross-checked against VTK's vtkMeshQuality, and the report.
+
+Also home of ``o_grid_tube``, a hand-made structured O-grid tube (HexMesh) with a
+known exact geometry, used by the export, deformation and CLI tests.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vascmesh.errors import MeshError
+from vascmesh.mesh.hexmesh import HexMesh
+from vascmesh.mesh.quality import (VERDICT_DBL_MAX, hexahedron_volumes, report,
+                                   scaled_jacobian)
+
+UNIT_CUBE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
+                      [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=float)
+
+
+def o_grid_section(nodes: int = 16, radius: float = 1.0, ring_layers: int = 3, core_fraction: float = 0.5):
+    """2-D O-grid of a disc: (points (n, 2), quads (q, 4) counter-clockwise, wall node indices (nodes,)).
+
+    A core of (nodes/4) x (nodes/4) quads (a square of half-side core_fraction*radius/sqrt2)
+    and ``ring_layers`` rings from the core boundary to the wall polygon.
+    """
+    m = nodes // 4
+    a = core_fraction * radius / np.sqrt(2.0)
+    ij = np.array(np.meshgrid(np.arange(m + 1), np.arange(m + 1), indexing="ij")).reshape(2, -1).T
+    core = -a + 2 * a * ij / m  # node (i, j) at index i*(m+1)+j
+    cid = lambda i, j: i * (m + 1) + j  # noqa: E731
+    perimeter = ([cid(m, j) for j in range(m)] + [cid(i, m) for i in range(m, 0, -1)]
+                 + [cid(0, j) for j in range(m, 0, -1)] + [cid(i, 0) for i in range(m)])
+    perimeter = np.array(perimeter)
+    theta = -np.pi / 4 + 2 * np.pi * np.arange(nodes) / nodes
+    wall = radius * np.c_[np.cos(theta), np.sin(theta)]
+    layers = [perimeter]
+    pts = [core]
+    n0 = core.shape[0]
+    for layer in range(1, ring_layers + 1):
+        t = layer / ring_layers
+        pts.append((1 - t) * core[perimeter] + t * wall)
+        layers.append(n0 + (layer - 1) * nodes + np.arange(nodes))
+    points = np.vstack(pts)
+    i, j = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    quads = [np.c_[cid(i, j), cid(i + 1, j), cid(i + 1, j + 1), cid(i, j + 1)]]
+    k = np.arange(nodes)
+    for inner, outer in zip(layers[:-1], layers[1:]):
+        quads.append(np.c_[inner[k], outer[k], outer[(k + 1) % nodes], inner[(k + 1) % nodes]])
+    return points, np.vstack(quads), layers[-1]
+
+
+def o_grid_tube(nodes: int = 16, radius: float = 1.0, length: float = 4.0, sections: int = 8,
+                ring_layers: int = 3) -> HexMesh:
+    """A straight O-grid tube along +z, as a HexMesh with wall / inlet_0 / outlet_0 patches."""
+    pts2, quads, wall = o_grid_section(nodes, radius, ring_layers)
+    n2 = pts2.shape[0]
+    z = np.linspace(0.0, length, sections + 1)
+    points = np.c_[np.tile(pts2, (sections + 1, 1)), np.repeat(z, n2)]
+    s = np.arange(sections)
+    hexahedra = np.concatenate([np.c_[quads + n2 * si, quads + n2 * (si + 1)] for si in s])
+    k = np.arange(nodes)
+    wall_faces = np.concatenate([np.c_[wall[k] + n2 * si, wall[(k + 1) % nodes] + n2 * si,
+                                       wall[(k + 1) % nodes] + n2 * (si + 1), wall[k] + n2 * (si + 1)]
+                                 for si in s])
+    inlet = quads[:, ::-1]
+    outlet = quads + n2 * sections
+    faces = np.vstack([wall_faces, inlet, outlet])
+    patch = np.repeat([0, 1, 2], [len(wall_faces), len(inlet), len(outlet)])
+    return HexMesh(points=points, hexahedra=hexahedra.astype(np.int64),
+                   cell_region=np.zeros(len(hexahedra), dtype=np.int64),
+                   cell_section=np.repeat(s, len(quads)),
+                   regions=[("vessel", 0)], boundary_faces=faces.astype(np.int64),
+                   boundary_patch=patch, patch_names=["wall", "inlet_0", "outlet_0"])
+
+
+def vtk_quality(points, hexahedra, measure="ScaledJacobian"):
+    """Per-cell hex quality by VTK's vtkMeshQuality (independent implementation)."""
+    import vtk
+    from vtk.util import numpy_support as ns
+
+    grid = vtk.vtkUnstructuredGrid()
+    vpoints = vtk.vtkPoints()
+    vpoints.SetData(ns.numpy_to_vtk(np.ascontiguousarray(points, dtype=float), deep=True))
+    grid.SetPoints(vpoints)
+    cells = vtk.vtkCellArray()
+    offsets = np.arange(0, 8 * len(hexahedra) + 1, 8)
+    cells.SetData(ns.numpy_to_vtk(offsets, deep=True, array_type=vtk.VTK_ID_TYPE),
+                  ns.numpy_to_vtk(np.ascontiguousarray(hexahedra).ravel(), deep=True,
+                                  array_type=vtk.VTK_ID_TYPE))
+    grid.SetCells(vtk.VTK_HEXAHEDRON, cells)
+    quality = vtk.vtkMeshQuality()
+    quality.SetInputData(grid)
+    getattr(quality, f"SetHexQualityMeasureTo{measure}")()
+    quality.Update()
+    return ns.vtk_to_numpy(quality.GetOutput().GetCellData().GetArray("Quality")).copy()
+
+
+def test_unit_cube_is_one_and_mirrored_cube_is_minus_one():
+    assert scaled_jacobian(UNIT_CUBE, np.arange(8)[None]) == pytest.approx([1.0], abs=1e-15)
+    mirrored = UNIT_CUBE * [1, 1, -1]
+    assert scaled_jacobian(mirrored, np.arange(8)[None]) == pytest.approx([-1.0], abs=1e-15)
+
+
+def test_parallelepiped_matches_analytic_angle():
+    # A cube sheared by angle a in x-z: every corner frame has normalised triple product cos(a).
+    a = np.deg2rad(35.0)
+    sheared = UNIT_CUBE.copy()
+    sheared[:, 0] += np.tan(a) * sheared[:, 2]
+    assert scaled_jacobian(sheared, np.arange(8)[None])[0] == pytest.approx(np.cos(a), abs=1e-12)
+
+
+@pytest.mark.parametrize("noise", [0.05, 0.2, 0.45])
+def test_matches_vtk_mesh_quality_on_distorted_and_inverted_cells(noise):
+    rng = np.random.default_rng(int(noise * 1000))
+    n = 3000
+    corners = UNIT_CUBE[None] * rng.uniform(0.2, 3.0, size=(n, 1, 3)) + rng.normal(scale=noise, size=(n, 8, 3))
+    points = corners.reshape(-1, 3) + rng.uniform(-100, 100, size=(n, 1, 3)).repeat(8, 1).reshape(-1, 3)
+    hexahedra = rng.permutation(n * 8).reshape(n, 8)  # shuffled node storage, same cells
+    points_shuffled = np.empty_like(points)
+    points_shuffled[hexahedra.ravel()] = points
+    ours = scaled_jacobian(points_shuffled, hexahedra, chunk=700)  # several chunks
+    theirs = vtk_quality(points_shuffled, hexahedra)
+    assert np.abs(ours - theirs).max() < 1e-9
+    if noise >= 0.2:
+        assert (ours <= 0).sum() > 10  # the test really covers inverted cells
+
+
+def test_collapsed_cell_is_invalid_by_default_and_verdict_value_on_request():
+    collapsed = UNIT_CUBE.copy()
+    collapsed[1] = collapsed[0]
+    assert scaled_jacobian(collapsed, np.arange(8)[None])[0] == 0.0
+    verdict = scaled_jacobian(collapsed, np.arange(8)[None], degenerate_value=VERDICT_DBL_MAX)
+    assert verdict[0] == vtk_quality(collapsed, np.arange(8)[None])[0] == VERDICT_DBL_MAX
+
+
+def test_bad_connectivity_raises_mesh_error():
+    with pytest.raises(MeshError, match="hexahedron 0 references node"):
+        scaled_jacobian(UNIT_CUBE, np.array([[0, 1, 2, 3, 4, 5, 6, 8]]))
+    with pytest.raises(MeshError, match=r"\(H, 8\)"):
+        scaled_jacobian(UNIT_CUBE, np.arange(6)[None])
+
+
+def test_volumes_match_vtk_and_tube_volume_is_polygon_area_times_length():
+    rng = np.random.default_rng(3)
+    corners = UNIT_CUBE[None] + rng.normal(scale=0.15, size=(500, 8, 3))
+    hexahedra = np.arange(4000).reshape(500, 8)
+    ours = hexahedron_volumes(corners.reshape(-1, 3), hexahedra)
+    assert np.abs(ours - vtk_quality(corners.reshape(-1, 3), hexahedra, "Volume")).max() < 1e-12
+    tube = o_grid_tube(nodes=24, radius=1.5, length=3.0)
+    polygon_area = 24 / 2 * 1.5**2 * np.sin(2 * np.pi / 24)
+    assert hexahedron_volumes(tube.points, tube.hexahedra).sum() == pytest.approx(polygon_area * 3.0, rel=1e-12)
+
+
+def test_o_grid_tube_is_valid_and_report_groups_invalid_cells_by_region_and_section():
+    tube = o_grid_tube()
+    good = tube.quality()
+    assert good.n_nonpositive == 0 and good.valid
+    assert 0.3 < good.min <= good.mean <= 1.0
+    assert good.histogram[0].sum() == tube.n_cells
+    assert good.invalid_by_region == {}
+
+    # Two regions; invert cells of the second by swapping bottom and top quads.
+    n_per_section = tube.n_cells // 8
+    tube.cell_region = np.where(tube.cell_section >= 4, 1, 0)
+    tube.regions = [("vessel", 0), ("furcation", 7)]
+    bad_cells = np.array([5 * n_per_section + 2, 6 * n_per_section + 9, 6 * n_per_section + 10])
+    tube.hexahedra[bad_cells] = tube.hexahedra[bad_cells][:, [4, 5, 6, 7, 0, 1, 2, 3]]
+    bad = report(tube)
+    assert bad.n_nonpositive == 3 and not bad.valid
+    assert list(bad.invalid_by_region) == [("furcation", 7)]
+    assert bad.invalid_by_region[("furcation", 7)].tolist() == bad_cells.tolist()
+    assert bad.invalid_sections[("furcation", 7)].tolist() == [5, 6]
+    assert bad.invalid_regions == [{"kind": "furcation", "id": 7, "cells": 3, "sections": [5, 6]}]
+    assert bad.histogram[0][:10].sum() == 3  # the three cells fall in the negative bins
+    assert "furcation 7: 3 cells" in bad.describe_invalid()
