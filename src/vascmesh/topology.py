@@ -6,8 +6,9 @@ costs well under a second.
 
 Vocabulary
 ----------
-inlet      a point with no upstream edge.
-outlet     a point with no downstream edge.
+inlet      a point with no upstream edge and at least one downstream edge.
+outlet     a point with no downstream edge and at least one upstream edge.
+isolated   a point with no edge at all (neither inlet nor outlet; a tree of its own).
 furcation  a point with two or more downstream edges; its degree is that count
            (2: bifurcation, 3: trifurcation, ...).
 confluence a point with two or more upstream edges (only in graphs with loops).
@@ -150,8 +151,13 @@ class Topology:
     # ------------------------------------------------------------ key points
     @cached_property
     def inlets(self) -> np.ndarray:
-        """Points with no upstream edge (sorted indices)."""
-        return np.flatnonzero(self.in_degree == 0)
+        """Points with no upstream edge and one downstream edge or more (sorted indices)."""
+        return np.flatnonzero((self.in_degree == 0) & (self.out_degree > 0))
+
+    @cached_property
+    def isolated(self) -> np.ndarray:
+        """Points with no edge at all."""
+        return np.flatnonzero((self.in_degree == 0) & (self.out_degree == 0))
 
     @cached_property
     def outlets(self) -> np.ndarray:
@@ -187,6 +193,8 @@ class Topology:
     @property
     def branches(self) -> list[np.ndarray]:
         """All branches as point-index arrays."""
+        if self.n_branches == 0:
+            return []
         return np.split(self.branch_points, self.branch_offsets[1:-1])
 
     @cached_property
@@ -199,11 +207,14 @@ class Topology:
 
     @cached_property
     def branch_parent(self) -> np.ndarray:
-        """(B,) the branch that ends where each branch starts, -1 at inlets (or ambiguous confluences)."""
+        """(B,) the branch that ends where each branch starts; -1 at inlets, at ambiguous
+        confluences, and for a closed ring (which would otherwise be its own parent)."""
         ending_at = np.full(self.n_points, -1, dtype=np.int64)
         single = self.in_degree[self.branch_end] == 1
         ending_at[self.branch_end[single]] = np.flatnonzero(single)
-        return ending_at[self.branch_start]
+        parent = ending_at[self.branch_start]
+        parent[parent == np.arange(self.n_branches)] = -1
+        return parent
 
     @cached_property
     def branch_children(self) -> list[np.ndarray]:
