@@ -1,0 +1,380 @@
+"""Vessel graphs: VesselVio / VesselGraph CSV tables and VascuSynth GXL (read only).
+
+VesselVio / VesselGraph CSV
+---------------------------
+Two ``;``-separated tables with a header row (``,`` is accepted when the header has
+no ``;``): ``vertices.csv`` (columns ``id``, ``pos_x``, ``pos_y``, ``pos_z``; other
+columns ignored) and ``edges.csv`` (``node1id``, ``node2id`` and a radius column:
+``avgRadiusAvg`` -- the mean over the edge's voxels of the mean lumen radius -- or
+else ``radius``, ``avgRadius``, ``meanRadius``, ``radius_avg``).  Reading either
+table finds the other by swapping ``vertices`` <-> ``edges`` (or ``nodes`` <->
+``edges``) in the file name.  Positions and radii are taken as written (VesselGraph
+tables are in voxels: pass ``voxel_size_mm`` to scale both).
+
+The graph is undirected, may contain loops, parallel edges, self-loops and
+isolated vertices.  Self-loops and isolated vertices are dropped and parallel
+edges merged (reported); loops are kept and counted in a warning.
+
+VascuSynth GXL (``.gxl``, ``.gxl.xml``)
+--------------------------------------
+``<node id=..>`` with an attribute ``position`` (a ``tup`` of three floats, in
+voxels) and ``<edge from=.. to=..>`` with attributes ``radius`` (voxels) and
+``flow``.  Edges are directed from -> to, in the flow direction, and are kept so
+(unless ``inlet`` is given: then they are re-oriented away from that point).
+Positions and radii are multiplied by ``voxel_size_mm`` (default 1; reported).
+
+Radii per edge, mapped to points
+--------------------------------
+Both formats give one radius per edge (a vessel segment between two nodes), and
+a Network needs one per point:
+
+- directed trees (GXL): a node takes the radius of the segment that ends at it
+  (the mean, at a rare node with several), the root takes the largest radius of
+  the segments leaving it.  This is SWC's convention (a point's radius is that of
+  the segment joining it to its parent), so a tree round-trips through SWC with
+  every segment's radius intact, and a daughter's radius never leaks upstream
+  into the furcation point.
+- undirected graphs (CSV): a point takes the mean of its incident edges' radii.
+  There is no parent segment to prefer; the mean is symmetric, exact along an
+  unbranched vessel of uniform radius, and lies between the radii that meet at a
+  junction.  The flow direction is then derived from these radii
+  (:func:`vascmesh.io.repair.orient_from_inlets`: each component's end point with
+  the largest radius is its inlet, unless ``inlet`` is given).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from vascmesh.errors import ReadError, WriteError
+from vascmesh.io.repair import orient_from_inlets
+from vascmesh.network import Network
+
+RADIUS_COLUMNS = ("avgRadiusAvg", "radius", "avgRadius", "meanRadius", "radius_avg", "mean_radius")
+
+
+# ------------------------------------------------------------------------ CSV
+def csv_pair(path) -> tuple[Path, Path]:
+    """``(vertices, edges)`` paths of the CSV pair that ``path`` belongs to."""
+    path = Path(path)
+    name = path.name
+    low = name.lower()
+    for vertex_word in ("vertices", "nodes"):
+        for mine, other in ((vertex_word, "edges"), ("edges", vertex_word)):
+            at = low.rfind(mine)
+            if at < 0:
+                continue
+            partner = path.with_name(name[:at] + other + name[at + len(mine):])
+            if mine == "edges" and not partner.exists():
+                continue  # try the other vertex word
+            return (path, partner) if mine != "edges" else (partner, path)
+    raise ReadError(path, "not a VesselGraph table: the name must contain 'vertices' (or 'nodes') or 'edges'")
+
+
+def _read_csv(path: Path, needed: dict[str, tuple[str, ...]]) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Columns of a delimited table with a header, as floats, and the 1-based line of each row.
+
+    ``needed`` maps a role to the accepted column names (first present wins).
+    """
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise ReadError(path, f"cannot open: {exc.strerror}") from exc
+    lines = text.splitlines()
+    numbered = [(k, ln) for k, ln in enumerate(lines, start=1) if ln.strip()]
+    if not numbered:
+        raise ReadError(path, "empty file: no header line", line=1)
+    header_line, header = numbered[0]
+    sep = ";" if ";" in header else ","
+    names = [h.strip() for h in header.split(sep)]
+    picked = {}
+    for role, accepted in needed.items():
+        found = next((names.index(a) for a in accepted if a in names), None)
+        if found is None:
+            raise ReadError(path, f"no {role} column (expected one of {', '.join(accepted)}; "
+                                  f"the header has {', '.join(names)})", line=header_line)
+        picked[role] = found
+    body = numbered[1:]
+    if not body:
+        raise ReadError(path, "no data row after the header", line=header_line)
+    numbers = np.fromiter((k for k, _ in body), dtype=np.int64, count=len(body))
+    rows = [ln.split(sep) for _, ln in body]
+    counts = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
+    bad = np.flatnonzero(counts != len(names))
+    if bad.size:
+        k = int(bad[0])
+        raise ReadError(path, f"expected {len(names)} fields like the header, found {counts[k]}",
+                        line=int(numbers[k]))
+    out = {}
+    for role, c in picked.items():
+        column = [r[c].strip() for r in rows]
+        try:
+            values = np.array(column, dtype=np.float64)
+        except ValueError:
+            for k, token in enumerate(column):
+                try:
+                    float(token)
+                except ValueError:
+                    raise ReadError(path, f"not a number in column {names[c]!r}: {token!r}",
+                                    line=int(numbers[k])) from None
+            raise  # pragma: no cover
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise ReadError(path, f"not a finite number (NaN or inf) in column {names[c]!r}: {column[bad[0]]!r}",
+                            line=int(numbers[bad[0]]))
+        out[role] = values
+    return out, numbers
+
+
+def _as_ids(path, values: np.ndarray, numbers: np.ndarray, name: str) -> np.ndarray:
+    bad = np.flatnonzero(values != np.round(values))
+    if bad.size:
+        raise ReadError(path, f"{name} must be an integer, found {values[bad[0]]:g}", line=int(numbers[bad[0]]))
+    return values.astype(np.int64)
+
+
+def read_csv(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Network:
+    """Read a VesselVio / VesselGraph ``vertices.csv`` + ``edges.csv`` pair (either file names the pair).
+
+    Parameters
+    ----------
+    path : either table.
+    inlet : the *id* (``id`` column of the vertex table) of the inlet vertex;
+        default: the end point with the largest radius of each component.
+    voxel_size_mm : length of one file unit in mm-per-unit, applied to positions
+        and radii (1: taken as written).
+
+    Returns
+    -------
+    Network (edges oriented downstream; may contain loops, reported).
+
+    Raises
+    ------
+    ReadError : a table is missing or empty; a header lacks a needed column; a row
+        has the wrong field count, text or NaN/inf in a number field, a negative
+        radius, a duplicate vertex id, or an edge to a vertex that does not exist.
+        The message gives the file and line.
+    """
+    vertices_path, edges_path = csv_pair(path)
+    for p in (vertices_path, edges_path):
+        if not p.exists():
+            raise ReadError(p, f"the other table of the VesselGraph pair of {Path(path).name} does not exist")
+    vertices, vertex_lines = _read_csv(vertices_path, {
+        "id": ("id", "node_id"), "x": ("pos_x", "x", "X"), "y": ("pos_y", "y", "Y"), "z": ("pos_z", "z", "Z")})
+    edges_table, edge_lines = _read_csv(edges_path, {
+        "node1": ("node1id", "node1", "source", "n1"), "node2": ("node2id", "node2", "target", "n2"),
+        "radius": RADIUS_COLUMNS})
+    ids = _as_ids(vertices_path, vertices["id"], vertex_lines, "id")
+    order = np.argsort(ids, kind="stable")
+    sorted_ids = ids[order]
+    dup = np.flatnonzero(sorted_ids[1:] == sorted_ids[:-1])
+    if dup.size:
+        a, b = sorted(order[dup[0]:dup[0] + 2])
+        raise ReadError(vertices_path, f"duplicate vertex id {ids[b]} (first on line {vertex_lines[a]})",
+                        line=int(vertex_lines[b]))
+    ends = np.stack([_as_ids(edges_path, edges_table["node1"], edge_lines, "node1id"),
+                     _as_ids(edges_path, edges_table["node2"], edge_lines, "node2id")], axis=1)
+    where = np.minimum(np.searchsorted(sorted_ids, ends), len(ids) - 1)
+    found = sorted_ids[where] == ends
+    if not found.all():
+        k, c = (int(v) for v in np.argwhere(~found)[0])
+        raise ReadError(edges_path, f"vertex {ends[k, c]} does not exist in {vertices_path.name}",
+                        line=int(edge_lines[k]))
+    edge_radius = edges_table["radius"]
+    neg = np.flatnonzero(edge_radius < 0)
+    if neg.size:
+        raise ReadError(edges_path, f"negative radius {edge_radius[neg[0]]:g}", line=int(edge_lines[neg[0]]))
+    edges = order[where]
+    positions = np.stack([vertices["x"], vertices["y"], vertices["z"]], axis=1) * voxel_size_mm
+    warnings = [f"positions and radii taken as written x {voxel_size_mm:g} mm (VesselGraph tables are "
+                "usually in voxels: pass voxel_size_mm= to scale)"]
+    inlet_index = None
+    if inlet is not None:
+        at = np.searchsorted(sorted_ids, int(inlet))
+        if at >= len(ids) or sorted_ids[at] != int(inlet):
+            raise ReadError(vertices_path, f"inlet vertex {inlet} does not exist", element="inlet")
+        inlet_index = int(order[at])
+    network, notes = _undirected_network(vertices_path, positions, edges, edge_radius * voxel_size_mm, inlet_index)
+    return Network(network.positions, network.radii, network.edges, tuple(warnings) + tuple(notes),
+                   str(vertices_path))
+
+
+def _undirected_network(path, positions, edges, edge_radius, inlet_index):
+    """Network from undirected edges with per-edge radii: drop self-loops and isolated
+    points, merge parallel edges, point radius = mean of incident edges, orient."""
+    notes = []
+    n = positions.shape[0]
+    self_loop = edges[:, 0] == edges[:, 1]
+    if self_loop.any():
+        notes.append(f"dropped {int(self_loop.sum())} self-loop edge(s) (an edge from a vertex to itself)")
+        edges, edge_radius = edges[~self_loop], edge_radius[~self_loop]
+    key = np.sort(edges, axis=1)
+    unique_key, first = np.unique(key, axis=0, return_index=True)
+    if len(unique_key) < len(key):
+        notes.append(f"merged {len(key) - len(unique_key)} parallel edge(s) joining the same two vertices")
+    sums = np.bincount(edges.ravel(), weights=np.repeat(edge_radius, 2), minlength=n)
+    counts = np.bincount(edges.ravel(), minlength=n)
+    radii = sums / np.maximum(counts, 1)
+    edges = edges[np.sort(first)]
+    network = Network(positions, radii, edges)
+    isolated = counts == 0
+    if inlet_index is not None and isolated[inlet_index]:
+        raise ReadError(path, f"the inlet vertex (row {inlet_index}) has no edge", element="inlet")
+    if isolated.any():
+        network, old_to_new = network.subnetwork(~isolated)
+        notes.append(f"dropped {int(isolated.sum())} isolated vertices (no edge)")
+        inlet_index = None if inlet_index is None else int(old_to_new[inlet_index])
+    directed, more = orient_from_inlets(network.positions, network.radii, network.edges, inlet_index)
+    out = Network(network.positions, network.radii, directed)
+    loops = out.topology().loops
+    if loops:
+        notes.append(f"{loops} loop(s) (independent cycles): the graph is not a tree")
+    return out, notes + list(more)
+
+
+# ------------------------------------------------------------------------ GXL
+def _attr_value(attr):
+    """The value of a GXL ``<attr>``: a float, a string, or a tuple of floats."""
+    child = next(iter(attr), None)
+    if child is None:
+        return None
+    if child.tag == "tup":
+        return [c.text for c in child]
+    return child.text
+
+
+def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Network:
+    """Read a VascuSynth GXL tree (``.gxl`` or ``.gxl.xml``).
+
+    Parameters
+    ----------
+    path : the GXL file.
+    inlet : index of the inlet node in file order (0-based); default: the
+        file's edge directions are kept (flow from the root).
+    voxel_size_mm : mm per voxel, applied to positions and radii (default 1).
+
+    Returns
+    -------
+    Network, nodes in file order, edges from -> to.
+
+    Raises
+    ------
+    ReadError : empty file, malformed XML (with its line), a node without a
+        3-float position, an edge without ``from``/``to`` or radius, an edge to an
+        unknown node, a duplicate node id, NaN/inf, a negative radius; the
+        message names the line or the node/edge id.
+    """
+    import xml.etree.ElementTree as ET
+
+    path = Path(path)
+    try:
+        if path.stat().st_size == 0:
+            raise ReadError(path, "empty file", line=1)
+        tree = ET.parse(path)
+    except ET.ParseError as exc:
+        raise ReadError(path, f"malformed XML: {exc.msg if hasattr(exc, 'msg') else exc}",
+                        line=exc.position[0]) from None
+    except OSError as exc:
+        raise ReadError(path, f"cannot open: {exc.strerror}") from exc
+    root = tree.getroot()
+    graph = root.find("graph") if root.tag == "gxl" else None
+    if graph is None:
+        raise ReadError(path, f"not a GXL graph (root element <{root.tag}>, expected <gxl><graph>)", element="<gxl>")
+    index: dict[str, int] = {}
+    positions = []
+    for node in graph.iter("node"):
+        nid = node.get("id")
+        if nid is None:
+            raise ReadError(path, "a <node> without an id", element=f"node #{len(positions)}")
+        if nid in index:
+            raise ReadError(path, "duplicate node id", element=f"node {nid}")
+        attrs = {a.get("name", "").strip(): a for a in node.iter("attr")}
+        value = _attr_value(attrs["position"]) if "position" in attrs else None
+        if not isinstance(value, list) or len(value) != 3:
+            raise ReadError(path, "no position (a tup of three floats)", element=f"node {nid}")
+        try:
+            xyz = [float(v) for v in value]
+        except (TypeError, ValueError):
+            raise ReadError(path, f"position is not three numbers: {value}", element=f"node {nid}") from None
+        if not np.isfinite(xyz).all():
+            raise ReadError(path, f"position is not finite: {xyz}", element=f"node {nid}")
+        index[nid] = len(positions)
+        positions.append(xyz)
+    if not positions:
+        raise ReadError(path, "no <node> in the graph", element="<graph>")
+    edges, edge_radius = [], []
+    for edge in graph.iter("edge"):
+        eid = edge.get("id", f"#{len(edges)}")
+        ends = edge.get("from"), edge.get("to")
+        if None in ends:
+            raise ReadError(path, "an edge needs 'from' and 'to'", element=f"edge {eid}")
+        for end in ends:
+            if end not in index:
+                raise ReadError(path, f"node {end} does not exist", element=f"edge {eid}")
+        attrs = {a.get("name", "").strip(): a for a in edge.iter("attr")}
+        value = _attr_value(attrs["radius"]) if "radius" in attrs else None
+        try:
+            r = float(value)
+        except (TypeError, ValueError):
+            raise ReadError(path, f"no numeric radius (found {value!r})", element=f"edge {eid}") from None
+        if not np.isfinite(r):
+            raise ReadError(path, f"radius is not finite: {r}", element=f"edge {eid}")
+        if r < 0:
+            raise ReadError(path, f"negative radius {r:g}", element=f"edge {eid}")
+        edges.append((index[ends[0]], index[ends[1]]))
+        edge_radius.append(r)
+    if not edges:
+        raise ReadError(path, "no <edge> in the graph", element="<graph>")
+    positions = np.asarray(positions) * voxel_size_mm
+    edges = np.asarray(edges, dtype=np.int64)
+    edge_radius = np.asarray(edge_radius) * voxel_size_mm
+    n = positions.shape[0]
+    warnings = [f"VascuSynth positions and radii are in voxels: scaled by voxel_size_mm = {voxel_size_mm:g}"]
+    if inlet is not None:
+        if not 0 <= int(inlet) < n:
+            raise ReadError(path, f"inlet {inlet} is not a node index (0..{n - 1})", element="inlet")
+        network, notes = _undirected_network(path, positions, edges, edge_radius, int(inlet))
+        return Network(network.positions, network.radii, network.edges, tuple(warnings + notes), str(path))
+    # Directed: radius of the segment ending at a node; roots take their largest outgoing segment.
+    dst, src = edges[:, 1], edges[:, 0]
+    in_sum = np.bincount(dst, weights=edge_radius, minlength=n)
+    in_count = np.bincount(dst, minlength=n)
+    out_max = np.zeros(n)
+    np.maximum.at(out_max, src, edge_radius)
+    radii = np.where(in_count > 0, in_sum / np.maximum(in_count, 1), out_max)
+    network = Network(positions, radii, edges, tuple(warnings), str(path))
+    isolated = (in_count == 0) & (np.bincount(src, minlength=n) == 0)
+    if isolated.any():
+        network, _ = network.subnetwork(~isolated)
+        network = network.with_warnings(f"dropped {int(isolated.sum())} isolated nodes (no edge)")
+    loops = network.topology().loops
+    if loops:
+        network = network.with_warnings(f"{loops} loop(s) (independent cycles): the graph is not a tree")
+    return network
+
+
+# ------------------------------------------------------------------- dispatch
+def read(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Network:
+    """Read a vessel graph: ``.csv`` (VesselGraph pair) or ``.gxl`` / ``.gxl.xml`` (VascuSynth).
+
+    See :func:`read_csv` and :func:`read_gxl` for the parameters and errors.
+    """
+    path = Path(path)
+    low = path.name.lower()
+    if low.endswith(".csv"):
+        return read_csv(path, inlet=inlet, voxel_size_mm=voxel_size_mm)
+    if low.endswith(".gxl") or low.endswith(".xml"):
+        return read_gxl(path, inlet=inlet, voxel_size_mm=voxel_size_mm)
+    raise ReadError(path, "not a vessel-graph file (.csv, .gxl, .gxl.xml)")
+
+
+def write(network: Network, path) -> None:
+    """Graph formats are read only.
+
+    Raises
+    ------
+    WriteError : always; write ``.swc`` or ``.vtp`` instead.
+    """
+    raise WriteError(f"{path}: VesselGraph CSV and GXL are read-only in vascmesh; write .swc or .vtp instead")
