@@ -170,7 +170,8 @@ class Image:
 
     def contains(self, points_mm) -> np.ndarray:
         """Boolean (...) mask: the world points lie inside the hull of voxel centres."""
-        return _inside(self.world_to_index(points_mm), self.shape)
+        indices = self.world_to_index(points_mm)
+        return _inside(np.moveaxis(indices, -1, 0), self.shape)
 
     # ------------------------------------------------------------------ sampling
     def sample(self, points_mm, fill: float = np.nan) -> np.ndarray:
@@ -193,8 +194,11 @@ class Image:
         points = np.asarray(points_mm, dtype=np.float64)
         if points.shape[-1:] != (3,):
             raise ImageError(f"{self._where()}: sample points must have shape (..., 3), got {points.shape}")
-        indices = self.world_to_index(points.reshape(-1, 3))
-        return sample_indices(self.data, indices, fill).reshape(points.shape[:-1])
+        flat = points.reshape(-1, 3)
+        inverse = self.inverse_affine
+        # (3, N) voxel coordinates straight from the (N, 3) points: one matrix product
+        coordinates = inverse[:3, :3] @ flat.T + inverse[:3, 3:4]
+        return sample_indices(self.data, coordinates, fill).reshape(points.shape[:-1])
 
     def intensity_range(self) -> tuple[float, float]:
         """(min, max) of the finite voxel values."""
@@ -205,29 +209,36 @@ class Image:
 
 
 
-def _inside(indices: np.ndarray, shape) -> np.ndarray:
-    upper = np.asarray(shape, dtype=float) - 1.0
+def _inside(coordinates: np.ndarray, shape) -> np.ndarray:
+    """Mask (N,) of voxel coordinates (3, N) inside the hull of voxel centres.
+
+    One comparison pass per axis on contiguous rows: a reduction over a trailing
+    axis of length 3 is several times slower.
+    """
     tol = _INSIDE_TOLERANCE_VOXELS
-    return np.all((indices >= -tol) & (indices <= upper + tol), axis=-1)
+    inside = None
+    for axis, size in enumerate(shape):
+        row = coordinates[axis]
+        ok = (row >= -tol) & (row <= size - 1 + tol)
+        inside = ok if inside is None else inside & ok
+    return inside
 
 
-def sample_indices(data: np.ndarray, indices: np.ndarray, fill: float = np.nan) -> np.ndarray:
-    """Trilinear interpolation of ``data`` at continuous voxel indices (N, 3).
+def sample_indices(data: np.ndarray, coordinates: np.ndarray, fill: float = np.nan,
+                   dtype=np.float64) -> np.ndarray:
+    """Trilinear interpolation of ``data`` at continuous voxel coordinates (3, N).
 
-    Points outside the hull of voxel centres get ``fill``.  Inside points are
-    interpolated with ``scipy.ndimage.map_coordinates(order=1)``; ``mode="nearest"``
-    only matters within the round-off tolerance at the border.
+    Points outside the hull of voxel centres get ``fill``.  All points go through one
+    ``scipy.ndimage.map_coordinates(order=1, mode="nearest")`` call (the clamped
+    values of outside points are then overwritten): cheaper than gathering the
+    inside points first, and ``mode="nearest"`` keeps round-off at the border from
+    mixing ``fill`` into edge values, which ``mode="constant"`` would.
     """
     from scipy import ndimage
 
-    inside = _inside(indices, data.shape)
-    out = np.full(indices.shape[0], fill, dtype=np.float64)
-    if inside.all():
-        coordinates = indices.T
-    else:
-        coordinates = indices[inside].T
-    if coordinates.shape[1]:
-        values = ndimage.map_coordinates(data, np.ascontiguousarray(coordinates), order=1,
-                                         mode="nearest", output=np.float64, prefilter=False)
-        out[inside] = values
+    coordinates = np.ascontiguousarray(coordinates, dtype=np.float64)
+    out = np.empty(coordinates.shape[1], dtype=dtype)
+    if out.size:
+        ndimage.map_coordinates(data, coordinates, output=out, order=1, mode="nearest", prefilter=False)
+        out[~_inside(coordinates, data.shape)] = fill
     return out
