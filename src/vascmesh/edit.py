@@ -358,9 +358,8 @@ def crop(net: Network, branches) -> EditResult:
         while b >= 0 and not keep_branch[b]:
             keep_branch[b] = True
             b = int(parent[b])
-    keep_point = _points_on(topo, keep_branch)
-    return _rebuild(net, topo, keep_point, keep_branch,
-                    f"crop to branches {wanted.tolist()} and their paths to the inlet")
+    return keep_branches(net, keep_branch,
+                         description=f"crop to branches {wanted.tolist()} and their paths to the inlet")
 
 
 def remove_branch(net: Network, branch) -> EditResult:
@@ -385,11 +384,39 @@ def remove_branch(net: Network, branch) -> EditResult:
     for b in ids.tolist():
         if not removed[b]:
             removed[topo.downstream_branches(b)] = True
-    keep_point = ~(_points_on(topo, removed) & ~_points_on(topo, ~removed))
-    if not keep_point.any():
+    if removed.all() and topo.isolated.size == 0:
         raise EditError(f"removing branch {ids.tolist()} would remove the whole network")
-    return _rebuild(net, topo, keep_point, ~removed,
-                    f"remove branch {ids.tolist()} and everything downstream")
+    return keep_branches(net, ~removed, keep_isolated=True,
+                         description=f"remove branch {ids.tolist()} and everything downstream")
+
+
+def keep_branches(net: Network, keep, keep_isolated: bool = False, description: str = "") -> EditResult:
+    """Keep exactly the branches where ``keep`` (bool (B,)) is true, and the points on them.
+
+    The primitive under :func:`crop` and :func:`remove_branch`, for callers that combine
+    several selections made on the same network (the ``vascmesh edit`` command does).
+    A point shared by a kept and a dropped branch (a furcation) stays.  Key points left
+    with one upstream and one downstream edge become ordinary points of a longer branch.
+
+    Parameters
+    ----------
+    keep : (B,) bool over the branches of ``net``.
+    keep_isolated : also keep the points that lie on no branch.
+
+    Raises
+    ------
+    EditError : ``keep`` has the wrong length, or nothing would remain.
+    """
+    topo = net.topology()
+    keep = np.asarray(keep, dtype=bool).reshape(-1)
+    if keep.shape[0] != topo.n_branches:
+        raise EditError(f"keep has {keep.shape[0]} entries but the network has {topo.n_branches} branches")
+    keep_point = _points_on(topo, keep)
+    if keep_isolated:
+        keep_point[topo.isolated] = True
+    if not keep_point.any():
+        raise EditError("the edit would leave no point")
+    return _rebuild(net, topo, keep_point, keep, description or f"keep {int(keep.sum())} branches")
 
 
 def default_rotation_axis(net: Network, branch: int) -> np.ndarray:
