@@ -1,0 +1,14 @@
+"""Modeling: penalized-spline vessels with AIC smoothing and parametric n-furcations.
+
+>>> model = vascmesh.model.fit(network)            # doctest: +SKIP
+>>> vascmesh.model.refit_vessel(model, 3, lambda_s=10.0)   # doctest: +SKIP
+"""
+
+from vascmesh.model.base import Curve4D, FurcationModel, NetworkModel, Section, VesselModel
+from vascmesh.model.fit import branch_angles, fit, fit_errors, move_control_point, refit_vessel, summary
+from vascmesh.model.furcation import check_furcation
+
+__all__ = [
+    "Curve4D", "FurcationModel", "NetworkModel", "Section", "VesselModel",
+    "fit", "refit_vessel", "move_control_point", "branch_angles", "fit_errors", "summary", "check_furcation",
+]

@@ -13,6 +13,18 @@ A NetworkModel describes the lumen as smooth pieces that join C1-continuously:
 
 Meshing sweeps each vessel over ``[t_start, t_end]`` and builds a dedicated block
 for each furcation from its sections, tubes and apex points.
+
+Additions made by the modeling side (no existing name changed its meaning):
+
+- :class:`VesselModel` carries its B-spline (``knots``, ``control_points`` (K, 4),
+  ``degree``) and implements ``evaluate``; ``fixed_start`` / ``fixed_end`` say how
+  many control points at each end are pinned by a junction constraint.
+- A merged n-furcation (two furcations too close to be cut apart) lists the
+  vessels that lie entirely inside it in :attr:`FurcationModel.internal`; such a
+  vessel has ``upstream_furcation == downstream_furcation`` (the merged one) and
+  ``swept`` False (``t_start == t_end``): the mesher must not sweep it, the
+  furcation block covers it (its tubes run through it).
+- :meth:`NetworkModel.sample` gives the model centerline back as a Network.
 """
 
 from __future__ import annotations
@@ -85,6 +97,37 @@ class VesselModel(Curve4D):
     length_mm: float = 0.0
     lambda_s: float = 0.0
     lambda_r: float = 0.0
+    knots: np.ndarray | None = None
+    control_points: np.ndarray | None = None
+    degree: int = 3
+    fixed_start: int = 0
+    fixed_end: int = 0
+
+    @property
+    def swept(self) -> bool:
+        """False for a vessel that lies entirely inside a merged furcation."""
+        return self.t_end > self.t_start
+
+    def _splines(self):
+        # Cached scipy BSplines for derivatives 0..2, rebuilt when the control points change.
+        from scipy.interpolate import BSpline
+
+        # The cache keeps the arrays themselves (compared by identity), so a replaced
+        # array can never be confused with a freed one at the same address.
+        cache = getattr(self, "_cache", None)
+        if cache is None or cache[0] is not self.control_points or cache[1] is not self.knots:
+            spline = BSpline(self.knots, self.control_points, self.degree, extrapolate=False)
+            cache = (self.control_points, self.knots, [spline, spline.derivative(1), spline.derivative(2)])
+            self._cache = cache
+        return cache[2]
+
+    def evaluate(self, t, derivative: int = 0) -> np.ndarray:
+        """(x, y, z, r) or its ``derivative``-th derivative (0, 1, 2) w.r.t. t, shape (n, 4).
+
+        ``t`` is clipped to [0, 1].
+        """
+        t = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, 1.0)
+        return self._splines()[derivative](t)
 
 
 @dataclass(eq=False)
@@ -117,6 +160,7 @@ class FurcationModel:
     tubes: list[Curve4D]
     apex: np.ndarray
     apical_sections: list[Section] = field(default_factory=list)
+    internal: list[int] = field(default_factory=list)
 
     @property
     def degree(self) -> int:
@@ -142,6 +186,23 @@ class NetworkModel:
     furcations: list[FurcationModel]
     options: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+
+    def sample(self, spacing_mm: float = 0.5):
+        """The model centerline as a Network: points every ``spacing_mm`` (at most) along
+        each vessel, with the model radii; a daughter's first point is its parent's last
+        (they coincide by the junction constraint).
+
+        Parameters
+        ----------
+        spacing_mm : largest distance between consecutive points, mm (> 0).
+
+        Returns
+        -------
+        Network, edges in the flow direction.
+        """
+        from vascmesh.model.fit import sample_model
+
+        return sample_model(self, spacing_mm)
 
     def __repr__(self) -> str:
         return f"NetworkModel({len(self.vessels)} vessels, {len(self.furcations)} furcations)"

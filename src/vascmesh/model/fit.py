@@ -1,0 +1,399 @@
+"""Fitting a NetworkModel to a Network, editing it locally, sampling it, and measuring the fit.
+
+Order of work: vessels are fitted from the inlets downstream, so each daughter can be
+constrained to start at its parent's end point with the parent's 4-D tangent
+(position, direction, radius and radius slope per mm): the network is C1 at every
+junction by construction.  Then each furcation is modelled upstream first
+(:mod:`vascmesh.model.furcation`); furcations too close to be cut apart are merged.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from vascmesh.errors import EditError, ModelError
+from vascmesh.model import spline
+from vascmesh.model.base import NetworkModel, VesselModel
+from vascmesh.model.furcation import CutConflict, Group, build_group, furcation_angles
+from vascmesh.model.geometry import Polyline, vessel_arc
+
+DEFAULTS = {
+    "penalty_order": 2,
+    "control_ratio": 0.5,
+    "max_control": 80,
+    "inlet_cut_radii": 2.0,
+    "outlet_cut_radii": 1.0,
+    "min_sweep_radii": 0.25,
+}
+
+
+def _branch_order(topo) -> list[int]:
+    """Branches from the inlets downstream (parents before daughters), then any left (loops)."""
+    parent = topo.branch_parent
+    children = topo.branch_children
+    order, seen = [], np.zeros(topo.n_branches, bool)
+    stack = list(np.flatnonzero(parent < 0)[::-1])
+    while stack:
+        b = int(stack.pop())
+        if seen[b]:
+            continue
+        seen[b] = True
+        order.append(b)
+        stack.extend(int(c) for c in children[b][::-1] if not seen[c])
+    order.extend(int(b) for b in np.flatnonzero(~seen))
+    return order
+
+
+def _branch_data(network, points: np.ndarray) -> np.ndarray:
+    data = np.column_stack([network.positions[points], network.radii[points]])
+    if data.shape[0] < 4:  # a cubic needs 4 points: add midpoints on the chords
+        u = np.linspace(0, 1, 4)
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(data[:, :3], axis=0), axis=1))])
+        if s[-1] <= 0:
+            raise ModelError(f"branch from point {points[0]} to {points[-1]} has zero length")
+        data = np.column_stack([np.interp(u * s[-1], s, data[:, c]) for c in range(4)])
+    return data
+
+
+def _start_derivative(parent: VesselModel, chord_mm: float) -> np.ndarray:
+    """The 4-D derivative a daughter must start with: the parent's unit tangent and radius slope
+    per mm, scaled by the daughter's chord length (its parameter speed)."""
+    d = parent.evaluate(1.0, 1)[0]
+    speed = np.linalg.norm(d[:3])
+    return np.concatenate([d[:3] / speed, [d[3] / speed]]) * chord_mm
+
+
+def _fit_vessel(vessel: VesselModel, problem, lambda_s, lambda_r):
+    P, ls, lr = spline.fit_pspline(problem, lambda_s, lambda_r)
+    vessel.control_points = P
+    vessel.knots = problem.knots
+    vessel.lambda_s, vessel.lambda_r = ls, lr
+    vessel.length_mm = float(vessel_arc(vessel)[1][-1])
+
+
+def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, **options) -> NetworkModel:
+    """Fit the vessel splines and furcation models of a network.
+
+    Parameters
+    ----------
+    network : Network (mm, edges downstream).
+    lambda_s, lambda_r : smoothing weights for space and radius used for every vessel;
+        None (default) = chosen per vessel by AIC.
+    penalty_order : difference penalty order, 2 (default) or 3.
+    control_ratio : control points per data point (default 0.5; at least 4, at most
+        ``max_control`` = 80).
+    inlet_cut_radii : inlet cut distance upstream of the furcation point, in parent radii (2).
+    outlet_cut_radii : outlet cut distance downstream of the apex, in daughter radii (1).
+    min_sweep_radii : shortest plain-tube part left on a vessel between cuts, in radii (0.25).
+
+    Returns
+    -------
+    NetworkModel, one vessel per topology branch (``vessels[i].branch == i``).
+
+    Raises
+    ------
+    ModelError : empty network, a zero-length branch, or an unknown option.
+    """
+    unknown = set(options) - set(DEFAULTS)
+    if unknown:
+        raise ModelError(f"unknown model option(s): {', '.join(sorted(unknown))} (known: {', '.join(DEFAULTS)})")
+    opts = {**DEFAULTS, **options}
+    if opts["penalty_order"] not in (2, 3):
+        raise ModelError(f"penalty_order must be 2 or 3, got {opts['penalty_order']}")
+    topo = network.topology()
+    if topo.n_branches == 0:
+        raise ModelError("the network has no branch to model (fewer than two connected points)")
+    start = time.process_time()
+    vessels: list[VesselModel | None] = [None] * topo.n_branches
+    for b in _branch_order(topo):
+        pts = topo.branch(b)
+        vessel = VesselModel(id=b, branch=b, start_point=int(pts[0]), end_point=int(pts[-1]))
+        data = _branch_data(network, pts)
+        u, chord = spline.chord_parameter(data)
+        K = spline.n_control_points(data.shape[0], opts["control_ratio"], opts["max_control"])
+        knots = spline.clamped_knots(K)
+        fixed = {}
+        parent = int(topo.branch_parent[b])
+        if parent >= 0 and vessels[parent] is not None:
+            pv = vessels[parent]
+            end = pv.evaluate(1.0)[0]
+            data = data.copy()
+            data[0] = end
+            fixed = spline.start_constraint(knots, end, _start_derivative(pv, chord))
+            vessel.fixed_start = 2
+        problem = spline.PSplineProblem(u=u, data=data, knots=knots, order=opts["penalty_order"], fixed=fixed)
+        vessel._problem = problem
+        _fit_vessel(vessel, problem, lambda_s, lambda_r)
+        vessels[b] = vessel
+    model = NetworkModel(network=network, vessels=vessels, furcations=[], options=opts, warnings=[])
+    _initial_groups(model, topo)
+    _build_all_furcations(model)
+    model.seconds = time.process_time() - start
+    return model
+
+
+def _initial_groups(model: NetworkModel, topo) -> None:
+    groups = []
+    by_start = {}
+    for v in model.vessels:
+        by_start.setdefault(v.start_point, []).append(v.id)
+    for f in topo.furcations:
+        ending = np.flatnonzero(topo.branch_end == f)
+        if ending.size != 1:
+            model.warnings.append(f"furcation at point {int(f)} has {ending.size} upstream branches: not modelled")
+            continue
+        daughters = by_start.get(int(f), [])
+        groups.append(Group(point=int(f), parent=int(ending[0]), daughters=[(d, []) for d in daughters]))
+    order = {b: i for i, b in enumerate(_branch_order(topo))}
+    groups.sort(key=lambda g: order[g.parent])
+    model._groups = groups
+
+
+def _build_all_furcations(model: NetworkModel) -> None:
+    """Build every group upstream first; merge a group into the one upstream when its parent
+    cannot hold the cuts, and start again."""
+    vessels = model.vessels
+    while True:
+        for v in vessels:
+            v.t_start, v.t_end = 0.0, 1.0
+            v.upstream_furcation = v.downstream_furcation = -1
+        warnings: list[str] = []
+        furcations = []
+        conflict = None
+        for fid, group in enumerate(model._groups):
+            try:
+                furcations.append(build_group(vessels, group, fid, model.options, warnings))
+            except CutConflict:
+                conflict = group
+                break
+        if conflict is None:
+            break
+        upstream = next(g for g in model._groups if any(d == conflict.parent for d, _ in g.daughters))
+        new_daughters = []
+        for d, path in upstream.daughters:
+            if d == conflict.parent:
+                new_daughters += [(dd, path + [d] + pp) for dd, pp in conflict.daughters]
+            else:
+                new_daughters.append((d, path))
+        upstream.daughters = new_daughters
+        upstream.internal = upstream.internal + [conflict.parent] + conflict.internal
+        model._groups.remove(conflict)
+        model.warnings.append(
+            f"furcations at points {upstream.point} and {conflict.point} are too close to be cut apart: "
+            f"merged into one {len(new_daughters)}-furcation"
+        )
+    model.furcations = furcations
+    model.warnings.extend(warnings)
+
+
+def _rebuild_furcations(model: NetworkModel, vessel_ids) -> None:
+    """Rebuild only the furcations touching ``vessel_ids`` (no merging during edits)."""
+    touched = set()
+    for fid, g in enumerate(model._groups):
+        members = {g.parent, *g.internal, *(d for d, _ in g.daughters)}
+        if members & set(vessel_ids):
+            touched.add(fid)
+    for fid in sorted(touched):
+        try:
+            model.furcations[fid] = build_group(model.vessels, model._groups[fid], fid, model.options, model.warnings)
+        except CutConflict:
+            model.warnings.append(f"furcation {fid}: parent vessel now too short for its cuts; cuts kept")
+
+
+def _check_vessel(model: NetworkModel, vessel: int) -> VesselModel:
+    if not 0 <= vessel < len(model.vessels):
+        raise EditError(f"vessel {vessel} does not exist (the model has {len(model.vessels)})")
+    return model.vessels[vessel]
+
+
+def _daughters_of(model: NetworkModel, vessel: int) -> list[int]:
+    v = model.vessels[vessel]
+    return [w.id for w in model.vessels if w.fixed_start and w.start_point == v.end_point and w.id != vessel]
+
+
+def _reconstrain_daughters(model: NetworkModel, vessel: int) -> list[int]:
+    """After the end of ``vessel`` changed, move each daughter's two constrained control points
+    (the daughter's end is untouched: a cubic's end depends only on its last two)."""
+    pv = model.vessels[vessel]
+    changed = []
+    for d in _daughters_of(model, vessel):
+        dv = model.vessels[d]
+        prob = dv._problem
+        end = pv.evaluate(1.0)[0]
+        chord = spline.chord_parameter(prob.data)[1]
+        fixed = spline.start_constraint(prob.knots, end, _start_derivative(pv, chord))
+        P = dv.control_points.copy()
+        P[0], P[1] = fixed[0], fixed[1]
+        prob.fixed = {**prob.fixed, **fixed}
+        prob.data = prob.data.copy()
+        prob.data[0] = end
+        dv.control_points = P
+        dv.length_mm = float(vessel_arc(dv)[1][-1])
+        changed.append(d)
+    return changed
+
+
+def refit_vessel(model: NetworkModel, vessel: int, lambda_s: float | None = None,
+                 lambda_r: float | None = None) -> NetworkModel:
+    """Re-fit one vessel with given smoothing weights (None = back to AIC), in place.
+
+    The vessel keeps its junction constraints: its start stays on its parent, and when it
+    has daughters its end point and end tangent are kept, so no other vessel changes;
+    only the furcations at its two ends are rebuilt.
+
+    Parameters
+    ----------
+    model : the NetworkModel (modified in place and returned).
+    vessel : vessel id.
+    lambda_s, lambda_r : smoothing weights (>= 0) or None.
+
+    Raises
+    ------
+    EditError : unknown vessel or negative weight.
+    """
+    v = _check_vessel(model, vessel)
+    for name, lam in (("lambda_s", lambda_s), ("lambda_r", lambda_r)):
+        if lam is not None and not lam >= 0:
+            raise EditError(f"{name} must be >= 0, got {lam}")
+    prob = v._problem
+    fixed = dict(prob.fixed)
+    if _daughters_of(model, vessel):
+        fixed.update(spline.end_constraint(v.control_points))
+        v.fixed_end = 2
+    trial = spline.PSplineProblem(prob.u, prob.data, prob.knots, prob.order, fixed)
+    _fit_vessel(v, trial, lambda_s, lambda_r)
+    _rebuild_furcations(model, [vessel])
+    return model
+
+
+def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r: float | None = None) -> NetworkModel:
+    """Move one control point of a vessel (position and/or radius), in place.
+
+    The daughters' constrained start control points follow the vessel's new end; only
+    this vessel, its daughters' first spans and the furcations around them change.
+
+    Parameters
+    ----------
+    model : the NetworkModel (modified in place and returned).
+    vessel : vessel id.
+    index : control point index (0 .. K-1); the first ``fixed_start`` points of a daughter
+        are pinned to its parent and cannot be moved.
+    xyz : new position (3,) in mm, or None to keep it.
+    r : new radius in mm (> 0), or None to keep it.
+
+    Raises
+    ------
+    EditError : unknown vessel or index, pinned control point, non-positive radius.
+    """
+    v = _check_vessel(model, vessel)
+    K = v.control_points.shape[0]
+    if not -K <= index < K:
+        raise EditError(f"vessel {vessel} has {K} control points, no index {index}")
+    index = index % K
+    if index < v.fixed_start:
+        raise EditError(f"control point {index} of vessel {vessel} is pinned to its parent's end (C1 junction)")
+    if r is not None and not r > 0:
+        raise EditError(f"radius must be > 0 mm, got {r}")
+    P = v.control_points.copy()
+    if xyz is not None:
+        xyz = np.asarray(xyz, float).reshape(-1)
+        if xyz.shape != (3,):
+            raise EditError(f"xyz must be 3 numbers, got {xyz.size}")
+        P[index, :3] = xyz
+    if r is not None:
+        P[index, 3] = r
+    v.control_points = P
+    v.length_mm = float(vessel_arc(v)[1][-1])
+    touched = [vessel]
+    if index >= K - 2:
+        touched += _reconstrain_daughters(model, vessel)
+    _rebuild_furcations(model, touched)
+    return model
+
+
+def sample_model(model: NetworkModel, spacing_mm: float):
+    """See :meth:`NetworkModel.sample`."""
+    from vascmesh.network import Network
+
+    if not spacing_mm > 0:
+        raise ModelError(f"spacing must be > 0 mm, got {spacing_mm}")
+    positions, radii, edges = [], [], []
+    node_of_key: dict[int, int] = {}
+    count = 0
+    for v in model.vessels:
+        t, s = vessel_arc(v)
+        n = max(int(np.ceil(s[-1] / spacing_mm)) + 1, 2)
+        tt = np.interp(np.linspace(0, s[-1], n), s, t)
+        e = v.evaluate(tt)
+        ids = np.arange(count, count + n)
+        if v.start_point in node_of_key:
+            ids = np.concatenate([[node_of_key[v.start_point]], ids[1:] - 1])
+            e = e[1:]
+        else:
+            node_of_key[v.start_point] = int(ids[0])
+        positions.append(e[:, :3])
+        radii.append(e[:, 3])
+        count += e.shape[0]
+        node_of_key.setdefault(v.end_point, int(ids[-1]))
+        edges.append(np.column_stack([ids[:-1], ids[1:]]))
+    return Network(np.vstack(positions), np.concatenate(radii), np.vstack(edges), source=None)
+
+
+def _model_polyline(model: NetworkModel, spacing_mm: float = 0.05) -> Polyline:
+    pts, rad, valid = [], [], []
+    for v in model.vessels:
+        n = int(np.clip(np.ceil(v.length_mm / spacing_mm), 16, 20000)) + 1
+        t, s = vessel_arc(v)
+        e = v.evaluate(np.interp(np.linspace(0, s[-1], n), s, t))
+        pts.append(e[:, :3])
+        rad.append(e[:, 3])
+        ok = np.ones(n, bool)
+        ok[-1] = False  # no segment from one vessel's last sample to the next vessel
+        valid.append(ok)
+    valid = np.concatenate(valid)[:-1]
+    return Polyline(np.vstack(pts), np.concatenate(rad), valid)
+
+
+def fit_errors(model: NetworkModel, network=None):
+    """Distance from each data point to the model centerline over the local model radius, and
+    the relative radius error there: (distance_over_radius (N,), radius_rel_error (N,))."""
+    network = model.network if network is None else network
+    used = np.zeros(network.n_points, bool)
+    used[network.edges.ravel()] = True
+    poly = _model_polyline(model)
+    d, r_model, _ = poly.nearest(network.positions[used])
+    r_data = network.radii[used]
+    return d / r_model, np.abs(r_model - r_data) / r_data
+
+
+def summary(model: NetworkModel) -> dict:
+    """The numbers the CLI prints: vessels, furcations per degree, fit errors, lambdas, seconds."""
+    dor, rre = fit_errors(model)
+    degrees: dict[str, int] = {}
+    for f in model.furcations:
+        degrees[str(f.degree)] = degrees.get(str(f.degree), 0) + 1
+    ls = np.array([v.lambda_s for v in model.vessels])
+    lr = np.array([v.lambda_r for v in model.vessels])
+
+    def stats(x):
+        return {"min": float(x.min()), "median": float(np.median(x)), "max": float(x.max())}
+
+    return {
+        "vessels": len(model.vessels),
+        "furcations": dict(sorted(degrees.items())),
+        "distance_over_radius": {"median": float(np.median(dor)), "p95": float(np.percentile(dor, 95)),
+                                 "max": float(dor.max())},
+        "radius_rel_error": {"median": float(np.median(rre)), "p95": float(np.percentile(rre, 95))},
+        "lambda_s": stats(ls),
+        "lambda_r": stats(lr),
+        "seconds": float(getattr(model, "seconds", 0.0)),
+        "warnings": list(model.warnings),
+    }
+
+
+def branch_angles(model: NetworkModel) -> list[dict]:
+    """Model-based branch angles of every furcation (see
+    :func:`vascmesh.model.furcation.furcation_angles`), degrees."""
+    return [furcation_angles(f, model.vessels) for f in model.furcations]
