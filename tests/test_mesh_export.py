@@ -62,10 +62,10 @@ def test_vtk_formats_reread_by_vtk_and_meshio(tube, tmp_path, suffix):
     patch_meshio = bmesh.cell_data["patch"][0]
     expected = tube.patch_face_counts()
     for patch in (patch_vtk, patch_meshio):
-        counts = np.bincount(patch, minlength=3)
+        counts = np.bincount(np.ravel(patch), minlength=3)
         assert dict(zip(tube.patch_names, counts.tolist())) == expected == {"wall": 96, "inlet_0": 64, "outlet_0": 64}
     # The boundary quads map back to the volume nodes and keep their outward order.
-    mesh_node = bmesh.point_data["mesh_node"]
+    mesh_node = np.ravel(bmesh.point_data["mesh_node"])
     assert np.array_equal(mesh_node[bmesh.cells_dict["quad"]], tube.boundary_faces)
     if suffix == ".vtu":
         assert {k: int(v[0]) for k, v in bmesh.field_data.items()} == {"wall": 0, "inlet_0": 1, "outlet_0": 2}
