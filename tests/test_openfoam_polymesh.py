@@ -1,0 +1,306 @@
+"""polyMesh writer: face order, orientation, patches, text/binary formats; checkMesh on a tube.
+
+``tube_mesh`` builds a straight O-grid tube HexMesh with numpy alone (a known
+geometry: exact volume, exact Poiseuille solution); the other OpenFOAM tests
+import it from here.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from vascmesh.errors import MeshError, WriteError
+from vascmesh.export import openfoam
+from vascmesh.mesh.hexmesh import HexMesh
+
+
+def ogrid_section(radius_mm: float, n_circ: int, n_rings: int, core_fraction: float = 0.55,
+                  wall_ratio: float = 1.0):
+    """2-D O-grid of a disc: nodes (n, 2), quads (q, 4) counter-clockwise, and the
+    wall node indices (n_circ,) in counter-clockwise order.
+
+    The core is an (m x m) square, m = n_circ / 4, whose nodes lie at
+    ``a tan(phi)`` so its rim nodes sit at the same polar angles as the uniform
+    wall nodes; ``n_rings`` rings join the core rim to the circle (geometric
+    growth ``wall_ratio`` of the ring thickness towards the core).
+    """
+    if n_circ % 4:
+        raise ValueError("n_circ must be a multiple of 4")
+    m = n_circ // 4
+    half = core_fraction * radius_mm / np.sqrt(2.0)  # core corner at core_fraction * R
+    t = np.tan(np.linspace(-np.pi / 4, np.pi / 4, m + 1))
+    cx, cy = np.meshgrid(t, t, indexing="ij")
+    core = half * np.stack([cx.ravel(), cy.ravel()], axis=1)
+    cid = np.arange((m + 1) ** 2).reshape(m + 1, m + 1)  # cid[i, k]: x index i, y index k
+    quads = [np.stack([cid[:-1, :-1], cid[1:, :-1], cid[1:, 1:], cid[:-1, 1:]], -1).reshape(-1, 4)]
+    # Core rim counter-clockwise, starting at angle -45 degrees (the corner (+,-)).
+    rim = np.concatenate([cid[m, :-1], cid[::-1, m][:-1], cid[0, ::-1][:-1], cid[:, 0][:-1]])
+    angles = np.arctan2(core[rim, 1], core[rim, 0])
+    wall_xy = radius_mm * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    steps = wall_ratio ** np.arange(n_rings)[::-1]
+    levels = np.cumsum(steps) / steps.sum()  # 0 < s <= 1, last ring on the wall
+    nodes = [core]
+    previous = rim
+    for s in levels:
+        ring_xy = (1.0 - s) * core[rim] + s * wall_xy
+        ids = sum(len(n) for n in nodes) + np.arange(n_circ)
+        nodes.append(ring_xy)
+        nxt = np.roll(np.arange(n_circ), -1)
+        quads.append(np.stack([previous, ids, ids[nxt], previous[nxt]], axis=1))
+        previous = ids
+    return np.concatenate(nodes), np.concatenate(quads), previous
+
+
+def tube_mesh(radius_mm: float = 1.25, length_mm: float = 20.0, n_circ: int = 16, n_rings: int = 3,
+              n_axial: int = 10, wall_ratio: float = 1.0, axis=(0.0, 0.0, 1.0)) -> HexMesh:
+    """A straight O-grid tube along ``axis`` from the origin: patches wall, inlet_0, outlet_0."""
+    xy, quads, wall = ogrid_section(radius_mm, n_circ, n_rings, wall_ratio=wall_ratio)
+    n2 = xy.shape[0]
+    z = np.linspace(0.0, length_mm, n_axial + 1)
+    local = np.concatenate([np.tile(xy, (n_axial + 1, 1)), np.repeat(z, n2)[:, None]], axis=1)
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    # A right-handed frame (e1, e2, axis) keeps the cells right-handed.
+    e1 = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    points = local @ np.stack([e1, e2, axis])
+    layer = np.arange(n_axial)[:, None, None] * n2
+    hexes = np.concatenate([quads[None] + layer, quads[None] + layer + n2], axis=2).reshape(-1, 8)
+    nxt = np.roll(np.arange(wall.size), -1)
+    wall_quads = np.stack([wall, wall[nxt], wall[nxt] + n2, wall + n2], axis=1)
+    wall_faces = (wall_quads[None] + layer).reshape(-1, 4)
+    inlet = quads[:, ::-1]
+    outlet = quads + n_axial * n2
+    boundary = np.concatenate([wall_faces, inlet, outlet])
+    patch = np.concatenate([np.zeros(len(wall_faces), int), np.ones(len(quads), int),
+                            np.full(len(quads), 2)])
+    n_cells = hexes.shape[0]
+    return HexMesh(points=points, hexahedra=hexes, cell_region=np.zeros(n_cells, int),
+                   cell_section=np.repeat(np.arange(n_axial), quads.shape[0]),
+                   regions=[("vessel", 0)], boundary_faces=boundary, boundary_patch=patch,
+                   patch_names=["wall", "inlet_0", "outlet_0"])
+
+
+# ---------------------------------------------------------------------------
+# Reading back what was written (a small independent parser of the ASCII files)
+# ---------------------------------------------------------------------------
+
+def _body(path):
+    text = path.read_text()
+    text = re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+    return text[text.index("}", text.index("FoamFile")) + 1:]
+
+
+def read_ascii_polymesh(case):
+    folder = case / "constant" / "polyMesh"
+
+    def numbers(name, dtype):
+        body = _body(folder / name)
+        count = int(re.search(r"^\s*(\d+)\s*\(", body, flags=re.M).group(1))
+        inner = body[body.index("(") + 1:body.rindex(")")]
+        return count, np.array(re.sub(r"[()]", " ", inner).split(), dtype=dtype)
+
+    n, pts = numbers("points", float)
+    points = pts.reshape(n, 3)
+    n, raw = numbers("faces", np.int64)
+    faces = raw.reshape(n, 5)
+    assert np.all(faces[:, 0] == 4)
+    _, owner = numbers("owner", np.int64)
+    _, neighbour = numbers("neighbour", np.int64)
+    body = _body(folder / "boundary")
+    patches = {m.group(1): dict(type=m.group(2), nFaces=int(m.group(3)), startFace=int(m.group(4)))
+               for m in re.finditer(r"(\w+)\s*\{\s*type\s+(\w+);[^}]*?nFaces\s+(\d+);\s*startFace\s+(\d+);",
+                                    body)}
+    order = re.findall(r"^\s{4}(\w+)\s*$", body, flags=re.M)
+    return points, faces[:, 1:], owner, neighbour, patches, order
+
+
+def _cell_centres(points, hexes):
+    return points[hexes].mean(axis=1)
+
+
+# ---------------------------------------------------------------------------
+# Tests without OpenFOAM
+# ---------------------------------------------------------------------------
+
+def test_tube_counts_and_exact_volume():
+    mesh = tube_mesh(n_circ=16, n_rings=3, n_axial=10)
+    per_section = 16 * 3 + 16
+    assert mesh.n_cells == per_section * 10
+    assert mesh.patch_face_counts() == {"wall": 160, "inlet_0": per_section, "outlet_0": per_section}
+    # Volume by the divergence theorem over the outward boundary quads equals the
+    # inscribed 16-gon prism: (n/2) R^2 sin(2 pi / n) L.
+    poly = openfoam.to_polymesh(mesh)
+    s = poly.face_area_vectors(poly.faces[poly.n_internal_faces:])
+    c = poly.points[poly.faces[poly.n_internal_faces:]].mean(axis=1)
+    volume = (s * c).sum() / 3.0
+    assert volume == pytest.approx(8 * 1.25**2 * np.sin(2 * np.pi / 16) * 20.0, rel=1e-12)
+
+
+def test_polymesh_order_orientation_and_patches(tmp_path):
+    mesh = tube_mesh(n_circ=16, n_rings=2, n_axial=6, axis=(1.0, 2.0, -0.5))
+    poly = openfoam.write_polymesh(mesh, tmp_path, scale=1e-3)
+    points, faces, owner, neighbour, patches, order = read_ascii_polymesh(tmp_path)
+    # Points in metres, round trip at full precision.
+    # (better than %.10g: 12 significant digits on the largest coordinate)
+    assert np.abs(points - mesh.points * 1e-3).max() < 1e-11 * np.abs(points).max()
+    n_int = neighbour.size
+    # Every hex has 6 faces; internal faces count twice: 6 H = 2 I + B.
+    assert 6 * mesh.n_cells == 2 * n_int + sum(p["nFaces"] for p in patches.values())
+    # Upper-triangular: owner < neighbour, sorted by owner then neighbour.
+    assert np.all(owner[:n_int] < neighbour)
+    key = owner[:n_int] * mesh.n_cells + neighbour
+    assert np.all(np.diff(key) > 0)
+    # Orientation: the face normal points from owner centre to neighbour centre,
+    # and outward (away from the owner centre) on the boundary.
+    centres = _cell_centres(mesh.points, mesh.hexahedra) * 1e-3
+    s = openfoam.PolyMesh.face_area_vectors(
+        openfoam.PolyMesh(points, faces, owner, neighbour, [], [], np.zeros(0), np.zeros(0), 0))
+    fc = points[faces].mean(axis=1)
+    assert np.all(np.einsum("ij,ij->i", s[:n_int], centres[neighbour] - centres[owner[:n_int]]) > 0)
+    assert np.all(np.einsum("ij,ij->i", s[n_int:], fc[n_int:] - centres[owner[n_int:]]) > 0)
+    # Every cell is closed: the sum of its outward area vectors vanishes.
+    closure = np.zeros((mesh.n_cells, 3))
+    np.add.at(closure, owner, s)
+    np.add.at(closure, neighbour, -s[:n_int])
+    assert np.abs(closure).max() < 1e-12 * np.abs(s).max()
+    # Boundary grouped by patch, in boundary order, chaining exactly.
+    assert order == ["wall", "inlet_0", "outlet_0"]
+    start = n_int
+    for name in order:
+        assert patches[name]["startFace"] == start
+        assert patches[name]["nFaces"] == mesh.patch_face_counts()[name]
+        start += patches[name]["nFaces"]
+    assert start == faces.shape[0]
+    assert patches["wall"]["type"] == "wall"
+    assert patches["inlet_0"]["type"] == patches["outlet_0"]["type"] == "patch"
+    # The faces of each patch are the mesh's quads of that patch (as sets of vertices).
+    for name in order:
+        written = faces[patches[name]["startFace"]:patches[name]["startFace"] + patches[name]["nFaces"]]
+        assert sorted(map(tuple, np.sort(written, 1))) == sorted(map(tuple, np.sort(mesh.patch_faces(name), 1)))
+    assert poly.n_internal_faces == n_int
+
+
+def test_binary_polymesh_round_trip(tmp_path):
+    mesh = tube_mesh(n_circ=8, n_rings=1, n_axial=3)
+    ascii_poly = openfoam.write_polymesh(mesh, tmp_path / "a")
+    openfoam.write_polymesh(mesh, tmp_path / "b", binary=True)
+    folder = tmp_path / "b" / "constant" / "polyMesh"
+    raw = (folder / "points").read_bytes()
+    assert b"format      binary;" in raw and b'arch        "LSB;label=32;scalar=64";' in raw
+    start = raw.index(b"(", raw.index(b"}") + 1) + 1
+    points = np.frombuffer(raw[start:start + 8 * 3 * mesh.n_points], "<f8").reshape(-1, 3)
+    assert np.array_equal(points, mesh.points * 1e-3)
+    raw = (folder / "faces").read_bytes()
+    body = raw[raw.index(b"}") + 1:]
+    n_offsets = int(body.split(b"(")[0])
+    assert n_offsets == ascii_poly.n_faces + 1
+    off_start = body.index(b"(") + 1
+    offsets = np.frombuffer(body[off_start:off_start + 4 * n_offsets], "<i4")
+    assert np.array_equal(offsets, 4 * np.arange(n_offsets))
+    rest = body[off_start + 4 * n_offsets + 1:]
+    labels_start = rest.index(b"(") + 1
+    labels = np.frombuffer(rest[labels_start:labels_start + 16 * ascii_poly.n_faces], "<i4")
+    assert np.array_equal(labels.reshape(-1, 4), ascii_poly.faces)
+
+
+def test_ascii_rendering_matches_python_formatting():
+    rng = np.random.default_rng(3)
+    labels = rng.integers(0, 10**7, size=(500, 4))
+    labels[0] = [0, 9, 10, 99]
+    text = openfoam._label_rows(labels, "4(", ")\n").decode()
+    assert text == "".join(f"4({a} {b} {c} {d})\n" for a, b, c, d in labels)
+    values = rng.normal(scale=0.05, size=(500, 3))
+    values[0] = [0.0, -0.0, 1e-3]
+    values[1] = [-0.1, 0.25, 0.123456789012]
+    decimals = openfoam._decimals_for(values, 12)
+    text = openfoam._vector_rows(values, decimals).decode()
+    back = np.array(re.sub(r"[()]", " ", text).split(), float).reshape(-1, 3)
+    assert np.abs(back - values).max() <= 0.5 * 10.0**-decimals * (1 + 1e-9)
+    assert text.splitlines()[0] == "(0 0 0.001)"
+    assert text.splitlines()[1] == "(-0.1 0.25 0.123456789012)"
+
+
+def test_bad_meshes_raise_clear_errors(tmp_path):
+    mesh = tube_mesh(n_circ=8, n_rings=1, n_axial=3)
+    mirrored = tube_mesh(n_circ=8, n_rings=1, n_axial=3)
+    mirrored.points = mirrored.points * np.array([1.0, 1.0, -1.0])
+    with pytest.raises(MeshError, match="inverted"):
+        openfoam.to_polymesh(mirrored)
+    missing = tube_mesh(n_circ=8, n_rings=1, n_axial=3)
+    missing.boundary_faces = missing.boundary_faces[1:]
+    missing.boundary_patch = missing.boundary_patch[1:]
+    with pytest.raises(MeshError, match="1 cell faces on the boundary are in no patch"):
+        openfoam.to_polymesh(missing)
+    flipped = tube_mesh(n_circ=8, n_rings=1, n_axial=3)
+    flipped.boundary_faces = flipped.boundary_faces.copy()
+    flipped.boundary_faces[:5] = flipped.boundary_faces[:5, ::-1]
+    with pytest.raises(MeshError, match="5 boundary quads are not oriented outward"):
+        openfoam.to_polymesh(flipped)
+    tripled = tube_mesh(n_circ=8, n_rings=1, n_axial=3)
+    tripled.hexahedra = np.concatenate([tripled.hexahedra, tripled.hexahedra[:1]])
+    with pytest.raises(MeshError, match="more than two cells"):
+        openfoam.to_polymesh(tripled)
+    no_outlet = tube_mesh(n_circ=8, n_rings=1, n_axial=3)
+    no_outlet.patch_names = ["wall", "inlet_0", "cap"]
+    with pytest.raises(WriteError, match="inlet and outlet patches"):
+        openfoam.write_case(no_outlet, tmp_path / "case")
+    (tmp_path / "notacase").mkdir()
+    (tmp_path / "notacase" / "precious.txt").write_text("keep me")
+    with pytest.raises(WriteError, match="not an OpenFOAM case"):
+        openfoam.write_case(mesh, tmp_path / "notacase")
+    assert (tmp_path / "notacase" / "precious.txt").read_text() == "keep me"
+    with pytest.raises(WriteError, match="2 values for 1 inlets"):
+        openfoam.write_case(mesh, tmp_path / "case", inlet_velocity=[0.1, 0.2])
+    assert not (tmp_path / "case").exists()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_unused_points_are_dropped():
+    mesh = tube_mesh(n_circ=8, n_rings=1, n_axial=2)
+    extra = np.array([[50.0, 50.0, 50.0]])
+    mesh.points = np.concatenate([extra, mesh.points])
+    mesh.hexahedra = mesh.hexahedra + 1
+    mesh.boundary_faces = mesh.boundary_faces + 1
+    poly = openfoam.to_polymesh(mesh)
+    assert poly.points.shape[0] == mesh.n_points - 1
+    assert poly.faces.max() == poly.points.shape[0] - 1
+
+
+def test_case_files_and_inlet_flux(tmp_path):
+    mesh = tube_mesh(n_circ=16, n_rings=3, n_axial=4)
+    q = 2.0e-7  # m3/s
+    poly = openfoam.write_case(mesh, tmp_path / "case", flow_rate=q, profile="parabolic")
+    case = tmp_path / "case"
+    for rel in ("0/U", "0/p", "constant/transportProperties", "constant/turbulenceProperties",
+                "system/controlDict", "system/fvSchemes", "system/fvSolution", "README.md",
+                "constant/polyMesh/boundary"):
+        assert (case / rel).is_file(), rel
+    assert "simulationType  laminar;" in (case / "constant/turbulenceProperties").read_text()
+    assert "3.3e-06" in (case / "constant/transportProperties").read_text()
+    fv = (case / "system/fvSolution").read_text()
+    assert "GAMG" in fv and "DICGaussSeidel" in fv and "faceAreaPair" in fv and "residualControl" in fv
+    readme = (case / "README.md").read_text()
+    assert "metres" in readme and "p/rho" in readme
+    # The inlet list carries exactly Q into the domain, and is parabolic: the centre
+    # face is about twice the mean speed.
+    u = (case / "0/U").read_text()
+    block = u[u.index("List<vector>", u.index("inlet_0")) + len("List<vector>"):]
+    numbers = re.findall(r"[-+0-9.eE]+", block[:block.index(";")])
+    n = int(numbers[0])
+    values = np.array(numbers[1:], float).reshape(n, 3)
+    faces = poly.faces[poly.patch_slice("inlet_0")]
+    s = poly.face_area_vectors(faces) * 1e-6
+    assert -(values * s).sum() == pytest.approx(q, rel=1e-9)
+    mean_speed = q / np.linalg.norm(s, axis=1).sum()
+    assert values[:, 2].max() / mean_speed == pytest.approx(2.0, rel=0.1)
+    assert np.allclose(values[:, :2], 0.0, atol=1e-12)
+    p = (case / "0/p").read_text()
+    assert re.search(r"outlet_0\s*\{\s*type\s+fixedValue;\s*value\s+uniform 0;", p)
+    assert re.search(r"wall\s*\{\s*type\s+noSlip;", u)
+    # Rewriting over the old case replaces it.
+    openfoam.write_case(mesh, case, inlet_velocity=0.1, profile="plug")
+    assert "plug" in (case / "README.md").read_text()
