@@ -274,8 +274,9 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
             raise ReadError(path, "empty file", line=1)
         tree = ET.parse(path)
     except ET.ParseError as exc:
-        raise ReadError(path, f"malformed XML: {exc.msg if hasattr(exc, 'msg') else exc}",
-                        line=exc.position[0]) from None
+        line, column = exc.position
+        reason = str(exc).split(": line ", 1)[0]
+        raise ReadError(path, f"malformed XML, column {column}: {reason}", line=line) from None
     except OSError as exc:
         raise ReadError(path, f"cannot open: {exc.strerror}") from exc
     root = tree.getroot()

@@ -65,6 +65,9 @@ def _captured_vtk_errors():
     previous = vtk.vtkOutputWindow.GetInstance()
     previous.Register(None)
     vtk.vtkOutputWindow.SetInstance(sink)
+    # VTK 9 also logs every error to stderr through vtkLogger; silence it meanwhile.
+    verbosity = vtk.vtkLogger.GetCurrentVerbosityCutoff()
+    vtk.vtkLogger.SetStderrVerbosity(vtk.vtkLogger.VERBOSITY_OFF)
     messages: list[str] = []
     try:
         yield messages, sink
@@ -72,6 +75,7 @@ def _captured_vtk_errors():
         text = sink.GetOutput()
         if text:
             messages.append(text)
+        vtk.vtkLogger.SetStderrVerbosity(verbosity)
         vtk.vtkOutputWindow.SetInstance(previous)
         previous.UnRegister(None)
 
