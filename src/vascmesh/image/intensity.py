@@ -121,5 +121,9 @@ def otsu_threshold(values, bins: int = 256) -> float:
     mean0 = sum0 / np.maximum(weight0, 1)
     mean1 = (np.sum(counts * centres) - sum0) / np.maximum(weight1, 1)
     between = weight0 * weight1 * (mean0 - mean1) ** 2
-    best = int(np.argmax(between))
-    return float(edges[best + 1])
+    # Empty bins between separated classes give a plateau of equal maxima; its middle
+    # is the threshold farthest from both classes (argmax alone would hug class 0).
+    ties = np.flatnonzero(between >= between.max() * (1.0 - 1e-12))
+    run_end = np.flatnonzero(np.diff(ties) > 1)
+    plateau = ties[: run_end[0] + 1] if run_end.size else ties
+    return float(0.5 * (edges[plateau[0] + 1] + edges[plateau[-1] + 1]))
