@@ -184,3 +184,14 @@ def test_polyline_radius_named_radius_and_unused_points(tmp_path):
     assert net.n_points == 3 and net.radii.tolist() == [1.5, 1.4, 1.3]
     assert net.edges.tolist() == [[0, 1], [1, 2]]
     assert any("dropped 1 points" in w for w in net.warnings)
+
+
+MM_FILES = ["vascularmd/P1_whole_brain_BraVa.swc", "vascularmd/example_centerline_ICA.swc",
+            "vascularmd/example_centerline_ICA_nds.txt", "vascularmd/ideal_model.txt", "brava/BG0002.CNG.swc",
+            "vmtk/aorta-centerline.vtp", "gmsh/centerlinesCEREBRAL.vtk", "coronary/227A_Centreline.vtk",
+            "graphs/vascusynth_tree.gxl.xml", "graphs/one_loop.vtk"]
+
+
+@pytest.mark.parametrize("name", MM_FILES)
+def test_mm_files_raise_no_unit_doubt(shared_data, name):
+    assert unit_warnings(vio.read(data_file(shared_data, f"centerlines/{name}"))) == []
