@@ -1,9 +1,11 @@
 """Fitting a NetworkModel to a Network, editing it locally, sampling it, and measuring the fit.
 
 Order of work: vessels are fitted from the inlets downstream, so each daughter can be
-constrained to start at its parent's end point with the parent's 4-D tangent
-(position, direction, radius and radius slope per mm): the network is C1 at every
-junction by construction.  Then each furcation is modelled upstream first
+constrained to start exactly at its parent's end point (x, y, z, r), keeping the model
+centerline connected.  C1 continuity of the lumen is made at the cuts, where the vessels
+meet the furcation tubes (see :mod:`vascmesh.model.furcation`): each tube is a Hermite
+curve carrying the vessels' tangents, so the daughter's own tangent at the furcation
+point stays free to follow its data.  Then each furcation is modelled upstream first
 (:mod:`vascmesh.model.furcation`); furcations too close to be cut apart are merged.
 """
 
@@ -21,7 +23,7 @@ from vascmesh.model.geometry import Polyline, vessel_arc
 
 DEFAULTS = {
     "penalty_order": 2,
-    "control_ratio": 0.5,
+    "control_ratio": 0.6,
     "max_control": 80,
     "inlet_cut_radii": 2.0,
     "outlet_cut_radii": 1.0,
@@ -82,7 +84,7 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
     lambda_s, lambda_r : smoothing weights for space and radius used for every vessel;
         None (default) = chosen per vessel by AIC.
     penalty_order : difference penalty order, 2 (default) or 3.
-    control_ratio : control points per data point (default 0.5; at least 4, at most
+    control_ratio : control points per data point (default 0.6; at least 4, at most
         ``max_control`` = 80).
     inlet_cut_radii : inlet cut distance upstream of the furcation point, in parent radii (2).
     outlet_cut_radii : outlet cut distance downstream of the apex, in daughter radii (1).
@@ -121,8 +123,8 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
             end = pv.evaluate(1.0)[0]
             data = data.copy()
             data[0] = end
-            fixed = spline.start_constraint(knots, end, _start_derivative(pv, chord))
-            vessel.fixed_start = 2
+            fixed = {0: end.copy()}
+            vessel.fixed_start = 1
         problem = spline.PSplineProblem(u=u, data=data, knots=knots, order=opts["penalty_order"], fixed=fixed)
         vessel._problem = problem
         _fit_vessel(vessel, problem, lambda_s, lambda_r)
@@ -214,19 +216,17 @@ def _daughters_of(model: NetworkModel, vessel: int) -> list[int]:
 
 
 def _reconstrain_daughters(model: NetworkModel, vessel: int) -> list[int]:
-    """After the end of ``vessel`` changed, move each daughter's two constrained control points
-    (the daughter's end is untouched: a cubic's end depends only on its last two)."""
+    """After the end of ``vessel`` moved, move each daughter's pinned first control point with it
+    (the daughter's far end is untouched: a clamped cubic's end depends only on its last two)."""
     pv = model.vessels[vessel]
     changed = []
     for d in _daughters_of(model, vessel):
         dv = model.vessels[d]
         prob = dv._problem
         end = pv.evaluate(1.0)[0]
-        chord = spline.chord_parameter(prob.data)[1]
-        fixed = spline.start_constraint(prob.knots, end, _start_derivative(pv, chord))
         P = dv.control_points.copy()
-        P[0], P[1] = fixed[0], fixed[1]
-        prob.fixed = {**prob.fixed, **fixed}
+        P[0] = end
+        prob.fixed = {**prob.fixed, 0: end.copy()}
         prob.data = prob.data.copy()
         prob.data[0] = end
         dv.control_points = P
@@ -240,7 +240,7 @@ def refit_vessel(model: NetworkModel, vessel: int, lambda_s: float | None = None
     """Re-fit one vessel with given smoothing weights (None = back to AIC), in place.
 
     The vessel keeps its junction constraints: its start stays on its parent, and when it
-    has daughters its end point and end tangent are kept, so no other vessel changes;
+    has daughters its end point is kept, so no other vessel changes;
     only the furcations at its two ends are rebuilt.
 
     Parameters
@@ -260,8 +260,8 @@ def refit_vessel(model: NetworkModel, vessel: int, lambda_s: float | None = None
     prob = v._problem
     fixed = dict(prob.fixed)
     if _daughters_of(model, vessel):
-        fixed.update(spline.end_constraint(v.control_points))
-        v.fixed_end = 2
+        fixed[v.control_points.shape[0] - 1] = v.control_points[-1].copy()
+        v.fixed_end = 1
     trial = spline.PSplineProblem(prob.u, prob.data, prob.knots, prob.order, fixed)
     _fit_vessel(v, trial, lambda_s, lambda_r)
     _rebuild_furcations(model, [vessel])
@@ -271,8 +271,8 @@ def refit_vessel(model: NetworkModel, vessel: int, lambda_s: float | None = None
 def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r: float | None = None) -> NetworkModel:
     """Move one control point of a vessel (position and/or radius), in place.
 
-    The daughters' constrained start control points follow the vessel's new end; only
-    this vessel, its daughters' first spans and the furcations around them change.
+    When the last control point moves, the daughters' pinned first control points follow
+    it; only this vessel, its daughters' first spans and the furcations around them change.
 
     Parameters
     ----------
@@ -307,7 +307,7 @@ def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r
     v.control_points = P
     v.length_mm = float(vessel_arc(v)[1][-1])
     touched = [vessel]
-    if index >= K - 2:
+    if index == K - 1:
         touched += _reconstrain_daughters(model, vessel)
     _rebuild_furcations(model, touched)
     return model

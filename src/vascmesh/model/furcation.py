@@ -1,10 +1,11 @@
 """The parametric furcation model (Zakaria et al. 2008; Decroocq et al., MedIA 2023).
 
 The furcation surface is the union of tubes sharing the inlet section: one 4-D tube
-per daughter, running along the parent from the inlet cut to the furcation point and
-then along the daughter to its outlet cut.  Because every daughter spline starts at
-the parent's end with the parent's 4-D tangent (the junction constraint of
-:mod:`vascmesh.model.fit`), each tube is C1 and the union is watertight.
+per daughter, from the inlet cut on the parent to that daughter's outlet cut.  Each
+tube is a cubic Hermite curve whose end derivatives are the vessels' 4-D tangents at
+the cuts, so the model (swept vessels + furcation blocks) is C1 at every junction by
+construction, and the tube is smooth even where the data kink at the furcation point
+(BraVa's sparse, back-tracking points near furcations).
 
 Parameters of the model:
 
@@ -34,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vascmesh.model.base import FurcationModel, Section
-from vascmesh.model.geometry import JoinedCurve, Polyline, arc_at_t, curvature, sample_polyline, t_at_arc
+from vascmesh.model.geometry import HermiteTube, JoinedCurve, arc_at_t, curvature, sample_polyline, t_at_arc
 
 
 @dataclass
@@ -141,11 +142,32 @@ def circle_points(section: Section, n: int = 48) -> np.ndarray:
     return section.center + section.radius * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
 
 
-def _path_pieces(vessels, parent, t_in, path, daughter, t_out):
+def _hermite_tube(vessels, parent: int, t_in: float, daughter: int, t_out: float) -> HermiteTube:
+    """The tube from the parent's inlet section to a daughter's outlet section: cubic Hermite
+    whose end derivatives are the vessels' 4-D tangents (direction and radius slope per mm)
+    scaled by the chord, so position, direction and radius are continuous at both cuts."""
+    pv, dv = vessels[parent], vessels[daughter]
+    a, da = pv.evaluate(t_in)[0], pv.evaluate(t_in, 1)[0]
+    b, db = dv.evaluate(t_out)[0], dv.evaluate(t_out, 1)[0]
+    chord = max(np.linalg.norm(b[:3] - a[:3]), 1e-9)
+    return HermiteTube(a, da / np.linalg.norm(da[:3]) * chord, b, db / np.linalg.norm(db[:3]) * chord)
+
+
+def _data_tube(vessels, parent, t_in, path, daughter, t_reach):
+    """The vessels themselves joined (parent end, internal vessels, daughter start): used
+    only to place the first apex estimate."""
     pieces = [(vessels[parent], t_in, 1.0)]
     pieces += [(vessels[v], 0.0, 1.0) for v in path]
-    pieces.append((vessels[daughter], 0.0, t_out))
-    return pieces
+    pieces.append((vessels[daughter], 0.0, t_reach))
+    return JoinedCurve(pieces)
+
+
+def _clear(ring, polys) -> bool:
+    for p in polys:
+        d, r, _ = p.nearest(ring)
+        if (d - r).min() <= 0:
+            return False
+    return True
 
 
 def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) -> FurcationModel:
@@ -170,71 +192,64 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) 
             s_in = max(0.0, min(s_in, L_p - 0.5 * r_f))
             warnings.append(f"vessel {pv.id}: too short for the inlet cut of furcation at point {group.point}")
     t_in = float(t_at_arc(pv, s_in))
+    inlet = _section(pv, t_in)
 
-    # Tubes over a generous stretch of each daughter, to find the apexes.
+    # 1. First apex estimate on the vessels themselves, over a generous stretch of each daughter.
     reach = []
-    for d, path in group.daughters:
+    for d, _ in group.daughters:
         dv = vessels[d]
         reach.append(float(t_at_arc(dv, min(dv.length_mm, 8.0 * r_f + 4.0 * float(dv.evaluate(0.0)[0, 3])))))
-    long_tubes = [JoinedCurve(_path_pieces(vessels, group.parent, t_in, path, d, tr))
+    data_tubes = [_data_tube(vessels, group.parent, t_in, path, d, tr)
                   for (d, path), tr in zip(group.daughters, reach)]
-    inlet = _section(pv, t_in)
-    directions = np.array([tb.evaluate(1.0)[0, :3] - inlet.center for tb in long_tubes])
+    directions = np.array([tb.evaluate(1.0)[0, :3] - inlet.center for tb in data_tubes])
     order, planar = order_daughters(inlet, directions)
     daughters = [group.daughters[i] for i in order]
-    long_tubes = [long_tubes[i] for i in order]
+    data_tubes = [data_tubes[i] for i in order]
     degree = len(daughters)
     pairs = [(k, k + 1) for k in range(degree - 1)]
     if not planar:
         pairs.append((degree - 1, 0))
-    apex = []
-    for i, j in pairs:
-        apex.append(apex_between(long_tubes[i], long_tubes[j])[0])
-    apex = np.array(apex).reshape(-1, 3)
+    apex = np.array([apex_between(data_tubes[i], data_tubes[j])[0] for i, j in pairs]).reshape(-1, 3)
 
-    polys = [sample_polyline(tb, 300)[0] for tb in long_tubes]
-    t_outs = []
+    # 2. Outlet cuts alpha radii past the apexes (measured along each daughter).
+    s_out, s_hi = [], []
     for k, (d, path) in enumerate(daughters):
         dv = vessels[d]
         poly_d, t_d = sample_polyline(dv, 300)
         adjacent = [a for a, (i, j) in enumerate(pairs) if k in (i, j)]
-        s_apex = 0.0
-        if adjacent:
-            _, _, f = poly_d.nearest(apex[adjacent])
-            s_apex = float(np.max(arc_at_t(dv, np.interp(f, np.arange(t_d.size), t_d))))
-        if path:  # the apex may lie on the internal vessels: measure from the daughter's start
-            s_apex = max(s_apex, 0.0)
-        L_d = dv.length_mm
-        s_hi = L_d - min_sweep * float(dv.evaluate(1.0)[0, 3])
-        s_out = s_apex + alpha * float(dv.evaluate(t_at_arc(dv, s_apex))[0, 3])
-        # Push the outlet downstream until its disc is clear of every other tube.
-        others = [polys[j] for j in range(degree) if j != k]
-        for _ in range(40):
-            if s_out >= s_hi:
-                break
-            sec = _section(dv, float(t_at_arc(dv, s_out)))
-            ring = circle_points(sec)
-            clear = all((p.nearest(ring)[0] - p.nearest(ring)[1]).min() > 0 for p in others)
-            if clear:
-                break
-            s_out += 0.25 * sec.radius
-        if s_out >= s_hi:
-            s_out = max(min(s_out, s_hi), 0.5 * L_d if s_hi <= 0 else min(s_hi, s_out))
-            warnings.append(f"vessel {d}: too short for the outlet cut of furcation at point {group.point}")
-        t_outs.append(float(t_at_arc(dv, s_out)))
+        _, _, f = poly_d.nearest(apex[adjacent])
+        s_apex = float(np.max(arc_at_t(dv, np.interp(f, np.arange(t_d.size), t_d))))
+        s_out.append(s_apex + alpha * float(dv.evaluate(t_at_arc(dv, s_apex))[0, 3]))
+        s_hi.append(dv.length_mm - min_sweep * float(dv.evaluate(1.0)[0, 3]))
+    s_out, s_hi = np.array(s_out), np.array(s_hi)
 
-    tubes = [JoinedCurve(_path_pieces(vessels, group.parent, t_in, path, d, to))
-             for (d, path), to in zip(daughters, t_outs)]
-    outlets = [_section(vessels[d], to) for (d, _), to in zip(daughters, t_outs)]
-    apical = []
-    for a, (i, j) in enumerate(pairs):
-        poly, tt = sample_polyline(tubes[i], 300)
-        _, _, f = poly.nearest(apex[a:a + 1])
-        apical.append(_section(tubes[i], float(np.interp(f[0], np.arange(tt.size), tt))))
+    # 3. Hermite tubes to the outlets; push an outlet downstream until its disc is clear
+    #    of every other tube (then the union of tubes cannot fold over an outlet).
+    for _ in range(40):
+        s_out = np.minimum(s_out, s_hi)
+        t_outs = [float(t_at_arc(vessels[d], s)) for (d, _), s in zip(daughters, s_out)]
+        tubes = [_hermite_tube(vessels, group.parent, t_in, d, to) for (d, _), to in zip(daughters, t_outs)]
+        outlets = [_section(vessels[d], to) for (d, _), to in zip(daughters, t_outs)]
+        polys = [sample_polyline(tb, 300)[0] for tb in tubes]
+        blocked = np.array([not _clear(circle_points(outlets[k]), polys[:k] + polys[k + 1:]) for k in range(degree)])
+        movable = blocked & (s_out < s_hi)
+        if not movable.any():
+            break
+        s_out = s_out + movable * 0.25 * np.array([o.radius for o in outlets])
+    for k in np.flatnonzero(blocked):
+        warnings.append(f"vessel {daughters[k][0]}: too short to clear the outlet of furcation at point {group.point}")
+
+    # 4. Final apexes on the tubes themselves, and the apical sections there.
+    apex, apical = [], []
+    for i, j in pairs:
+        point, t_apex = apex_between(tubes[i], tubes[j])
+        apex.append(point)
+        apical.append(_section(tubes[i], t_apex))
+    apex = np.array(apex).reshape(-1, 3)
 
     pv.t_end = t_in
     pv.downstream_furcation = fid
-    for (d, path), to in zip(daughters, t_outs):
+    for (d, _), to in zip(daughters, t_outs):
         vessels[d].t_start = to
         vessels[d].upstream_furcation = fid
     for v in group.internal:

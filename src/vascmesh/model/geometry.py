@@ -131,3 +131,28 @@ class JoinedCurve(Curve4D):
             local = a + (t[sel] - t0) * scale
             out[sel] = curve.evaluate(local, derivative) * scale**derivative
         return out
+
+
+class HermiteTube(Curve4D):
+    """A cubic Hermite curve in 4-D from (p0, d0) at t = 0 to (p1, d1) at t = 1.
+
+    The furcation tubes: it starts on the inlet section with the parent's tangent and radius
+    slope and ends on an outlet section with the daughter's, so the model is C1 at both cuts
+    whatever the data do near the furcation point.
+    """
+
+    def __init__(self, p0, d0, p1, d1):
+        self.p0, self.d0, self.p1, self.d1 = (np.asarray(a, float) for a in (p0, d0, p1, d1))
+        self.length_mm = float(arc_table(self, 0.0, 1.0, 65)[1][-1])
+
+    def evaluate(self, t, derivative: int = 0) -> np.ndarray:
+        t = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, 1.0)[:, None]
+        if derivative == 0:
+            h = (2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2)
+        elif derivative == 1:
+            h = (6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t)
+        elif derivative == 2:
+            h = (12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2)
+        else:
+            raise ValueError("derivative must be 0, 1 or 2")
+        return h[0] * self.p0 + h[1] * self.d0 + h[2] * self.p1 + h[3] * self.d1

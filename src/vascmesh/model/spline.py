@@ -62,7 +62,7 @@ def difference_matrix(n_control: int, order: int) -> np.ndarray:
     return np.diff(np.eye(n_control), n=order, axis=0)
 
 
-def n_control_points(m: int, ratio: float = 0.5, max_control: int = 80) -> int:
+def n_control_points(m: int, ratio: float = 0.6, max_control: int = 80) -> int:
     """Number of control points for ``m`` data points: fewer than the data so AIC is not
     driven to interpolation, at least degree + 1."""
     return int(np.clip(np.ceil(ratio * m) + 2, DEGREE + 1, max_control))
