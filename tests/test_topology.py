@@ -143,3 +143,20 @@ def test_random_forest_matches_a_graph_walk(seed):
     ends = {tuple(topo.branch(b).tolist())[-1]: b for b in range(topo.n_branches)}
     for b in range(topo.n_branches):
         assert topo.branch_parent[b] == ends.get(int(topo.branch_start[b]), -1)
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_loop_count_matches_networkx_cycle_basis(seed):
+    rng = np.random.default_rng(seed)
+    n = 300
+    edges = _random_forest(rng, n)
+    extra = rng.integers(0, n, size=(25, 2))  # chords closing loops, a few self loops / repeats
+    edges = np.vstack([edges, extra, edges[:3]])
+    topo = make(n, edges).topology()
+    simple = nx.Graph()
+    simple.add_nodes_from(range(n))
+    simple.add_edges_from((int(a), int(b)) for a, b in edges if a != b)
+    assert topo.loops == len(nx.cycle_basis(simple))
+    assert topo.n_trees == nx.number_connected_components(simple)
+    # every edge (self loops and repeats included) lies on exactly one branch
+    assert sum(len(b) - 1 for b in topo.branches) == len(edges)

@@ -143,9 +143,12 @@ class Topology:
 
         graph = sparse.coo_matrix((np.ones(len(src)), (src, dst)), shape=(n, n)).tocsr()
         n_trees, tree_of_point = csgraph.connected_components(graph, directed=False)
-        undirected = np.unique(np.sort(edges, axis=1), axis=0) if len(edges) else edges
-        undirected = undirected[undirected[:, 0] != undirected[:, 1]]
-        loops = int(undirected.shape[0] - n + n_trees)
+        # Distinct undirected non-self edges, counted through one int64 key per edge:
+        # np.unique on a 1-D key is ~10x faster than np.unique(..., axis=0) on rows.
+        lo, hi = np.minimum(src, dst), np.maximum(src, dst)
+        proper = lo != hi
+        n_undirected = np.unique(lo[proper] * np.int64(max(n, 1)) + hi[proper]).size
+        loops = int(n_undirected - n + n_trees)
         return cls(n, in_degree, out_degree, points, offsets, tree_of_point, int(n_trees), loops)
 
     # ------------------------------------------------------------ key points
