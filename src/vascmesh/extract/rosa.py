@@ -1,0 +1,361 @@
+"""Centerline extraction from a lumen surface: ROSA sections on a geodesic Reeb skeleton.
+
+Pipeline (``rosa``):
+
+1. pre-processing (:mod:`vascmesh.extract.preprocess`, Shi, Guo et al.);
+2. skeleton connection (:mod:`vascmesh.extract.skeleton`): Reeb graph of the
+   geodesic distance from the inlet end, one tree by construction;
+3. spurs shorter than 2 radii are pruned; the inlet is the largest open end
+   (closed surfaces: the end of largest radius; or the end nearest ``inlet``);
+4. every branch is resampled every ``spacing`` radii and each sample is moved by
+   ROSA iterations on its cutting plane (:mod:`vascmesh.extract.sections`):
+   plane normal = smallest-eigenvalue eigenvector of the normals' covariance,
+   position = the section centroid; radius = area-equivalent radius of the cut;
+5. samples whose section is not a single closed tube contour (joints, caps)
+   are dropped and each furcation is placed at the junction centre, the
+   least-squares point closest to the axis lines of the branches that meet.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.sparse import csgraph
+from scipy import sparse
+
+from vascmesh.errors import ExtractionError
+from vascmesh.network import Network
+
+
+def _as_surface(surface, units):
+    from vascmesh.io.surface import Surface, read_surface
+
+    if isinstance(surface, Surface):
+        return surface
+    return read_surface(Path(surface), units=units)
+
+
+def _undirected_paths(n, edges):
+    """Adjacency lists of a small undirected graph (skeleton nodes, not surface vertices)."""
+    adj = [[] for _ in range(n)]
+    for a, b in edges.tolist():
+        adj[a].append(b)
+        adj[b].append(a)
+    return adj
+
+
+def _chains(adj, keep):
+    """Split a tree into chains between nodes of degree != 2: list of node paths."""
+    deg = np.array([len(a) for a in adj])
+    chains, seen = [], set()
+    for start in np.flatnonzero((deg != 2) & keep).tolist():
+        for nb in adj[start]:
+            if (start, nb) in seen:
+                continue
+            path = [start, nb]
+            while deg[path[-1]] == 2:
+                a, b = adj[path[-1]]
+                path.append(a if a != path[-2] else b)
+            seen.add((path[-1], path[-2]))
+            seen.add((start, nb))
+            chains.append(path)
+    return chains
+
+
+def _polyline_resample(xyz, r, spacing_r):
+    """Points along a polyline every ``spacing_r`` local radii (arc-length interpolation)."""
+    seg = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return xyz[:1], r[:1]
+    step = spacing_r * max(float(np.median(r)), 1e-6)
+    k = max(int(np.ceil(s[-1] / step)), 1)
+    t = np.linspace(0, s[-1], k + 1)
+    out = np.stack([np.interp(t, s, xyz[:, j]) for j in range(3)], 1)
+    return out, np.interp(t, s, r)
+
+
+def _tangents(xyz):
+    t = np.gradient(xyz, axis=0) if xyz.shape[0] > 1 else np.array([[0, 0, 1.0]])
+    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+
+
+def _closest_point_to_lines(points, directions):
+    """Least-squares point nearest to lines (point, unit direction): sum (I - d d^T) c = sum (I - d d^T) p."""
+    proj = np.eye(3)[None] - directions[:, :, None] * directions[:, None, :]
+    return np.linalg.solve(proj.sum(0) + 1e-9 * np.eye(3), np.einsum("mij,mj->i", proj, points))
+
+
+def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float = 0.5,
+         spur_radii: float = 2.0, report: dict | None = None) -> Network:
+    """Extract the centerline network of a vessel surface.
+
+    Parameters
+    ----------
+    surface : a :class:`vascmesh.io.surface.Surface` or a path to a surface file.
+    seed : seed of the only random choice (the start vertex used to find an end of
+        a closed surface); the result is deterministic for a given seed.
+    inlet : optional (3,) point in mm; the end nearest to it becomes the inlet.
+    units : units of the file when ``surface`` is a path.
+    spacing : distance between centerline points, in local radii.
+    spur_radii : terminal branches shorter than this many radii are removed.
+    report : optional dict, filled with the pre-processing report and timings.
+
+    Returns
+    -------
+    Network, in mm, one tree, edges from the inlet towards the outlets.
+
+    Raises
+    ------
+    ReadError : the file cannot be read.
+    ExtractionError : the surface is not a usable vessel surface (too small,
+        non-manifold, holes in the wall, no tube found).
+    """
+    from vascmesh.extract.preprocess import preprocess
+    from vascmesh.extract.sections import SectionCutter, refine
+    from vascmesh.extract.skeleton import geodesic_distance, reeb_skeleton
+
+    t0 = time.perf_counter()
+    surf = _as_surface(surface, units)
+    where = surf.path or "<surface>"
+    prep = preprocess(surf)
+    rng = np.random.default_rng(seed)
+    pts = prep.points
+    inlet_xyz = None if inlet is None else np.asarray(inlet, float).reshape(3)
+
+    loops = prep.boundary_loops
+    loop_centre = np.array([_loop_centroid(pts[lp]) for lp in loops]).reshape(-1, 3)
+    loop_radius = np.array([np.sqrt(_loop_area(pts[lp]) / np.pi) for lp in loops])
+    if loops:
+        if inlet_xyz is not None:
+            k = int(np.argmin(np.linalg.norm(loop_centre - inlet_xyz, axis=1)))
+        else:
+            k = int(np.argmax(loop_radius))
+        sources = loops[k]
+    else:
+        start = int(rng.integers(pts.shape[0])) if inlet_xyz is None else int(
+            np.argmin(np.linalg.norm(pts - inlet_xyz, axis=1)))
+        g0 = geodesic_distance(pts, prep.edges, [start])
+        sources = [start] if inlet_xyz is not None else [int(np.argmax(np.where(np.isfinite(g0), g0, -1)))]
+    g = geodesic_distance(pts, prep.edges, sources)
+    if not np.isfinite(g).all():
+        raise ExtractionError(f"{where}: the surface is not connected")
+    edge_len = np.linalg.norm(pts[prep.edges[:, 1]] - pts[prep.edges[:, 0]], axis=1)
+    h = max(2.0 * float(np.median(edge_len)), 0.004 * prep.diagonal_mm)
+    sk = reeb_skeleton(pts, prep.faces, prep.edges, g, h)
+    if sk.n_loops < 3:
+        raise ExtractionError(f"{where}: no tube found (the surface has {sk.n_loops} iso-contours); "
+                              "is it a vessel surface?")
+
+    # --- skeleton tree: loops, ends and junctions; pass-through bands contracted
+    n_nodes = sk.positions.shape[0]
+    adj = _undirected_paths(n_nodes, sk.edges)
+    deg = np.array([len(a) for a in adj])
+    is_pass = (sk.kind == 3) & (deg == 2)
+    edges = [tuple(adj[b]) for b in np.flatnonzero(is_pass).tolist()]
+    edges += [(a, b) for a, b in sk.edges.tolist() if not (is_pass[a] or is_pass[b])]
+    edges = np.array(edges, dtype=np.int64).reshape(-1, 2)
+    positions = sk.positions.copy()
+    radii = sk.radii.copy()
+    adj = _undirected_paths(n_nodes, edges)
+    keep = ~is_pass & (np.array([len(a) for a in adj]) > 0)
+    # open ends: the end node sits at the centre of its boundary loop
+    ends = np.flatnonzero(keep & (np.array([len(a) for a in adj]) == 1))
+    open_end = np.zeros(n_nodes, dtype=bool)
+    if loops:
+        for e in ends.tolist():
+            k = int(np.argmin(np.linalg.norm(loop_centre - positions[e], axis=1)))
+            if np.linalg.norm(loop_centre[k] - positions[e]) < 2.0 * loop_radius[k] + h:
+                positions[e] = loop_centre[k]
+                radii[e] = loop_radius[k]
+                open_end[e] = True
+    # radius of bands (ends, junctions): that of the nearest loop
+    for b in np.flatnonzero(keep & (radii == 0)).tolist():
+        radii[b] = max((radii[x] for x in adj[b]), default=h)
+
+    adj = _prune_spurs(adj, positions, radii, keep, spur_radii)
+    chains = _chains(adj, keep)
+    if not chains:
+        raise ExtractionError(f"{where}: no centerline found")
+
+    # --- resample each chain and move every sample with ROSA section iterations
+    cutter = SectionCutter(prep)
+    samples, owner = [], []
+    for c, path in enumerate(chains):
+        xyz, r = _polyline_resample(positions[path], np.maximum(radii[path], 1e-6), spacing)
+        samples.append((xyz, r))
+        owner.append(np.full(xyz.shape[0], c))
+    all_xyz = np.concatenate([s[0] for s in samples])
+    all_r = np.concatenate([s[1] for s in samples])
+    all_t = np.concatenate([_tangents(s[0]) for s in samples])
+    owner = np.concatenate(owner)
+    sec = refine(cutter, all_xyz, all_t, all_r)
+    # a good section: closed contour around the sample, round, and the sample did not jump
+    round_ = sec.valid & (sec.mean_distance > 0) & (np.abs(sec.radius / np.maximum(sec.mean_distance, 1e-300) - 1) < 0.08)
+    stay = sec.valid & (np.linalg.norm(np.nan_to_num(sec.centroid) - all_xyz, axis=1) < 0.75 * all_r)
+    good = round_ & stay
+
+    # --- assemble: key nodes (ends, junctions) + good samples of each chain
+    out_xyz, out_r, out_edges = [], [], []
+    node_index = {}
+
+    def key_point(node):
+        if node not in node_index:
+            node_index[node] = len(out_xyz)
+            out_xyz.append(positions[node].copy())
+            out_r.append(float(radii[node]))
+        return node_index[node]
+
+    chain_pts = []
+    for c, path in enumerate(chains):
+        sel = np.flatnonzero(owner == c)
+        interior = sel[1:-1]
+        gi = interior[good[interior]]
+        chain_pts.append((path[0], path[-1], sec.centroid[gi], sec.radius[gi], sec.normal[gi]))
+
+    # furcations at the junction centre: closest point to the incident branches' axis lines
+    deg = np.array([len(a) for a in adj])
+    for node in np.flatnonzero(keep & (deg >= 3)).tolist():
+        p_list, d_list = [], []
+        for a, b, xyz, r, nrm in chain_pts:
+            if xyz.shape[0] < 2:
+                continue
+            if a == node:
+                p_list.append(xyz[:3].mean(0)), d_list.append(nrm[:3].mean(0))
+            elif b == node:
+                p_list.append(xyz[-3:].mean(0)), d_list.append(nrm[-3:].mean(0))
+        if len(p_list) >= 2:
+            d = np.array(d_list)
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            centre = _closest_point_to_lines(np.array(p_list), d)
+            if np.linalg.norm(centre - positions[node]) < 3 * radii[node]:
+                positions[node] = centre
+    for node in np.flatnonzero(keep & (deg == 1) & ~open_end).tolist():
+        # Closed end: the band centroid lies on the cap but off the axis; the end point is
+        # where the axis of the last good section leaves the surface (the cap's axial extremity).
+        for a, b, xyz, r, nrm in chain_pts:
+            if xyz.shape[0] == 0 or node not in (a, b):
+                continue
+            c, n, rr = (xyz[-1], nrm[-1], r[-1]) if b == node else (xyz[0], -nrm[0], r[0])
+            n = n if np.dot(positions[node] - c, n) >= 0 else -n
+            hit = _ray_hit(pts, prep.faces, c, n)
+            if np.isfinite(hit) and hit < 4 * rr + np.linalg.norm(positions[node] - c):
+                positions[node] = c + hit * n
+            break
+
+    for a, b, xyz, r, _ in chain_pts:
+        ia = key_point(a)
+        prev = ia
+        # junction zone: drop samples closer to a furcation than its radius
+        for j in range(xyz.shape[0]):
+            if any(deg[k] >= 3 and np.linalg.norm(xyz[j] - positions[k]) < radii[k] for k in (a, b)):
+                continue
+            out_xyz.append(xyz[j])
+            out_r.append(float(r[j]))
+            cur = len(out_xyz) - 1
+            out_edges.append((prev, cur))
+            prev = cur
+        ib = key_point(b)
+        out_edges.append((prev, ib))
+    out_xyz = np.array(out_xyz)
+    out_r = np.array(out_r)
+    for node, i in node_index.items():
+        out_xyz[i] = positions[node]
+    out_edges = np.array(out_edges, dtype=np.int64)
+    # key-point radii: from the nearest section point
+    key_ids = np.array(list(node_index.values()))
+    others = np.setdiff1d(np.arange(out_xyz.shape[0]), key_ids)
+    if others.size:
+        from scipy.spatial import cKDTree
+
+        _, nn = cKDTree(out_xyz[others]).query(out_xyz[key_ids])
+        out_r[key_ids] = out_r[others[nn]]
+
+    # --- orient from the inlet
+    end_ids = np.array([node_index[n] for n in np.flatnonzero(keep & (deg == 1)).tolist() if n in node_index])
+    if inlet_xyz is not None:
+        root = int(end_ids[np.argmin(np.linalg.norm(out_xyz[end_ids] - inlet_xyz, axis=1))])
+    elif loops and prep.report.get("open_ends_in_file", 0):
+        root = int(end_ids[np.argmin(np.linalg.norm(out_xyz[end_ids] - loop_centre[int(np.argmax(loop_radius))], axis=1))])
+    else:
+        root = int(end_ids[np.argmax(out_r[end_ids])])
+    n_out = out_xyz.shape[0]
+    graph = sparse.coo_matrix((np.ones(out_edges.shape[0]), (out_edges[:, 0], out_edges[:, 1])), shape=(n_out, n_out))
+    order, pred = csgraph.breadth_first_order(graph, root, directed=False, return_predecessors=True)
+    child = order[1:]
+    directed = np.stack([pred[child], child], 1)
+    net = Network(out_xyz[order], out_r[order], np.argsort(order)[directed], source=str(where))
+    seconds = time.perf_counter() - t0
+    if report is not None:
+        report.update(prep.report)
+        report["seconds"] = seconds
+        report["level_spacing_mm"] = h
+        report["sections_dropped"] = int((~good).sum())
+    return net.with_warnings(*prep.warnings) if prep.warnings else net
+
+
+def _ray_hit(points, faces, origin, direction):
+    """Distance along the ray to the nearest triangle it crosses (Moller-Trumbore, all faces at once)."""
+    v0 = points[faces[:, 0]]
+    e1 = points[faces[:, 1]] - v0
+    e2 = points[faces[:, 2]] - v0
+    p = np.cross(direction, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = origin - v0
+    u = np.einsum("ij,ij->i", s, p) * inv
+    q = np.cross(s, e1)
+    v = (q @ direction) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return float(t[hit].min()) if hit.any() else np.inf
+
+
+def _loop_centroid(ring):
+    """Area centroid of a (nearly planar) closed ring: fan of triangles from the vertex mean."""
+    c = ring.mean(axis=0)
+    a, b = ring - c, np.roll(ring, -1, axis=0) - c
+    cr = np.cross(a, b)
+    normal = cr.sum(axis=0)
+    normal /= max(np.linalg.norm(normal), 1e-300)
+    w = cr @ normal
+    return c + (w[:, None] * (a + b) / 3.0).sum(axis=0) / max(w.sum(), 1e-300)
+
+
+def _loop_area(ring):
+    c = ring.mean(axis=0)
+    cr = np.cross(ring - c, np.roll(ring, -1, axis=0) - c)
+    return 0.5 * float(np.linalg.norm(cr.sum(axis=0)))
+
+
+def _prune_spurs(adj, positions, radii, keep, spur_radii):
+    """Remove terminal chains shorter than ``spur_radii`` radii of the node they hang from (repeat)."""
+    adj = [list(a) for a in adj]
+    for _ in range(20):
+        deg = np.array([len(a) for a in adj])
+        removed = False
+        for leaf in np.flatnonzero(keep & (deg == 1)).tolist():
+            if len(adj[leaf]) != 1:
+                continue
+            path = [leaf]
+            while True:
+                nbrs = [x for x in adj[path[-1]] if len(path) < 2 or x != path[-2]]
+                if len(adj[path[-1]]) > 2 or not nbrs or (len(path) > 1 and len(adj[path[-1]]) != 2):
+                    break
+                path.append(nbrs[0])
+            hub = path[-1]
+            if len(adj[hub]) < 3:
+                continue
+            length = float(np.linalg.norm(np.diff(positions[path], axis=0), axis=1).sum())
+            if length < spur_radii * radii[hub]:
+                for a, b in zip(path[:-1], path[1:]):
+                    adj[a].remove(b)
+                    adj[b].remove(a)
+                keep[path[:-1]] = False
+                removed = True
+        if not removed:
+            break
+    return adj

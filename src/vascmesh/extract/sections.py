@@ -1,0 +1,198 @@
+"""Batched planar cross-sections of a surface, with ROSA's plane-normal update.
+
+For each query (a centre ``q`` and a plane normal ``n``) the surface is cut by the
+plane; the closed contour that winds around ``q`` is the vessel's cross-section
+(a plane can cut two vessels: the other contour does not wind around ``q``).
+From it come
+
+- the section centroid and the area-equivalent radius ``sqrt(A / pi)``: the
+  area of the polygon is independent of how the mesh vertices are spread around
+  the ring, whereas the mean distance to the cut points (the paper's estimator)
+  is biased towards the side with more vertices and by facetting;
+- ROSA's plane-normal update (Tagliasacchi et al. 2009, eq. 2): the eigenvector
+  of the smallest eigenvalue of the covariance of the surface normals along the
+  cut, since on a tube all normals are perpendicular to the axis;
+- ROSA's position (eq. 3): the point closest, in least squares, to the normal
+  lines of the cut facets (a 3x3 closed-form solve per section).
+
+All sections are computed together: candidate triangles come from one cKDTree
+query, contours are found with one connected-component labelling, and the
+eigen-problems and 3x3 solves are batched.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+from scipy.spatial import cKDTree
+
+
+@dataclass(eq=False)
+class Sections:
+    centroid: np.ndarray  # (Q, 3) mm
+    radius: np.ndarray  # (Q,) area-equivalent radius, mm
+    mean_distance: np.ndarray  # (Q,) mean distance of the contour to the centroid, mm
+    normal: np.ndarray  # (Q, 3) ROSA plane normal (smallest-eigenvalue eigenvector)
+    rosa_point: np.ndarray  # (Q, 3) least-squares point of the normal lines
+    valid: np.ndarray  # (Q,) a closed contour winds around the centre
+
+
+class SectionCutter:
+    """Cuts a prepared surface by many planes at once (see the module docstring)."""
+
+    def __init__(self, prepared):
+        self.points = prepared.points
+        self.faces = prepared.faces
+        self.face_normals = prepared.face_normals
+        tri = self.points[self.faces]
+        self.tri_centre = tri.mean(axis=1)
+        self.tri_reach = np.linalg.norm(tri - self.tri_centre[:, None, :], axis=2).max(axis=1)
+        # Long slivers (decimated meshes have triangles spanning a whole vessel) would make
+        # every query search a huge ball: the few largest triangles are tested against every query.
+        limit = float(np.percentile(self.tri_reach, 99.5)) * 1.5
+        self.big = np.flatnonzero(self.tri_reach > limit)
+        small = np.flatnonzero(self.tri_reach <= limit)
+        self.small = small
+        self.max_reach = float(self.tri_reach[small].max())
+        self.tree = cKDTree(self.tri_centre[small])
+        n = self.points.shape[0]
+        a, b = self.faces, self.faces[:, [1, 2, 0]]
+        key = np.minimum(a, b) * n + np.maximum(a, b)
+        uniq, inv = np.unique(key.ravel(), return_inverse=True)
+        self.tri_edge = inv.reshape(-1, 3)
+        self.n_edges = uniq.shape[0]
+
+    def cut(self, centres, normals, reach) -> Sections:
+        """Cross-sections at ``centres`` (Q, 3) with plane ``normals`` (Q, 3), contours within ``reach`` (Q,) mm."""
+        centres = np.asarray(centres, float).reshape(-1, 3)
+        normals = np.asarray(normals, float).reshape(-1, 3)
+        normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+        n_q = centres.shape[0]
+        reach = np.broadcast_to(np.asarray(reach, float), (n_q,))
+        lists = self.tree.query_ball_point(centres, reach + self.max_reach)
+        counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=n_q)
+        out = Sections(np.full((n_q, 3), np.nan), np.zeros(n_q), np.zeros(n_q), normals.copy(),
+                       np.full((n_q, 3), np.nan), np.zeros(n_q, dtype=bool))
+        if counts.sum() == 0 and self.big.size == 0:
+            return out
+        tri = self.small[np.concatenate([np.asarray(x, dtype=np.int64) for x in lists] + [np.zeros(0, np.int64)])]
+        qid = np.repeat(np.arange(n_q), counts)
+        if self.big.size:
+            tri = np.concatenate([tri, np.tile(self.big, n_q)])
+            qid = np.concatenate([qid, np.repeat(np.arange(n_q), self.big.size)])
+        close = np.linalg.norm(self.tri_centre[tri] - centres[qid], axis=1) <= reach[qid] + self.tri_reach[tri]
+        tri, qid = tri[close], qid[close]
+        corners = self.points[self.faces[tri]]  # (M, 3, 3)
+        d = np.einsum("mkj,mj->mk", corners - centres[qid][:, None, :], normals[qid])
+        d = np.where(d == 0, 1e-12, d)
+        s = d > 0
+        crossing = s.any(axis=1) & ~s.all(axis=1)
+        tri, qid, corners, d, s = tri[crossing], qid[crossing], corners[crossing], d[crossing], s[crossing]
+        nxt = [1, 2, 0]
+        change = s != s[:, nxt]  # edge k: corner k -> corner k+1 changes side; exactly two per triangle
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(change, d / np.where(change, d - d[:, nxt], 1.0), 0.0)
+        edge_pts = corners + w[:, :, None] * (corners[:, nxt] - corners)
+        first = np.argmax(change, axis=1)
+        last = 2 - np.argmax(change[:, ::-1], axis=1)
+        rows = np.arange(tri.shape[0])
+        pa, pb = edge_pts[rows, first], edge_pts[rows, last]
+        ka, kb = self.tri_edge[tri, first], self.tri_edge[tri, last]
+        fn = self.face_normals[tri]
+        # Orient each segment along n x n_face (counter-clockwise about n for an outward surface).
+        flip = np.einsum("ij,ij->i", pb - pa, np.cross(normals[qid], fn)) < 0
+        pa, pb = np.where(flip[:, None], pb, pa), np.where(flip[:, None], pa, pb)
+        mid = 0.5 * (pa + pb)
+        near = np.linalg.norm(mid - centres[qid], axis=1) <= reach[qid]
+        # contour components: segments joined through the mesh edge they share (per query)
+        key_a = qid * self.n_edges + ka
+        key_b = qid * self.n_edges + kb
+        keys, inv = np.unique(np.concatenate([key_a, key_b]), return_inverse=True)
+        m = tri.shape[0]
+        na, nb = inv[:m], inv[m:]
+        graph = sparse.coo_matrix((np.ones(m), (na, nb)), shape=(keys.shape[0], keys.shape[0]))
+        n_comp, comp_of_key = csgraph.connected_components(graph, directed=False)
+        comp = comp_of_key[na]
+        key_use = np.bincount(np.concatenate([na, nb]), minlength=keys.shape[0])
+        open_key = key_use != 2
+        comp_open = np.bincount(comp_of_key[open_key], minlength=n_comp) > 0
+        comp_far = np.bincount(comp[~near], minlength=n_comp) > 0
+        ra, rb = pa - centres[qid], pb - centres[qid]
+        cr = np.cross(ra, rb)
+        area2 = np.einsum("ij,ij->i", cr, normals[qid])
+        angle = np.arctan2(area2, np.einsum("ij,ij->i", ra, rb))
+        winding = np.bincount(comp, weights=angle, minlength=n_comp) / (2 * np.pi)
+        area = 0.5 * np.bincount(comp, weights=area2, minlength=n_comp)
+        comp_q = np.zeros(n_comp, dtype=np.int64)
+        comp_q[comp] = qid
+        ok = (np.abs(winding - 1) < 0.25) & ~comp_open & ~comp_far & (area > 0)
+        # the enclosing contour of each query (the smallest if several)
+        cand = np.flatnonzero(ok)
+        if cand.size == 0:
+            return out
+        order = np.lexsort((area[cand], comp_q[cand]))
+        cand = cand[order]
+        _, first_of_q = np.unique(comp_q[cand], return_index=True)
+        chosen = cand[first_of_q]
+        chosen_q = comp_q[chosen]
+        pick = np.full(n_comp, False)
+        pick[chosen] = True
+        sel = pick[comp]
+        c_sel, q_sel = comp[sel], qid[sel]
+        # polygon centroid from the fan of triangles (q, a, b), signed areas
+        tri_area = 0.5 * area2[sel]
+        tri_c = centres[q_sel] + (ra[sel] + rb[sel]) / 3.0
+        csum = np.stack([np.bincount(q_sel, weights=tri_area * tri_c[:, k], minlength=n_q) for k in range(3)], 1)
+        a_q = np.bincount(q_sel, weights=tri_area, minlength=n_q)
+        valid = np.zeros(n_q, dtype=bool)
+        valid[chosen_q] = True
+        centroid = np.where(valid[:, None], csum / np.where(a_q == 0, 1, a_q)[:, None], np.nan)
+        seg_len = np.linalg.norm(pb[sel] - pa[sel], axis=1)
+        length = np.bincount(q_sel, weights=seg_len, minlength=n_q)
+        dist = np.linalg.norm(mid[sel] - centroid[q_sel], axis=1)
+        mean_distance = np.bincount(q_sel, weights=seg_len * dist, minlength=n_q) / np.maximum(length, 1e-300)
+        # ROSA plane normal: smallest-eigenvalue eigenvector of sum w n n^T (eq. 2)
+        f = fn[sel]
+        cov = np.zeros((n_q, 3, 3))
+        outer = f[:, :, None] * f[:, None, :] * seg_len[:, None, None]
+        np.add.at(cov, q_sel, outer)
+        cov[~valid] = np.eye(3)
+        _, vec = np.linalg.eigh(cov)
+        new_n = vec[:, :, 0]
+        new_n *= np.sign(np.einsum("ij,ij->i", new_n, normals) + 1e-300)[:, None]
+        new_n = np.where(valid[:, None], new_n, normals)
+        # ROSA position: argmin sum w |(I - n n^T)(c - x)|^2 over the facets' normal lines (eq. 3)
+        proj = (np.eye(3)[None] - f[:, :, None] * f[:, None, :]) * seg_len[:, None, None]
+        lhs = np.zeros((n_q, 3, 3))
+        rhs = np.zeros((n_q, 3))
+        np.add.at(lhs, q_sel, proj)
+        np.add.at(rhs, q_sel, np.einsum("mij,mj->mi", proj, mid[sel]))
+        lhs[~valid] = np.eye(3)
+        rosa_point = np.linalg.solve(lhs, rhs[:, :, None])[:, :, 0]
+        rosa_point[~valid] = np.nan
+        out.centroid = centroid
+        out.radius = np.sqrt(np.abs(a_q) / np.pi)
+        out.mean_distance = mean_distance
+        out.normal = new_n
+        out.rosa_point = rosa_point
+        out.valid = valid
+        return out
+
+
+def refine(cutter: SectionCutter, centres, normals, radius_guess, iterations: int = 3) -> Sections:
+    """Iterate cut -> centroid, ROSA normal; the section converges to one perpendicular to the axis."""
+    c = np.asarray(centres, float).copy()
+    n = np.asarray(normals, float).copy()
+    r = np.asarray(radius_guess, float)
+    result = None
+    for _ in range(iterations):
+        result = cutter.cut(c, n, 2.5 * r)
+        moved = result.valid
+        c[moved] = result.centroid[moved]
+        n[moved] = result.normal[moved]
+        r = np.where(moved, result.radius, r)
+    final = cutter.cut(c, n, 2.5 * r)
+    return final
