@@ -29,6 +29,38 @@ from vascmesh.errors import ModelError
 from vascmesh.model.base import NetworkModel, VesselModel
 
 
+def _derivative(spline):
+    """Derivative of a B-spline, allowing interior knots of multiplicity degree (where the
+    derivative may jump; scipy's ``derivative`` refuses those)."""
+    from scipy.interpolate import BSpline
+
+    t, c, k = spline.t, spline.c, spline.k
+    n = c.shape[0]
+    dt = (t[k + 1:k + n] - t[1:n])[:, None]
+    safe = np.where(dt > 0, dt, 1.0)
+    # Zero-width basis functions contribute nothing: their coefficient is irrelevant.
+    d = np.where(dt > 0, k * (c[1:] - c[:-1]) / safe, 0.0)
+    return BSpline(t[1:-1], d, k - 1, extrapolate=False)
+
+
+@dataclasses.dataclass(eq=False)
+class ExtendedVesselModel(VesselModel):
+    """A VesselModel whose spline carries straight flow extensions: knots of
+    multiplicity ``degree`` at the junctions, where the curve is C1 in position and
+    the radius stops tapering (its derivative jumps to 0)."""
+
+    def _splines(self):
+        from scipy.interpolate import BSpline
+
+        cache = getattr(self, "_cache", None)
+        if cache is None or cache[0] is not self.control_points or cache[1] is not self.knots:
+            spline = BSpline(self.knots, self.control_points, self.degree, extrapolate=False)
+            first = _derivative(spline)
+            cache = (self.control_points, self.knots, [spline, first, _derivative(first)])
+            self._cache = cache
+        return cache[2]
+
+
 def _line_controls(start: np.ndarray, end: np.ndarray, degree: int) -> np.ndarray:
     """Control points (degree + 1, 4) of a straight Bezier segment traversed at constant speed."""
     s = np.linspace(0.0, 1.0, degree + 1)[:, None]
@@ -48,7 +80,7 @@ def extend_vessel(vessel: VesselModel, length_start_mm: float = 0.0,
 
     Returns
     -------
-    VesselModel with the same id, branch, end points and furcations; new
+    ExtendedVesselModel (a VesselModel) with the same id, branch, end points and furcations; new
     ``knots`` / ``control_points`` over t in [0, 1]; ``t_start`` / ``t_end`` moved so the
     same points of the original curve are swept (an extended end is swept to the
     new end); ``length_mm`` increased by the extensions.
@@ -98,11 +130,12 @@ def extend_vessel(vessel: VesselModel, length_start_mm: float = 0.0,
 
     t_start = 0.0 if (a > 0 and vessel.t_start <= 0.0) else remap(vessel.t_start)
     t_end = 1.0 if (b > 0 and vessel.t_end >= 1.0) else remap(vessel.t_end)
-    return dataclasses.replace(
-        vessel, knots=new_knots, control_points=new_controls, t_start=t_start, t_end=t_end,
-        length_mm=vessel.length_mm + length_start_mm + length_end_mm,
-        fixed_start=vessel.fixed_start + (p if a > 0 else 0),
-        fixed_end=vessel.fixed_end + (p if b > 0 else 0))
+    values = {f.name: getattr(vessel, f.name) for f in dataclasses.fields(VesselModel)}
+    values.update(knots=new_knots, control_points=new_controls, t_start=t_start, t_end=t_end,
+                  length_mm=vessel.length_mm + length_start_mm + length_end_mm,
+                  fixed_start=vessel.fixed_start + (p if a > 0 else 0),
+                  fixed_end=vessel.fixed_end + (p if b > 0 else 0))
+    return ExtendedVesselModel(**values)
 
 
 def add_flow_extensions(model: NetworkModel, length_in_radii: float = 5.0) -> NetworkModel:
@@ -139,6 +172,8 @@ def add_flow_extensions(model: NetworkModel, length_in_radii: float = 5.0) -> Ne
         if not (at_inlet or at_outlet):
             vessels.append(vessel)
             continue
+        if vessel.knots is None or vessel.control_points is None:
+            raise ModelError(f"vessel {vessel.id}: no B-spline (knots / control_points) to extend")
         radii = vessel.radius(np.array([0.0, 1.0]))
         vessels.append(extend_vessel(vessel,
                                      length_in_radii * radii[0] if at_inlet else 0.0,
