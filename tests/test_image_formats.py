@@ -287,6 +287,15 @@ def test_nrrd_list_axis_units_and_skips(tmp_path, known):
     img = vimage.load(path)
     np.testing.assert_allclose(img.affine, affine_ras, atol=1e-9)
     np.testing.assert_array_equal(img.data, data)
+    # one detached file per k-slice: 'data file: LIST 2' with the names after the header
+    header = path.read_text().replace("data file: m.raw", "data file: LIST 2").replace("byte skip: -1\n", "")
+    names = []
+    for k in range(data.shape[2]):
+        names.append(f"slab{k}.raw")
+        (tmp_path / names[-1]).write_bytes(np.ascontiguousarray(data[:, :, k].T).astype("<i2").tobytes())
+    listed = tmp_path / "list.nhdr"
+    listed.write_text(header + "\n".join(names) + "\n")
+    np.testing.assert_array_equal(vimage.load(listed).data, data)
 
 
 # ----------------------------------------------------------------------------- errors

@@ -521,7 +521,10 @@ def read_nrrd(path, volume: int | None = None) -> Image:
     one non-spatial axis (``space directions: none ...``) as a 4-D series.
     """
     path = Path(path)
-    lines, offset, content, found = _read_header_lines(path, lambda text: text.strip() == "", "NRRD")
+    # the header ends at a blank line, or at 'data file: LIST' (file names follow it)
+    list_field = re.compile(r"\s*data ?file:\s*LIST\b", re.IGNORECASE)
+    lines, offset, content, found = _read_header_lines(
+        path, lambda text: text.strip() == "" or bool(list_field.match(text)), "NRRD")
     if not lines or not re.fullmatch(r"NRRD000\d", lines[0][1].strip()):
         raise ImageError(f"{path}, line 1: not a NRRD file (the first line must be NRRD000X)")
     fields: dict[str, tuple[int, str]] = {}
@@ -621,7 +624,10 @@ def read_nrrd(path, volume: int | None = None) -> Image:
         columns = np.diag(np.where(np.isfinite(spacings[spatial_axes]), spacings[spatial_axes], 1.0))
         origin = np.zeros(3)
         if "axis mins" in fields:
-            mins = np.array([float(v) for v in fields["axis mins"][1].split()])
+            try:
+                mins = np.array([float(v) for v in fields["axis mins"][1].split()])
+            except ValueError:
+                raise ImageError(f"{path}, line {fields['axis mins'][0]}: axis mins are not numbers") from None
             if mins.size == dimension:
                 origin = np.where(np.isfinite(mins[spatial_axes]), mins[spatial_axes], 0.0)
     scale = 1.0
@@ -638,8 +644,18 @@ def read_nrrd(path, volume: int | None = None) -> Image:
 
     # ---- voxel data
     count = int(np.prod(sizes))
-    line_skip = int(fields.get("line skip", fields.get("lineskip", (0, "0")))[1])
-    byte_skip = int(fields.get("byte skip", fields.get("byteskip", (0, "0")))[1])
+    def integer_field(*names) -> int:
+        for name in names:
+            if name in fields:
+                line_i, text_i = fields[name]
+                try:
+                    return int(text_i)
+                except ValueError:
+                    raise ImageError(f"{path}, line {line_i}: {name} {text_i!r} is not an integer") from None
+        return 0
+
+    line_skip = integer_field("line skip", "lineskip")
+    byte_skip = integer_field("byte skip", "byteskip")
     data_entry = fields.get("data file", fields.get("datafile"))
     if data_entry is None:
         if not found:
