@@ -1,0 +1,88 @@
+"""Rotation-minimizing frames along centerlines.
+
+The double reflection method (W. Wang, B. Juettler, D. Zheng, Y. Liu, "Computation
+of rotation minimizing frames", ACM Trans. Graph. 27(1), 2008, Algorithm 1):
+the reference vector of section i+1 is the one of section i reflected in the
+bisector plane of the two section centres, then in the plane that maps the
+reflected tangent onto the tangent of section i+1. Its error is O(h^4) per step,
+and each step is a handful of dot products.
+
+The recurrence is sequential along a vessel, so :func:`rotation_minimizing_frames`
+advances all vessels at once, one step per section index: the Python loop runs
+over the longest vessel's sections, the work inside is on (n_vessels, 3) arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascmesh.geometry import unit
+
+
+def perpendicular(normal: np.ndarray) -> np.ndarray:
+    """A unit vector perpendicular to each ``normal`` (..., 3), chosen stably (the
+    cross product with the coordinate axis least aligned with it)."""
+    n = unit(np.asarray(normal, dtype=np.float64))
+    axis = np.zeros_like(n)
+    idx = np.argmin(np.abs(n), axis=-1)
+    np.put_along_axis(axis, idx[..., None], 1.0, axis=-1)
+    return unit(np.cross(n, axis))
+
+
+def rotation_minimizing_frames(centers: np.ndarray, tangents: np.ndarray, counts: np.ndarray,
+                               first: np.ndarray) -> np.ndarray:
+    """Propagate a reference vector along many centerlines at once (double reflection).
+
+    Parameters
+    ----------
+    centers : (V, S, 3) section centres in mm; vessel v uses its first ``counts[v]``
+        rows (the rest is padding).
+    tangents : (V, S, 3) unit tangents at the centres (downstream).
+    counts : (V,) number of sections of each vessel.
+    first : (V, 3) reference vector at the first section of each vessel,
+        perpendicular to its tangent.
+
+    Returns
+    -------
+    (V, S, 3) unit reference vectors ``e1``, perpendicular to the tangents; the frame of
+    a section is ``(e1, tangent x e1, tangent)``. Padding rows repeat the last frame.
+    """
+    centers = np.asarray(centers, dtype=np.float64)
+    tangents = np.asarray(tangents, dtype=np.float64)
+    n_vessels, n_steps = centers.shape[:2]
+    counts = np.asarray(counts)
+    out = np.empty_like(centers)
+    r = unit(first - np.einsum("vi,vi->v", first, tangents[:, 0])[:, None] * tangents[:, 0])
+    out[:, 0] = r
+    for i in range(n_steps - 1):
+        active = counts > i + 1
+        v1 = centers[:, i + 1] - centers[:, i]
+        c1 = np.einsum("vi,vi->v", v1, v1)
+        c1 = np.where(c1 > 0, c1, 1.0)  # coincident centres: the first reflection is the identity
+        r_l = r - (2 / c1 * np.einsum("vi,vi->v", v1, r))[:, None] * v1
+        t_l = tangents[:, i] - (2 / c1 * np.einsum("vi,vi->v", v1, tangents[:, i]))[:, None] * v1
+        v2 = tangents[:, i + 1] - t_l
+        c2 = np.einsum("vi,vi->v", v2, v2)
+        c2 = np.where(c2 > 1e-30, c2, 1.0)
+        r_next = r_l - (2 / c2 * np.einsum("vi,vi->v", v2, r_l))[:, None] * v2
+        # Re-orthogonalise against round-off drift over thousands of steps.
+        t = tangents[:, i + 1]
+        r_next = unit(r_next - np.einsum("vi,vi->v", r_next, t)[:, None] * t)
+        r = np.where(active[:, None], r_next, r)
+        out[:, i + 1] = r
+    return out
+
+
+def signed_angle(a: np.ndarray, b: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Angle in radians, in (-pi, pi], of the rotation about ``axis`` taking ``a`` to ``b``
+    (all (..., 3); a and b perpendicular to axis)."""
+    cross = np.einsum("...i,...i->...", np.cross(a, b), axis)
+    dot = np.einsum("...i,...i->...", a, b)
+    return np.arctan2(cross, dot)
+
+
+def rotate_about(vectors: np.ndarray, axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotate ``vectors`` perpendicular to unit ``axis`` by ``angle`` radians (Rodrigues,
+    with the axial component zero): v cos a + (axis x v) sin a."""
+    angle = np.asarray(angle)[..., None]
+    return vectors * np.cos(angle) + np.cross(axis, vectors) * np.sin(angle)

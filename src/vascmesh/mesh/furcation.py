@@ -1,0 +1,354 @@
+"""Furcation blocks: the hexahedra between a parent's inlet section and the daughters' outlets.
+
+Construction of a bifurcation (after Decroocq et al., MedIA 2023, section 3.2)
+-------------------------------------------------------------------------------
+1. The inlet section (the parent at its ``t_end``) is oriented so that its split line,
+   the O-grid diameter through wall nodes 0 and N/2 (the core's middle grid line),
+   lies across the daughters: ``e2`` points from the second daughter toward the
+   first, ``e1 = e2 x n``. Half ``y >= 0`` of the template belongs to the first
+   daughter, half ``y <= 0`` to the second.
+2. The separation surface is the half O-grid (the template's half ``y > 0``) laid in
+   the plane through the split line and the inlet normal: a template node at polar
+   (rho, phi) goes to ``c0 + rho D(phi) (cos phi e1 + sin phi m)`` where ``D(phi)`` is
+   where a ray from the inlet centre leaves the furcation surface (the union of the
+   daughter tubes, each a union of spheres of the 4-D curve): its boundary is the
+   crease where the daughters' walls meet, over the apex.
+3. Each daughter's first "section" is the O-grid folded along the split line: its
+   half of the inlet, and the separation surface as the other half (mirrored for the
+   first daughter). Its block is swept from that folded section to the outlet
+   section along the daughter's tube: every node is written in tube coordinates
+   (tube parameter tau, and X, Y in the tube's rotation-minimizing frame in units of
+   the tube radius) at both ends and interpolated linearly in between, so wall nodes
+   stay on the tube (the furcation surface), and the fold opens gradually.
+
+n-furcations (degree >= 3) are decomposed into successive bifurcations: the first
+daughter against a virtual vessel carrying the others (its tube is the mean of their
+tubes), recursively; the virtual vessel's outlet section is shared by two blocks.
+
+All the blocks' sections are template-ordered node arrays, so a block conforms with
+the vessel sweeps by sharing their inlet / outlet sections (no node merging needed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vascmesh.errors import MeshError
+from vascmesh.geometry import unit
+from vascmesh.mesh.frames import perpendicular, rotation_minimizing_frames
+
+TUBE_SAMPLES = 129
+FOLD_WEIGHT_TAU = 0.5
+SEPARATION_EXPONENT = 0.0
+
+
+@dataclass(eq=False)
+class DaughterSweep:
+    """One daughter's part of a furcation block.
+
+    Attributes
+    ----------
+    vessel : the daughter vessel id (-1 for a virtual vessel inside the block).
+    outlet_e1 : (3,) reference vector of the outlet section frame.
+    outlet : (n_nodes, 3) outlet section nodes, template order, mm.
+    layers : (L - 1, n_nodes, 3) the nodes of the intermediate sections, mm.
+    first_inlet : (n_nodes,) bool, template nodes of the folded first section taken from
+        the inlet section (the others come from the separation surface).
+    first_mirror : whether the separation nodes are addressed through the template's
+        mirror (the first daughter) or directly (the second).
+    """
+
+    vessel: int
+    outlet_e1: np.ndarray
+    outlet: np.ndarray
+    layers: np.ndarray
+    first_inlet: np.ndarray
+    first_mirror: bool
+    outlet_center: np.ndarray = None
+    outlet_normal: np.ndarray = None
+    outlet_radius: float = 0.0
+
+
+@dataclass(eq=False)
+class BifurcationBlock:
+    """A bifurcation block (see the module docstring).
+
+    Attributes
+    ----------
+    inlet_e1 : (3,) reference vector of the inlet section (its split line).
+    inlet_normal : (3,) downstream normal of the inlet section.
+    inlet : (n_nodes, 3) inlet section nodes, template order, mm.
+    separation : (n_nodes, 3) nodes of the separation surface, meaningful only where
+        the template has ``y > 0`` (the rest duplicates the inlet's split line).
+    daughters : the two DaughterSweeps.
+    """
+
+    inlet_e1: np.ndarray
+    inlet_normal: np.ndarray
+    inlet: np.ndarray
+    separation: np.ndarray
+    daughters: list[DaughterSweep]
+    inlet_center: np.ndarray = None
+
+    @property
+    def top_daughters(self) -> list[DaughterSweep]:
+        return self.daughters
+
+    def allocate(self, store, inlet_ids=None) -> dict:
+        """Give the block's nodes global ids in ``store`` (the inlet's unless given).
+
+        Returns ``{"inlet": ids, "sweeps": [rows per daughter], "outlets": {j: ids}}``, each
+        row an (n_nodes,) id array in template order; consecutive rows make hexahedra.
+        """
+        inlet = store.add(self.inlet) if inlet_ids is None else inlet_ids
+        upper_ids = store.add(self.separation[self.upper])
+        separation = inlet.copy()
+        separation[self.upper] = upper_ids
+        sweeps, outlets = [], {}
+        for j, d in enumerate(self.daughters):
+            sep_index = self.mirror if d.first_mirror else np.arange(inlet.size)
+            first = np.where(d.first_inlet, inlet, separation[sep_index])
+            mid = store.add(d.layers)
+            out = store.add(d.outlet)
+            sweeps.append([first] + list(mid) + [out])
+            outlets[j] = out
+        return {"inlet": inlet, "sweeps": sweeps, "outlets": outlets}
+
+
+class _Tube:
+    """A daughter tube sampled once: centres, radii, tangents and a rotation-minimizing frame."""
+
+    def __init__(self, curve, e1_start: np.ndarray, samples: int = TUBE_SAMPLES):
+        self.curve = curve
+        self.tau = np.linspace(0.0, 1.0, samples)
+        xyzr = curve.evaluate(self.tau)
+        self.centers = xyzr[:, :3]
+        self.radii = xyzr[:, 3]
+        self.tangents = unit(curve.evaluate(self.tau, derivative=1)[:, :3])
+        self.u = rotation_minimizing_frames(self.centers[None], self.tangents[None],
+                                            np.array([samples]), e1_start[None])[0]
+        self.length_mm = float(np.linalg.norm(np.diff(self.centers, axis=0), axis=1).sum())
+
+    def frame(self, tau: np.ndarray):
+        """Centre, radius and frame (u, w) at parameters ``tau`` (any shape)."""
+        flat = np.clip(np.ravel(tau), 0.0, 1.0)
+        xyzr = self.curve.evaluate(flat)
+        tangent = unit(self.curve.evaluate(flat, derivative=1)[:, :3])
+        u = np.stack([np.interp(flat, self.tau, self.u[:, i]) for i in range(3)], axis=1)
+        u = unit(u - np.einsum("ni,ni->n", u, tangent)[:, None] * tangent)
+        w = np.cross(tangent, u)
+        shape = np.shape(tau)
+        return (xyzr[:, :3].reshape(shape + (3,)), xyzr[:, 3].reshape(shape),
+                u.reshape(shape + (3,)), w.reshape(shape + (3,)))
+
+    def coordinates(self, points: np.ndarray) -> np.ndarray:
+        """Tube coordinates (tau, X, Y) of points (K, 3): tau where the point's plane normal
+        to the tube crosses the centreline, X, Y in the tube frame in units of its radius."""
+        rel = points[:, None, :] - self.centers[None]  # (K, M, 3)
+        g = np.einsum("kmi,mi->km", rel, self.tangents)
+        below = g[:, 1:] < 0
+        has = below.any(axis=1)
+        m = np.where(has, np.argmax(below, axis=1), self.tau.size - 2)
+        g0 = g[np.arange(len(points)), m]
+        g1 = g[np.arange(len(points)), m + 1]
+        frac = np.where(has, np.clip(g0 / np.where(g0 - g1 != 0, g0 - g1, 1.0), 0, 1), 1.0)
+        tau = np.where(g[:, 0] <= 0, 0.0, self.tau[m] + frac * (self.tau[m + 1] - self.tau[m]))
+        c, r, u, w = self.frame(tau)
+        d = points - c
+        return np.stack([tau, np.einsum("ki,ki->k", d, u) / r, np.einsum("ki,ki->k", d, w) / r], axis=1)
+
+
+def ray_exit(origin: np.ndarray, directions: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Distance along each ray from ``origin`` to where it leaves a union of spheres.
+
+    The exit of the connected part containing the origin: starting at 0, jump to the
+    farthest exit of the spheres that contain the current point until it stops
+    moving (a ray that leaves the surface and re-enters farther is cut at the first exit).
+
+    Parameters
+    ----------
+    origin : (3,) mm. directions : (K, 3) unit vectors. centers : (S, 3) mm; radii (S,) mm.
+
+    Returns
+    -------
+    (K,) distances in mm (0 where the origin lies outside every sphere).
+    """
+    rel = centers - origin  # (S, 3)
+    b = directions @ rel.T  # (K, S) projection of the centre on the ray
+    c = np.einsum("si,si->s", rel, rel) - radii ** 2
+    disc = b ** 2 - c[None]
+    hit = disc >= 0
+    root = np.sqrt(np.where(hit, disc, 0.0))
+    t_in = np.where(hit, b - root, np.inf)
+    t_out = np.where(hit, b + root, -np.inf)
+    d = np.zeros(directions.shape[0])
+    for _ in range(200):
+        inside = (t_in <= d[:, None] + 1e-12) & (t_out >= d[:, None])
+        d_new = np.where(inside, t_out, -np.inf).max(axis=1)
+        d_new = np.maximum(d_new, d)
+        if np.allclose(d_new, d, rtol=0, atol=1e-12):
+            break
+        d = d_new
+    return d
+
+
+def _tube_path(tube, start, xy, rho, s):
+    """Nodes at schedule values ``s`` (L, K) along the linear tube-coordinate paths from
+    ``start`` (K, 3: tau, X, Y) to (1, template xy)."""
+    tau = (1 - s) * start[None, :, 0] + s
+    xy_mid = (1 - s)[..., None] * start[None, :, 1:] + s[..., None] * xy[None]
+    # Polar blend of the radius so that wall nodes sweep round the tube instead of
+    # cutting chords; weight by the template radius (1 at the wall, 0 at the centre).
+    rho0 = np.linalg.norm(start[:, 1:], axis=1)
+    rho_polar = (1 - s) * rho0[None] + s * rho[None]
+    rho_cart = np.linalg.norm(xy_mid, axis=2)
+    safe = np.where(rho_cart > 1e-12, rho_cart, 1.0)
+    factor = np.where(rho_cart > 1e-12, rho_polar / safe, 1.0)
+    factor = 1 + (factor - 1) * np.clip(rho, 0, 1)[None]
+    xy_mid = xy_mid * factor[..., None]
+    c, r, u, w = tube.frame(tau)
+    return c + r[..., None] * (xy_mid[..., :1] * u + xy_mid[..., 1:] * w)
+
+
+def _sphere_samples(curves, samples: int = 257):
+    xyzr = np.concatenate([c.evaluate(np.linspace(0.0, 1.0, samples)) for c in curves], axis=0)
+    return xyzr[:, :3], xyzr[:, 3]
+
+
+def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
+                      layer_factor: float = 1.0, separation_scale: float = 1.0,
+                      apex=None) -> BifurcationBlock:
+    """Build the hex block of a bifurcation.
+
+    Parameters
+    ----------
+    inlet : Section (centre mm, downstream normal, radius mm) shared with the parent.
+    outlets : two Sections, one per daughter.
+    tubes : two Curve4D from the inlet centre to each outlet centre.
+    vessels : the two daughter vessel ids (-1 for a virtual one).
+    template : the SectionTemplate.
+    density : longitudinal density (a section every density x radius).
+    layer_factor : multiplies the number of layers of the daughters' sweeps (repair).
+    separation_scale : scales the separation surface's height toward the inlet (< 1
+        shortens the cut, used by the repair).
+    apex : optional apex point (3,) to orient the separation plane.
+
+    Returns
+    -------
+    BifurcationBlock
+
+    Raises
+    ------
+    MeshError : degenerate geometry (daughters not separated across the inlet).
+    """
+    xy = template.xy
+    c0 = np.asarray(inlet.center, dtype=float)
+    n0 = unit(np.asarray(inlet.normal, dtype=float))
+    r0 = float(inlet.radius)
+    # Spread direction: from daughter 2 toward daughter 1, seen in the inlet plane, by
+    # the tubes' mid points (robust when the outlets bend back).
+    mids = [t.evaluate(np.array([0.5]))[0, :3] for t in tubes]
+    spread = mids[0] - mids[1]
+    spread = spread - np.dot(spread, n0) * n0
+    if np.linalg.norm(spread) < 1e-9 * max(r0, 1e-9):
+        spread = perpendicular(n0)
+    e2 = unit(spread)
+    e1 = np.cross(e2, n0)
+    # Separation plane: through the split line (e1) and the inlet normal, tilted toward
+    # the apex when one is given (asymmetric daughters).
+    m = n0
+    if apex is not None:
+        up = np.asarray(apex, dtype=float) - c0
+        up = up - np.dot(up, e1) * e1
+        if np.linalg.norm(up) > 0 and np.dot(unit(up), n0) > np.cos(np.radians(35)):
+            m = unit(up)
+    inlet_pts = c0 + r0 * (xy[:, :1] * e1 + xy[:, 1:] * e2)
+
+    # Separation surface: rays in the plane (e1, m) from the inlet centre.
+    upper = xy[:, 1] > 1e-12
+    rho = np.linalg.norm(xy, axis=1)
+    phi = np.arctan2(xy[:, 1], xy[:, 0])
+    wall_phi = phi[template.wall]
+    wall_up = xy[template.wall, 1] > 1e-12
+    dirs = np.cos(wall_phi[wall_up])[:, None] * e1 + np.sin(wall_phi[wall_up])[:, None] * m
+    centers, radii = _sphere_samples(tubes)
+    d_wall = ray_exit(c0, dirs, centers, radii)
+    if np.any(d_wall < 0.5 * r0):
+        raise MeshError("furcation: the separation surface does not reach out of the inlet "
+                        "(daughter tubes too thin near the inlet)")
+    # D(phi) by periodic interpolation over the upper wall nodes, D(0) = D(pi) = r0.
+    phis = np.concatenate([[0.0], wall_phi[wall_up], [np.pi]])
+    ds = np.concatenate([[r0], d_wall, [r0]])
+    order = np.argsort(phis)
+    dist = np.interp(np.clip(phi, 0, np.pi), phis[order], ds[order])
+    dist = r0 + separation_scale * (dist - r0)
+    separation = inlet_pts.copy()
+    separation[upper] = c0 + (rho * dist)[upper, None] * (np.cos(phi)[upper, None] * e1
+                                                          + np.sin(phi)[upper, None] * m)
+
+    daughters = []
+    for j, sign in enumerate((1.0, -1.0)):
+        tube = _Tube(tubes[j], e1)
+        first_inlet = sign * xy[:, 1] >= -1e-12
+        sep_index = template.mirror if sign > 0 else np.arange(template.n_nodes)
+        first = np.where(first_inlet[:, None], inlet_pts, separation[sep_index])
+        start = tube.coordinates(first)
+        start[first_inlet, 0] = 0.0
+        start[first_inlet, 1:] = xy[first_inlet]
+        n_out = unit(np.asarray(outlets[j].normal, dtype=float))
+        u1 = tube.u[-1] - np.dot(tube.u[-1], n_out) * n_out
+        e1_out = unit(u1)
+        outlet_pts = (np.asarray(outlets[j].center, dtype=float)
+                      + float(outlets[j].radius) * (xy[:, :1] * e1_out + xy[:, 1:] * np.cross(n_out, e1_out)))
+        r_mean = float(np.mean(tube.radii))
+        n_layers = max(3, int(np.ceil(layer_factor * tube.length_mm / (density * r_mean))))
+        s = np.linspace(0.0, 1.0, n_layers + 1)[1:-1][:, None]
+        # Separation nodes must leave the separation plane sideways (into the daughter)
+        # before they travel down the tube, or the first cells are sheared flat: their
+        # motion normal to the plane follows the schedule 1 - (1-s)^(1+w), their motion
+        # along it s^(1+w), with w growing from 0 at the fold line to 1 higher up.
+        tau_sep = np.where(first_inlet, 0.0, start[:, 0])
+        w = np.clip(tau_sep / max(FOLD_WEIGHT_TAU * tau_sep.max(), 1e-12), 0.0, 1.0)[None]
+        g = s ** (1 + SEPARATION_EXPONENT * w)
+        h = 1 - (1 - s) ** (1 + SEPARATION_EXPONENT * w)
+        nu = -sign * unit(np.cross(e1, m))  # separation plane normal, into this daughter
+        slow = _tube_path(tube, start, xy, rho, g)
+        fast = _tube_path(tube, start, xy, rho, h)
+        layers = slow + np.einsum("lki,i->lk", fast - slow, nu)[..., None] * nu
+        daughters.append(DaughterSweep(vessel=int(vessels[j]), outlet_e1=e1_out, outlet=outlet_pts,
+                                       layers=layers, first_inlet=first_inlet, first_mirror=sign > 0,
+                                       outlet_center=np.asarray(outlets[j].center, dtype=float),
+                                       outlet_normal=n_out, outlet_radius=float(outlets[j].radius)))
+    block = BifurcationBlock(inlet_e1=e1, inlet_normal=n0, inlet=inlet_pts, separation=separation,
+                             daughters=daughters, inlet_center=c0)
+    block.upper = upper
+    block.mirror = template.mirror
+    return block
+
+
+def furcation_block(inlet, outlets, tubes, vessels, template, density: float, apex=None,
+                    layer_factor: float = 1.0, separation_scale: float = 1.0):
+    """The block of a furcation of any degree (see the module docstring).
+
+    Parameters are those of :func:`bifurcation_block`; ``outlets``, ``tubes`` and
+    ``vessels`` have one entry per daughter, in the model's order.
+
+    Returns
+    -------
+    a block with ``inlet_e1``, ``inlet_normal``, ``inlet_center``, ``top_daughters`` (one
+    DaughterSweep per real daughter, in order) and ``allocate(store)``.
+
+    Raises
+    ------
+    MeshError : fewer than 2 daughters, or degenerate geometry.
+    """
+    degree = len(tubes)
+    if degree < 2:
+        raise MeshError(f"a furcation needs 2 or more daughters, got {degree}")
+    if degree == 2:
+        return bifurcation_block(inlet, outlets, tubes, vessels, template, density,
+                                 layer_factor=layer_factor, separation_scale=separation_scale, apex=apex)
+    return NFurcationBlock.build(inlet, outlets, tubes, vessels, template, density,
+                                 layer_factor, separation_scale)
