@@ -1,0 +1,179 @@
+"""``vascmesh mesh IN -o mesh.vtu``: centerlines -> model -> hexahedral mesh -> files.
+
+An inverted mesh (cells with scaled Jacobian <= 0) is never written without
+``--allow-invalid``: the command exits with status 1 and a message naming the
+vessels / furcations at fault, and writes nothing.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from vascmesh.cli._common import parse_floats, print_json
+
+
+def _peak_memory_mb() -> float:
+    # ru_maxrss is in KiB on Linux
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+class _Progress:
+    """A rich progress bar on stderr (stdout stays clean for --json), shown only for slow stages."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.progress = None
+        self.task = None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            # transient, and rich only starts drawing after the refresh period: quick runs show nothing
+            self.progress = Progress(TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn(),
+                                     console=Console(stderr=True), transient=True)
+            self.progress.__enter__()
+            self.task = self.progress.add_task("meshing", total=1.0)
+        return self
+
+    def stage(self, description: str, fraction: float | None = None) -> None:
+        if self.progress is not None:
+            kwargs = {"description": description}
+            if fraction is not None:
+                kwargs["completed"] = float(min(max(fraction, 0.0), 1.0))
+            self.progress.update(self.task, **kwargs)
+
+    def __exit__(self, *exc):
+        if self.progress is not None:
+            self.progress.__exit__(*exc)
+        return False
+
+
+def mesh(
+    source: Path = typer.Argument(..., metavar="IN", help="Centerline file (any format vascmesh reads)."),
+    output: Path = typer.Option(..., "-o", "--output", help="Mesh file: .vtu, .vtk, .msh (suffix picks the format)."),
+    surface: Optional[Path] = typer.Option(None, "--surface", help="Also write the wall surface (.vtp or .stl)."),
+    nodes: int = typer.Option(48, help="Nodes on each cross-section circumference (multiple of 8)."),
+    density: float = typer.Option(0.25, help="One cross section every DENSITY x radius along each vessel."),
+    layers: str = typer.Option("0.2,0.4,0.4", help="O-grid radial fractions: wall ring, middle ring, core."),
+    counts: str = typer.Option("4,4", help="Cell layers in the wall ring and the middle ring."),
+    grading: Optional[float] = typer.Option(None, help="Geometric growth of wall-ring cells toward the wall."),
+    deform_to: Optional[Path] = typer.Option(None, "--deform-to", help="Target lumen surface (STL/VTP/VTK, mm)."),
+    max_distance: Optional[float] = typer.Option(None, "--max-distance",
+                                                 help="With --deform-to: largest wall move, mm."),
+    allow_invalid: bool = typer.Option(False, "--allow-invalid",
+                                       help="Write the mesh even if cells have scaled Jacobian <= 0."),
+    openfoam: Optional[Path] = typer.Option(None, "--openfoam", help="Also write an OpenFOAM case folder."),
+    extensions: Optional[float] = typer.Option(None, "--extensions",
+                                               help="Add flow extensions of R radii at inlets / outlets."),
+    units: str = typer.Option("mm", help="Length unit of IN: mm, cm or m."),
+    msh_version: str = typer.Option("2.2", "--msh-version", help="Gmsh format version for .msh: 2.2 or 4.1."),
+    json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+) -> None:
+    """Mesh a centerline network with structured hexahedra and write it (never silently invalid)."""
+    from vascmesh import io
+    from vascmesh.errors import MeshError
+
+    layer_values = tuple(parse_floats(layers, 3, "--layers"))
+    count_values = tuple(int(c) for c in parse_floats(counts, 2, "--counts"))
+    if deform_to is not None and max_distance is None:
+        raise typer.BadParameter("--deform-to needs --max-distance MM")
+    seconds = {"model": 0.0, "mesh": 0.0, "write": 0.0}
+
+    with _Progress(enabled=True) as progress:
+        start = time.perf_counter()
+        progress.stage("reading and modelling")
+        network = io.read(source, units=units)
+        from vascmesh.model import fit
+
+        model = fit(network)
+        if extensions is not None:
+            from vascmesh.model.extensions import add_flow_extensions
+
+            model = add_flow_extensions(model, length_in_radii=extensions)
+        seconds["model"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        progress.stage("meshing", 0.0)
+        from vascmesh.mesh import build
+
+        try:
+            hexmesh = build(model, nodes=nodes, density=density, layers=layer_values, counts=count_values,
+                            grading=grading, allow_invalid=allow_invalid,
+                            progress=lambda stage, fraction: progress.stage(f"meshing: {stage}", fraction))
+        except MeshError as exc:
+            if not exc.regions:
+                raise
+            raise MeshError(f"{output}: not written: {exc} -- rerun with --allow-invalid to write the "
+                            "mesh anyway", regions=exc.regions) from None
+        deform_record = None
+        if deform_to is not None:
+            progress.stage("deforming onto the surface")
+            from vascmesh.mesh.deform import deform_to_surface
+
+            hexmesh, deformation = deform_to_surface(hexmesh, deform_to, max_distance)
+            deform_record = deformation.to_dict()
+        progress.stage("checking quality")
+        quality = hexmesh.quality()
+        seconds["mesh"] = time.perf_counter() - start
+        if quality.n_nonpositive and not allow_invalid:
+            raise MeshError(f"{output}: not written: {quality.n_nonpositive} cells have a scaled Jacobian <= 0 "
+                            f"(min {quality.min:.3g}) in {quality.describe_invalid()}; "
+                            "rerun with --allow-invalid to write them anyway",
+                            regions=list(quality.invalid_by_region))
+
+        start = time.perf_counter()
+        progress.stage(f"writing {output.name}")
+        from vascmesh.export import write_mesh
+
+        options = {"version": msh_version} if output.suffix.lower() == ".msh" else {}
+        written = write_mesh(hexmesh, output, allow_invalid=allow_invalid,
+                             scaled_jacobian=quality.scaled_jacobian, **options)
+        if surface is not None:
+            written += write_mesh(hexmesh, surface, allow_invalid=allow_invalid,
+                                  scaled_jacobian=quality.scaled_jacobian)
+        if openfoam is not None:
+            from vascmesh.export.openfoam import write_case
+
+            write_case(hexmesh, openfoam)
+            written.append(openfoam)
+        seconds["write"] = time.perf_counter() - start
+
+    record = {
+        "input": str(source),
+        "output": [str(p) for p in written],
+        "hexahedra": hexmesh.n_cells,
+        "points": hexmesh.n_points,
+        "boundary_faces": hexmesh.patch_face_counts(),
+        "scaled_jacobian": {"min": quality.min, "mean": quality.mean, "n_nonpositive": quality.n_nonpositive},
+        "repaired": list(hexmesh.repaired),
+        "invalid_regions": quality.invalid_regions,
+        "seconds": seconds,
+        "peak_memory_mb": _peak_memory_mb(),
+    }
+    if deform_record is not None:
+        record["deformation"] = deform_record
+    if json:
+        print_json(record)
+        return
+    from rich.console import Console
+
+    console = Console()
+    console.print(f"wrote {', '.join(record['output'])}: {record['hexahedra']} hexahedra, "
+                  f"{record['points']} points; scaled Jacobian min {quality.min:.3f}, mean {quality.mean:.3f}",
+                  highlight=False, soft_wrap=True)
+    for line in record["repaired"]:
+        console.print(f"repaired: {line}", highlight=False, soft_wrap=True)
+    if quality.n_nonpositive:
+        console.print(f"[yellow]warning:[/] written with {quality.n_nonpositive} invalid cells "
+                      f"({quality.describe_invalid()}) because of --allow-invalid", highlight=False, soft_wrap=True)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("mesh")(mesh)
