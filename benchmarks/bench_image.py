@@ -9,6 +9,7 @@ Uses the VMTK aorta CTA from ../shared/data when present (else a generated
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -20,14 +21,20 @@ from vascmesh import image as vimage
 DEFAULT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "images" / "vmtk" / "aorta.mha"
 
 
-def median_seconds(function, repeats: int) -> float:
+def median_seconds(function, repeats: int) -> tuple[float, float]:
+    """Median wall-clock and process-CPU seconds of ``function`` (after one warm-up).
+
+    The CPU time is printed too because the team's 2-core machine is shared: under
+    load the wall time inflates while the (single-threaded) CPU time does not.
+    """
     function()  # warm-up (imports, caches)
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         function()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def main() -> None:
@@ -44,17 +51,19 @@ def main() -> None:
     spacing_mm = 40.0 / 400
     section = vimage.slice(img, img.center_mm, normal, size_mm=40.0, spacing_mm=spacing_mm)
     assert section.shape == (400, 400)
-    slice_s = median_seconds(lambda: vimage.slice(img, img.center_mm, normal, size_mm=40.0,
-                                                  spacing_mm=spacing_mm), repeats=30)
-    print(f"slice 400 x 400 (oblique): {1e3 * slice_s:.1f} ms   target < 20 ms   "
-          f"{'OK' if slice_s < 0.020 else 'SLOW'}")
+    slice_s, slice_cpu = median_seconds(lambda: vimage.slice(img, img.center_mm, normal, size_mm=40.0,
+                                                             spacing_mm=spacing_mm), repeats=30)
+    print(f"slice 400 x 400 (oblique): {1e3 * slice_s:.1f} ms wall, {1e3 * slice_cpu:.1f} ms CPU   "
+          f"target < 20 ms   {'OK' if slice_s < 0.020 else 'SLOW'}")
     rng = np.random.default_rng(1)
     low, high = img.bounds_mm
     margin = 0.05 * (high - low)  # 5 % of the points fall outside -> the fill path is timed too
     points = rng.uniform(low - margin, high + margin, size=(1_000_000, 3))
-    sample_s = median_seconds(lambda: img.sample(points), repeats=5)
-    print(f"sample 1,000,000 points:   {1e3 * sample_s:.0f} ms   target < 1000 ms   "
-          f"{'OK' if sample_s < 1.0 else 'SLOW'}")
+    sample_s, sample_cpu = median_seconds(lambda: img.sample(points), repeats=5)
+    print(f"sample 1,000,000 points:   {1e3 * sample_s:.0f} ms wall, {1e3 * sample_cpu:.0f} ms CPU   "
+          f"target < 1000 ms   {'OK' if sample_s < 1.0 else 'SLOW'}")
+    if os.getloadavg()[0] > (os.cpu_count() or 1):
+        print(f"note: load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; wall times are inflated")
 
 
 if __name__ == "__main__":
