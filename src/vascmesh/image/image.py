@@ -40,8 +40,9 @@ def orientation_code(affine) -> tuple[str, str, str]:
     tuple of three letters, e.g. ``('L', 'A', 'S')``: axis i runs towards the
     patient's left, j towards anterior, k towards superior.  For an oblique matrix
     each axis is matched to the world axis it is closest to, one world axis per
-    voxel axis (the assignment with the largest total alignment), as
-    ``nibabel.orientations.io_orientation`` does.
+    voxel axis (the assignment with the largest total alignment).  This agrees with
+    nibabel for tilts up to about 30 degrees (tested); beyond that the label is
+    ambiguous and nibabel's greedy choice may differ.
     """
     rotation_zoom = np.asarray(affine, dtype=float)[:3, :3]
     columns = rotation_zoom / np.linalg.norm(rotation_zoom, axis=0, keepdims=True)
