@@ -1,7 +1,7 @@
 """Fitting a NetworkModel to a Network, editing it locally, sampling it, and measuring the fit.
 
 Order of work: vessels are fitted from the inlets downstream, so each daughter can be
-constrained to start exactly at its parent's end point (x, y, z, r), keeping the model
+constrained to start exactly at its parent's end point (x, y, z), keeping the model
 centerline connected.  C1 continuity of the lumen is made at the cuts, where the vessels
 meet the furcation tubes (see :mod:`vascmesh.model.furcation`): each tube is a Hermite
 curve carrying the vessels' tangents, so the daughter's own tangent at the furcation
@@ -121,9 +121,13 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
         if parent >= 0 and vessels[parent] is not None:
             pv = vessels[parent]
             end = pv.evaluate(1.0)[0]
+            # Pin the position only: the furcation point's radius is the parent's, and
+            # forcing it on the daughter makes the radius overshoot (negative) when a
+            # thin daughter leaves a thick parent; the tubes carry the radius across.
             data = data.copy()
-            data[0] = end
-            fixed = {0: end.copy()}
+            data[0, :3] = end[:3]
+            data[0, 3] = data[1, 3]
+            fixed = {0: np.concatenate([end[:3], [np.nan]])}
             vessel.fixed_start = 1
         problem = spline.PSplineProblem(u=u, data=data, knots=knots, order=opts["penalty_order"], fixed=fixed)
         vessel._problem = problem
@@ -225,10 +229,10 @@ def _reconstrain_daughters(model: NetworkModel, vessel: int) -> list[int]:
         prob = dv._problem
         end = pv.evaluate(1.0)[0]
         P = dv.control_points.copy()
-        P[0] = end
-        prob.fixed = {**prob.fixed, 0: end.copy()}
+        P[0, :3] = end[:3]
+        prob.fixed = {**prob.fixed, 0: np.concatenate([end[:3], [np.nan]])}
         prob.data = prob.data.copy()
-        prob.data[0] = end
+        prob.data[0, :3] = end[:3]
         dv.control_points = P
         dv.length_mm = float(vessel_arc(dv)[1][-1])
         changed.append(d)
@@ -324,7 +328,7 @@ def sample_model(model: NetworkModel, spacing_mm: float):
     count = 0
     for v in model.vessels:
         t, s = vessel_arc(v)
-        n = max(int(np.ceil(s[-1] / spacing_mm)) + 1, 2)
+        n = max(int(np.ceil(1.02 * s[-1] / spacing_mm)) + 1, 2)  # 2 %: arc-table error
         tt = np.interp(np.linspace(0, s[-1], n), s, t)
         e = v.evaluate(tt)
         ids = np.arange(count, count + n)

@@ -83,11 +83,15 @@ class PSplineProblem:
         return self.knots.shape[0] - DEGREE - 1
 
 
-def _free_split(problem: PSplineProblem):
+def _free_split(problem: PSplineProblem, cols: slice):
+    """Design and difference matrices, and the fixed / free control points for the columns
+    ``cols``; a fixed value that is NaN in these columns leaves that control point free."""
     K = problem.n_control
-    fixed_idx = np.array(sorted(problem.fixed), dtype=np.int64)
+    fixed_idx = np.array([i for i in sorted(problem.fixed)
+                          if np.all(np.isfinite(np.asarray(problem.fixed[i], float)[cols]))], dtype=np.int64)
     free_idx = np.setdiff1d(np.arange(K), fixed_idx)
-    fixed_val = np.array([problem.fixed[i] for i in fixed_idx]).reshape(-1, 4)
+    width = len(range(4)[cols])
+    fixed_val = np.array([np.asarray(problem.fixed[i], float)[cols] for i in fixed_idx]).reshape(-1, width)
     N = design_matrix(problem.u, problem.knots)
     D = difference_matrix(K, min(problem.order, K - 1))
     return N, D, free_idx, fixed_idx, fixed_val
@@ -113,10 +117,12 @@ def _to_banded(A: np.ndarray, bandwidth: int) -> np.ndarray:
     return ab
 
 
-def aic_search(NF, G, Q, b, e, y, n_lambda: int = 49, decades: tuple = (-8.0, 4.0)):
+def aic_search(NF, G, Q, b, e, y, n_lambda: int = 49, decades: tuple = (-4.0, 5.0)):
     """Choose lambda by AIC over a log grid; returns (lambda, aic, edf).
 
-    The grid is relative to trace(G) / trace(Q) so it is scale free.
+    The grid is relative to trace(G) / trace(Q) so it is scale free.  Its floor (1e-4) keeps
+    the penalty alive in knot spans that hold no data (sparse files such as BraVa), where a
+    vanishing lambda lets control points swing far off (negative radii) at no SSE cost.
     """
     m = y.shape[0]
     kf = G.shape[0]
@@ -156,7 +162,8 @@ def fit_pspline(problem: PSplineProblem, lambda_s: float | None = None, lambda_r
 
     Parameters
     ----------
-    problem : data, knots, penalty order and fixed control points.
+    problem : data, knots, penalty order and fixed control points (a NaN coordinate
+        in a fixed value leaves that coordinate free).
     lambda_s, lambda_r : smoothing weights for space and radius (dimensionless:
         penalty over data misfit, both in mm^2); None = chosen by AIC.
 
@@ -164,14 +171,13 @@ def fit_pspline(problem: PSplineProblem, lambda_s: float | None = None, lambda_r
     -------
     control_points (K, 4), lambda_s, lambda_r
     """
-    N, D, free_idx, fixed_idx, fixed_val = _free_split(problem)
     K = problem.n_control
     P = np.zeros((K, 4))
-    if fixed_idx.size:
-        P[fixed_idx] = fixed_val
     lambdas = []
     for cols, lam in ((slice(0, 3), lambda_s), (slice(3, 4), lambda_r)):
-        fv = fixed_val[:, cols]
+        N, D, free_idx, fixed_idx, fv = _free_split(problem, cols)
+        if fixed_idx.size:
+            P[fixed_idx, cols] = fv
         NF, G, Q, b, e, y = _normal_pieces(N, D, free_idx, fixed_idx, fv, problem.data[:, cols])
         if lam is None:
             lam = aic_search(NF, G, Q, b, e, y)[0]

@@ -1,0 +1,219 @@
+"""Model fitting: P-spline accuracy with known truths, real data figures, continuity, local edits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import vascmesh.io as vio
+from conftest import data_file
+from vascmesh.errors import EditError, ModelError
+from vascmesh.model import check_furcation, fit, move_control_point, refit_vessel, summary
+from vascmesh.model.geometry import integrated_squared_curvature
+from vascmesh.network import Network
+
+
+def chain(positions, radii) -> Network:
+    n = len(positions)
+    return Network(positions, radii, np.column_stack([np.arange(n - 1), np.arange(1, n)]))
+
+
+def helix(n_turns=2.0, helix_radius=5.0, pitch=10.0, spacing=0.5):
+    c = pitch / (2 * np.pi)
+    theta_total = 2 * np.pi * n_turns
+    length = theta_total * np.hypot(helix_radius, c)
+    theta = np.linspace(0, theta_total, int(round(length / spacing)) + 1)
+    return np.column_stack([helix_radius * np.cos(theta), helix_radius * np.sin(theta), c * theta])
+
+
+def dense_truth():
+    return cKDTree(helix(spacing=0.002))
+
+
+def model_samples(model, n=4000):
+    v = model.vessels[0]
+    return v.evaluate(np.linspace(0, 1, n))
+
+
+def junction_gaps(model):
+    """(position gap mm, tangent angle deg, radius gap mm) at every junction of the lumen model
+    (vessel -> furcation tube at the inlet cut, tube -> vessel at each outlet cut), plus the
+    position gap of every daughter's centerline start on its parent's end (inside the
+    furcation block, where only the centerline's connectivity matters)."""
+    gaps = []
+    for f in model.furcations:
+        pv = model.vessels[f.parent]
+        for k, d in enumerate(f.daughters):
+            tube, dv = f.tubes[k], model.vessels[d]
+            for curve_a, ta, curve_b, tb in ((pv, pv.t_end, tube, 0.0), (tube, 1.0, dv, dv.t_start)):
+                a, b = curve_a.evaluate(ta)[0], curve_b.evaluate(tb)[0]
+                cos = np.clip(curve_a.tangent(ta)[0] @ curve_b.tangent(tb)[0], -1, 1)
+                gaps.append((np.linalg.norm(a[:3] - b[:3]), np.degrees(np.arccos(cos)), abs(a[3] - b[3])))
+            # the sections of the contract are the vessels' own
+            assert np.allclose(f.outlets[k].center, dv.evaluate(dv.t_start)[0, :3])
+        assert np.allclose(f.inlet.center, pv.evaluate(pv.t_end)[0, :3])
+    for v in model.vessels:
+        if v.fixed_start:
+            parent = next(w for w in model.vessels if w.end_point == v.start_point)
+            a, b = parent.evaluate(1.0)[0], v.evaluate(0.0)[0]
+            gaps.append((np.linalg.norm(a[:3] - b[:3]), 0.0, 0.0))
+    return np.array(gaps)
+
+
+def assert_continuous(model):
+    gaps = junction_gaps(model)
+    assert len(gaps) > 0
+    assert gaps[:, 0].max() < 1e-6
+    assert gaps[:, 1].max() < 0.5
+    assert gaps[:, 2].max() < 1e-6
+
+
+# ------------------------------------------------------------------ known truths
+def test_helix_noise_robustness():
+    truth = helix()
+    rng = np.random.default_rng(7)
+    noisy = truth + rng.normal(0, 0.1, truth.shape)
+    radii = 1.0 + rng.normal(0, 0.05, truth.shape[0])
+    model = fit(chain(noisy, radii))
+    tree = dense_truth()
+    data_rms = np.sqrt(np.mean(tree.query(noisy)[0] ** 2))
+    e = model_samples(model)
+    model_rms = np.sqrt(np.mean(tree.query(e[:, :3])[0] ** 2))
+    assert model_rms <= 0.6 * data_rms, (model_rms, data_rms)
+    r_data_rms = np.sqrt(np.mean((radii - 1.0) ** 2))
+    r_model_rms = np.sqrt(np.mean((e[:, 3] - 1.0) ** 2))
+    assert r_model_rms <= 0.6 * r_data_rms, (r_model_rms, r_data_rms)
+    # the model reaches both ends of the curve
+    assert np.linalg.norm(e[0, :3] - truth[0]) < 0.3 and np.linalg.norm(e[-1, :3] - truth[-1]) < 0.3
+
+
+def test_helix_noiseless_within_one_percent_of_radius():
+    truth = helix()
+    model = fit(chain(truth, np.ones(len(truth))))
+    e = model_samples(model)
+    assert dense_truth().query(e[:, :3])[0].max() < 0.01
+    assert np.abs(e[:, 3] - 1.0).max() < 0.01
+
+
+def test_straight_tube_is_exact_and_larger_lambda_is_smoother():
+    x = np.linspace(0, 20, 41)
+    pts = np.column_stack([x, 0.3 * np.sin(x), np.zeros_like(x)])
+    net = chain(pts, np.full(41, 1.25))
+    aic = fit(net)
+    smooth = fit(net, lambda_s=1e3)
+    assert integrated_squared_curvature(smooth.vessels[0]) < 0.1 * integrated_squared_curvature(aic.vessels[0])
+    assert smooth.vessels[0].lambda_s == 1e3
+
+
+# ------------------------------------------------------------------ real data
+@pytest.fixture(scope="module")
+def ica(shared_data):
+    return vio.read(data_file(shared_data, "centerlines/vascularmd/example_centerline_ICA.swc"))
+
+
+@pytest.fixture(scope="module")
+def brava(shared_data):
+    return vio.read(data_file(shared_data, "centerlines/vascularmd/P1_whole_brain_BraVa.swc"))
+
+
+def test_ica_accuracy_and_continuity(ica):
+    model = fit(ica)
+    s = summary(model)
+    assert s["vessels"] == 5 and s["furcations"] == {"2": 2}
+    assert s["distance_over_radius"]["median"] <= 0.05
+    assert s["distance_over_radius"]["p95"] <= 0.15
+    assert s["radius_rel_error"]["median"] <= 0.05
+    assert_continuous(model)
+    assert all(not check_furcation(f) for f in model.furcations)
+    for v in model.vessels:
+        assert 0.0 <= v.t_start < v.t_end <= 1.0
+
+
+def test_brava_all_bifurcations_accuracy_and_continuity(brava):
+    model = fit(brava)
+    s = summary(model)
+    assert s["furcations"] == {"2": 78}
+    assert len(model.furcations) == 78 and all(f.apex.shape == (1, 3) for f in model.furcations)
+    assert s["distance_over_radius"]["median"] <= 0.3
+    assert s["distance_over_radius"]["p95"] <= 0.8
+    assert_continuous(model)
+    # vessel radii stay positive along the swept parts
+    for v in model.vessels:
+        assert v.evaluate(np.linspace(v.t_start, v.t_end, 50))[:, 3].min() > 0
+
+
+def test_derivatives_match_finite_differences(ica):
+    v = fit(ica).vessels[0]
+    t = np.linspace(0.1, 0.9, 9)
+    h = 1e-6
+    d1 = (v.evaluate(t + h) - v.evaluate(t - h)) / (2 * h)
+    d2 = (v.evaluate(t + h, 1) - v.evaluate(t - h, 1)) / (2 * h)
+    assert np.allclose(v.evaluate(t, 1), d1, rtol=1e-4, atol=1e-5)
+    assert np.allclose(v.evaluate(t, 2), d2, rtol=1e-4, atol=1e-3)
+
+
+# ------------------------------------------------------------------ editing
+def test_refit_larger_lambda_smoother_and_others_untouched(ica):
+    model = fit(ica)
+    before = {v.id: v.evaluate(np.linspace(0, 1, 101)) for v in model.vessels}
+    for vid in (0, model.vessels[-1].id):  # the trunk (has daughters) and an outlet vessel
+        target = model.vessels[vid]
+        k_before = integrated_squared_curvature(target)
+        refit_vessel(model, vid, lambda_s=target.lambda_s * 1e4)
+        assert integrated_squared_curvature(target) < k_before
+        for v in model.vessels:
+            if v.id != vid:
+                assert np.array_equal(v.evaluate(np.linspace(0, 1, 101)), before[v.id])
+        before[vid] = target.evaluate(np.linspace(0, 1, 101))
+        assert_continuous(model)
+    # back to AIC (with the trunk's end now pinned, so close to, not equal to, the first fit)
+    aic_lambda = fit(ica).vessels[0].lambda_s
+    refit_vessel(model, 0)
+    assert 0.1 * aic_lambda < model.vessels[0].lambda_s < 10 * aic_lambda
+
+
+def test_move_control_point_local_and_continuous(ica):
+    model = fit(ica)
+    trunk = model.vessels[0]
+    K = trunk.control_points.shape[0]
+    others = [v for v in model.vessels if v.id != 0 and not v.fixed_start or v.start_point != trunk.end_point]
+    snapshot = {v.id: v.control_points.copy() for v in model.vessels}
+    move_control_point(model, 0, K // 2, xyz=trunk.control_points[K // 2, :3] + [0.5, 0, 0], r=2.0)
+    assert trunk.control_points[K // 2, 3] == 2.0
+    for v in model.vessels[1:]:
+        assert np.array_equal(v.control_points, snapshot[v.id])
+    # moving the end drags the daughters' pinned first control points along
+    move_control_point(model, 0, K - 1, xyz=trunk.control_points[-1, :3] + [0, 0.3, 0])
+    daughters = [v for v in model.vessels if v.start_point == trunk.end_point]
+    assert daughters and all(np.allclose(d.evaluate(0.0)[:, :3], trunk.evaluate(1.0)[:, :3]) for d in daughters)
+    assert_continuous(model)
+    del others
+
+
+def test_edit_errors(ica):
+    model = fit(ica)
+    daughter = next(v for v in model.vessels if v.fixed_start)
+    with pytest.raises(EditError, match="pinned"):
+        move_control_point(model, daughter.id, 0, xyz=[0, 0, 0])
+    with pytest.raises(EditError, match="does not exist"):
+        refit_vessel(model, 99)
+    with pytest.raises(EditError, match="no index"):
+        move_control_point(model, 0, 1000, r=1.0)
+    with pytest.raises(EditError, match="radius"):
+        move_control_point(model, 0, 3, r=-1.0)
+    with pytest.raises(ModelError, match="unknown model option"):
+        fit(model.network, smoothness=3)
+
+
+def test_sample_returns_connected_network(ica):
+    model = fit(ica)
+    net = model.sample(0.25)
+    topo = net.topology()
+    assert topo.n_trees == 1 and topo.furcation_degrees() == {"2": 2}
+    assert net.edge_lengths_mm.max() <= 0.25 + 1e-9
+    total = sum(v.length_mm for v in model.vessels)
+    assert net.length_mm == pytest.approx(total, rel=1e-3)
+    # sampled radii are the model's
+    v = model.vessels[0]
+    assert np.isclose(net.radii[0], v.evaluate(0.0)[0, 3])
