@@ -82,10 +82,15 @@ def _tangents(xyz):
     return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
 
 
-def _closest_point_to_lines(points, directions):
-    """Least-squares point nearest to lines (point, unit direction): sum (I - d d^T) c = sum (I - d d^T) p."""
+def _closest_point_to_lines(points, directions, prior, weight):
+    """Least-squares point nearest to lines (point, unit direction), pulled towards ``prior``.
+
+    Solves (sum P_i + w I) c = sum P_i p_i + w prior with P_i = I - d_i d_i^T; the
+    prior term (the Reeb junction band, ``w`` ~ 1 / r^2) keeps the point in place
+    along the directions the lines leave undetermined (branches at a small angle).
+    """
     proj = np.eye(3)[None] - directions[:, :, None] * directions[:, None, :]
-    return np.linalg.solve(proj.sum(0) + 1e-9 * np.eye(3), np.einsum("mij,mj->i", proj, points))
+    return np.linalg.solve(proj.sum(0) + weight * np.eye(3), np.einsum("mij,mj->i", proj, points) + weight * prior)
 
 
 def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float = 0.5,
@@ -229,7 +234,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         if len(p_list) >= 2:
             d = np.array(d_list)
             d /= np.linalg.norm(d, axis=1, keepdims=True)
-            centre = _closest_point_to_lines(np.array(p_list), d)
+            centre = _closest_point_to_lines(np.array(p_list), d, positions[node], 1.0 / radii[node] ** 2)
             if np.linalg.norm(centre - positions[node]) < 3 * radii[node]:
                 positions[node] = centre
     for node in np.flatnonzero(keep & (deg == 1) & ~open_end).tolist():
