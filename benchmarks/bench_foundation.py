@@ -30,6 +30,7 @@ import json, resource, sys, time
 import vascmesh.io as io
 import vascmesh.io.swc, vascmesh.topology  # the reader is imported lazily by io.read: import it first
 rss_after_import = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+c0 = time.process_time()
 t0 = time.perf_counter()
 net = io.read(sys.argv[1])
 t1 = time.perf_counter()
@@ -38,7 +39,8 @@ summary = topo.summary()
 t2 = time.perf_counter()
 io.write(net, sys.argv[2])
 t3 = time.perf_counter()
-print(json.dumps({"read_s": t1 - t0, "topology_s": t2 - t1, "write_s": t3 - t2, "total_s": t3 - t0,
+cpu = time.process_time() - c0
+print(json.dumps({"cpu_s": cpu, "read_s": t1 - t0, "topology_s": t2 - t1, "write_s": t3 - t2, "total_s": t3 - t0,
                   "points": net.n_points, "summary": summary,
                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "rss_after_import_mb": rss_after_import / 1024}))
@@ -115,7 +117,8 @@ def bench_million(n_points: int) -> None:
             raise SystemExit(run.returncode)
         r = json.loads(run.stdout)
     print(f"{r['points']} points: read {r['read_s']:.2f} s, topology {r['topology_s']:.2f} s, "
-          f"write SWC {r['write_s']:.2f} s, total {r['total_s']:.2f} s (target < 15 s)")
+          f"write SWC {r['write_s']:.2f} s, total {r['total_s']:.2f} s wall, {r['cpu_s']:.2f} s CPU "
+          f"(target < 15 s; wall time grows when other jobs share the cores)")
     print(f"peak RSS {r['peak_rss_mb']:.0f} MB (after imports {r['rss_after_import_mb']:.0f} MB; "
           f"target < 2048 MB); {r['summary']}")
 
