@@ -21,12 +21,16 @@ from vascmesh.mesh.hexmesh import HexMesh
 from vascmesh.mesh.section import ogrid_template
 from vascmesh.mesh.vessel import section_parameters, section_points, vessel_frames
 
-#: repairs tried, in order, on a furcation block with inverted cells
+#: repairs tried, in order, on a furcation block with inverted cells. Inverted cells in a
+#: block come from the fold where the daughters leave the separation surface: moving
+#: the split section (where the trunk of the union of tubes ends) changes the fold's
+#: height and angle; more layers make each step of the fold's opening smaller.
 FURCATION_REPAIRS = (
-    ("more layers", {"layer_factor": 2.0}),
-    ("shorter separation cut", {"separation_scale": 0.8}),
-    ("shorter separation cut, more layers", {"separation_scale": 0.8, "layer_factor": 2.0}),
-    ("much shorter separation cut, more layers", {"separation_scale": 0.6, "layer_factor": 2.5}),
+    ("split section moved downstream (daughters 1.2 radii apart)", {"split_fraction": 1.2}),
+    ("split section moved upstream (daughters 0.6 radii apart)", {"split_fraction": 0.6}),
+    ("split section 1.5 radii, twice the layers", {"split_fraction": 1.5, "layer_factor": 2.0}),
+    ("split section 0.4 radii, twice the layers", {"split_fraction": 0.4, "layer_factor": 2.0}),
+    ("shorter separation cut, twice the layers", {"separation_scale": 0.8, "layer_factor": 2.0}),
 )
 
 

@@ -21,9 +21,9 @@ Construction of a bifurcation (after Decroocq et al., MedIA 2023, section 3.2)
    the tube radius) at both ends and interpolated linearly in between, so wall nodes
    stay on the tube (the furcation surface), and the fold opens gradually.
 
-n-furcations (degree >= 3) are decomposed into successive bifurcations: the first
-daughter against a virtual vessel carrying the others (its tube is the mean of their
-tubes), recursively; the virtual vessel's outlet section is shared by two blocks.
+n-furcations (degree >= 3) are not meshed yet: the plan is to decompose them into
+successive bifurcations (the first daughter against a virtual vessel carrying the
+others), with a short virtual sweep between the blocks to absorb the twist.
 
 All the blocks' sections are template-ordered node arrays, so a block conforms with
 the vessel sweeps by sharing their inlet / outlet sections (no node merging needed).
@@ -40,8 +40,9 @@ from vascmesh.geometry import unit
 from vascmesh.mesh.frames import perpendicular, rotation_minimizing_frames
 
 TUBE_SAMPLES = 129
-FOLD_WEIGHT_TAU = 0.5
-SEPARATION_EXPONENT = 0.0
+# Where the trunk ends (daughter centrelines this many mean radii apart): 0.9 gave the
+# best minimum scaled Jacobian on the ICA furcations among 0.6, 0.9, 1.2.
+SPLIT_FRACTION = 0.9
 
 
 @dataclass(eq=False)
@@ -103,13 +104,15 @@ class BifurcationBlock:
         row an (n_nodes,) id array in template order; consecutive rows make hexahedra.
         """
         inlet = store.add(self.inlet) if inlet_ids is None else inlet_ids
+        trunk = store.add(self.trunk)
+        split = trunk[-1]
         upper_ids = store.add(self.separation[self.upper])
-        separation = inlet.copy()
+        separation = split.copy()
         separation[self.upper] = upper_ids
-        sweeps, outlets = [], {}
+        sweeps, outlets = [[inlet] + list(trunk)], {}
         for j, d in enumerate(self.daughters):
             sep_index = self.mirror if d.first_mirror else np.arange(inlet.size)
-            first = np.where(d.first_inlet, inlet, separation[sep_index])
+            first = np.where(d.first_inlet, split, separation[sep_index])
             mid = store.add(d.layers)
             out = store.add(d.outlet)
             sweeps.append([first] + list(mid) + [out])
@@ -217,9 +220,46 @@ def _sphere_samples(curves, samples: int = 257):
     return xyzr[:, :3], xyzr[:, 3]
 
 
+class _SubCurve:
+    """The part [a, 1] of a Curve4D, reparameterised over [0, 1]."""
+
+    def __init__(self, curve, a: float):
+        self.curve, self.a = curve, float(a)
+
+    def evaluate(self, t, derivative: int = 0):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out = self.curve.evaluate(self.a + (1 - self.a) * t, derivative)
+        return out * (1 - self.a) ** derivative
+
+
+def _radial_section(center, e1, e2, template, directions_dist):
+    """Template nodes placed by rays: a node at polar (rho, phi) goes to
+    ``center + rho D(phi) (cos phi e1 + sin phi e2)``, D interpolated periodically
+    between the wall nodes' distances ``directions_dist`` (N,)."""
+    xy = template.xy
+    rho = np.linalg.norm(xy, axis=1)
+    phi = np.arctan2(xy[:, 1], xy[:, 0]) % (2 * np.pi)
+    n = template.nodes
+    wall_phi = 2 * np.pi * np.arange(n + 1) / n
+    dist = np.interp(phi, wall_phi, np.concatenate([directions_dist, directions_dist[:1]]))
+    return center + (rho * dist)[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+
+
+def _split_parameter(tubes, fraction: float) -> float:
+    """Tube parameter where the two daughter centrelines are ``fraction`` x their mean
+    radius apart: there the trunk of the block ends and the daughters fold apart."""
+    tau = np.linspace(0.0, 1.0, 257)
+    a, b = tubes[0].evaluate(tau), tubes[1].evaluate(tau)
+    gap = np.linalg.norm(a[:, :3] - b[:, :3], axis=1) / (0.5 * (a[:, 3] + b[:, 3]))
+    reached = np.flatnonzero(gap >= fraction)
+    if reached.size == 0:
+        return 0.5
+    return float(min(max(tau[reached[0]], 0.0), 0.7))
+
+
 def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
                       layer_factor: float = 1.0, separation_scale: float = 1.0,
-                      apex=None) -> BifurcationBlock:
+                      apex=None, split_fraction: float = SPLIT_FRACTION) -> BifurcationBlock:
     """Build the hex block of a bifurcation.
 
     Parameters
@@ -231,9 +271,12 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
     template : the SectionTemplate.
     density : longitudinal density (a section every density x radius).
     layer_factor : multiplies the number of layers of the daughters' sweeps (repair).
-    separation_scale : scales the separation surface's height toward the inlet (< 1
-        shortens the cut, used by the repair).
+    separation_scale : scales the separation surface's height (< 1 shortens the cut).
     apex : optional apex point (3,) to orient the separation plane.
+    split_fraction : the trunk (sections of the union of the tubes, before the split)
+        ends where the daughter centrelines are this many mean radii apart; the
+        separation surface then spans only the last part up to the apex, so the
+        daughters' cells leave it at a steep angle.
 
     Returns
     -------
@@ -256,47 +299,69 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
         spread = perpendicular(n0)
     e2 = unit(spread)
     e1 = np.cross(e2, n0)
-    # Separation plane: through the split line (e1) and the inlet normal, tilted toward
-    # the apex when one is given (asymmetric daughters).
-    m = n0
-    if apex is not None:
-        up = np.asarray(apex, dtype=float) - c0
-        up = up - np.dot(up, e1) * e1
-        if np.linalg.norm(up) > 0 and np.dot(unit(up), n0) > np.cos(np.radians(35)):
-            m = unit(up)
     inlet_pts = c0 + r0 * (xy[:, :1] * e1 + xy[:, 1:] * e2)
+    centers, radii = _sphere_samples(tubes)
 
-    # Separation surface: rays in the plane (e1, m) from the inlet centre.
+    # Trunk: sections of the union of the tubes along their mean centreline.
+    tau_split = _split_parameter(tubes, split_fraction)
+    a_t, b_t = tubes[0].evaluate(np.array([tau_split])), tubes[1].evaluate(np.array([tau_split]))
+    trunk_len = float(np.linalg.norm(0.5 * (a_t[0, :3] + b_t[0, :3]) - c0))
+    n_trunk = max(1, int(round(trunk_len / (density * r0))))
+    tau_k = tau_split * np.arange(1, n_trunk + 1) / n_trunk
+    pa, pb = tubes[0].evaluate(tau_k), tubes[1].evaluate(tau_k)
+    da, db = unit(tubes[0].evaluate(tau_k, 1)[:, :3]), unit(tubes[1].evaluate(tau_k, 1)[:, :3])
+    trunk_c = 0.5 * (pa[:, :3] + pb[:, :3])
+    trunk_n = unit(da + db)
+    wall_angle = 2 * np.pi * np.arange(template.nodes) / template.nodes
+    trunk = []
+    for k in range(n_trunk):
+        ek1 = unit(e1 - np.dot(e1, trunk_n[k]) * trunk_n[k])
+        ek2 = np.cross(trunk_n[k], ek1)
+        dirs = np.cos(wall_angle)[:, None] * ek1 + np.sin(wall_angle)[:, None] * ek2
+        dist = ray_exit(trunk_c[k], dirs, centers, radii)
+        trunk.append(_radial_section(trunk_c[k], ek1, ek2, template, dist))
+    split_c, split_n = trunk_c[-1], trunk_n[-1]
+    s1 = unit(e1 - np.dot(e1, split_n) * split_n)
+    s2 = np.cross(split_n, s1)
+    split_pts = trunk[-1]
+    r_split0 = float(np.linalg.norm(split_pts[template.wall[0]] - split_c))
+    r_split1 = float(np.linalg.norm(split_pts[template.wall[template.nodes // 2]] - split_c))
+
+    # Separation plane: through the split line (s1) and the split section's normal,
+    # tilted toward the apex when one is given (asymmetric daughters).
+    m = split_n
+    if apex is not None:
+        up = np.asarray(apex, dtype=float) - split_c
+        up = up - np.dot(up, s1) * s1
+        if np.linalg.norm(up) > 0 and np.dot(unit(up), split_n) > np.cos(np.radians(35)):
+            m = unit(up)
     upper = xy[:, 1] > 1e-12
     rho = np.linalg.norm(xy, axis=1)
     phi = np.arctan2(xy[:, 1], xy[:, 0])
     wall_phi = phi[template.wall]
     wall_up = xy[template.wall, 1] > 1e-12
-    dirs = np.cos(wall_phi[wall_up])[:, None] * e1 + np.sin(wall_phi[wall_up])[:, None] * m
-    centers, radii = _sphere_samples(tubes)
-    d_wall = ray_exit(c0, dirs, centers, radii)
-    if np.any(d_wall < 0.5 * r0):
-        raise MeshError("furcation: the separation surface does not reach out of the inlet "
-                        "(daughter tubes too thin near the inlet)")
-    # D(phi) by periodic interpolation over the upper wall nodes, D(0) = D(pi) = r0.
+    dirs = np.cos(wall_phi[wall_up])[:, None] * s1 + np.sin(wall_phi[wall_up])[:, None] * m
+    d_wall = ray_exit(split_c, dirs, centers, radii)
+    if np.any(d_wall < 0.5 * min(r_split0, r_split1)):
+        raise MeshError("furcation: the separation surface does not reach out of the split section "
+                        "(daughter tubes too thin there)")
     phis = np.concatenate([[0.0], wall_phi[wall_up], [np.pi]])
-    ds = np.concatenate([[r0], d_wall, [r0]])
+    ds = np.concatenate([[r_split0], d_wall, [r_split1]])
     order = np.argsort(phis)
     dist = np.interp(np.clip(phi, 0, np.pi), phis[order], ds[order])
-    dist = r0 + separation_scale * (dist - r0)
-    separation = inlet_pts.copy()
-    separation[upper] = c0 + (rho * dist)[upper, None] * (np.cos(phi)[upper, None] * e1
-                                                          + np.sin(phi)[upper, None] * m)
+    base = np.interp(np.clip(phi, 0, np.pi), [0, np.pi], [r_split0, r_split1])
+    dist = base + separation_scale * (dist - base)
+    separation = split_pts.copy()
+    separation[upper] = split_c + (rho * dist)[upper, None] * (np.cos(phi)[upper, None] * s1
+                                                               + np.sin(phi)[upper, None] * m)
 
     daughters = []
     for j, sign in enumerate((1.0, -1.0)):
-        tube = _Tube(tubes[j], e1)
+        tube = _Tube(_SubCurve(tubes[j], tau_split), s1)
         first_inlet = sign * xy[:, 1] >= -1e-12
         sep_index = template.mirror if sign > 0 else np.arange(template.n_nodes)
-        first = np.where(first_inlet[:, None], inlet_pts, separation[sep_index])
+        first = np.where(first_inlet[:, None], split_pts, separation[sep_index])
         start = tube.coordinates(first)
-        start[first_inlet, 0] = 0.0
-        start[first_inlet, 1:] = xy[first_inlet]
         n_out = unit(np.asarray(outlets[j].normal, dtype=float))
         u1 = tube.u[-1] - np.dot(tube.u[-1], n_out) * n_out
         e1_out = unit(u1)
@@ -305,35 +370,25 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
         r_mean = float(np.mean(tube.radii))
         n_layers = max(3, int(np.ceil(layer_factor * tube.length_mm / (density * r_mean))))
         s = np.linspace(0.0, 1.0, n_layers + 1)[1:-1][:, None]
-        # Separation nodes must leave the separation plane sideways (into the daughter)
-        # before they travel down the tube, or the first cells are sheared flat: their
-        # motion normal to the plane follows the schedule 1 - (1-s)^(1+w), their motion
-        # along it s^(1+w), with w growing from 0 at the fold line to 1 higher up.
-        tau_sep = np.where(first_inlet, 0.0, start[:, 0])
-        w = np.clip(tau_sep / max(FOLD_WEIGHT_TAU * tau_sep.max(), 1e-12), 0.0, 1.0)[None]
-        g = s ** (1 + SEPARATION_EXPONENT * w)
-        h = 1 - (1 - s) ** (1 + SEPARATION_EXPONENT * w)
-        nu = -sign * unit(np.cross(e1, m))  # separation plane normal, into this daughter
-        slow = _tube_path(tube, start, xy, rho, g)
-        fast = _tube_path(tube, start, xy, rho, h)
-        layers = slow + np.einsum("lki,i->lk", fast - slow, nu)[..., None] * nu
+        layers = _tube_path(tube, start, xy, rho, np.broadcast_to(s, (s.shape[0], xy.shape[0])))
         daughters.append(DaughterSweep(vessel=int(vessels[j]), outlet_e1=e1_out, outlet=outlet_pts,
                                        layers=layers, first_inlet=first_inlet, first_mirror=sign > 0,
                                        outlet_center=np.asarray(outlets[j].center, dtype=float),
                                        outlet_normal=n_out, outlet_radius=float(outlets[j].radius)))
     block = BifurcationBlock(inlet_e1=e1, inlet_normal=n0, inlet=inlet_pts, separation=separation,
                              daughters=daughters, inlet_center=c0)
+    block.trunk = np.stack(trunk)
     block.upper = upper
     block.mirror = template.mirror
     return block
 
 
-def furcation_block(inlet, outlets, tubes, vessels, template, density: float, apex=None,
-                    layer_factor: float = 1.0, separation_scale: float = 1.0):
-    """The block of a furcation of any degree (see the module docstring).
+def furcation_block(inlet, outlets, tubes, vessels, template, density: float, apex=None, **options):
+    """The block of a furcation (see the module docstring).
 
-    Parameters are those of :func:`bifurcation_block`; ``outlets``, ``tubes`` and
-    ``vessels`` have one entry per daughter, in the model's order.
+    Parameters are those of :func:`bifurcation_block` (``options``: layer_factor,
+    separation_scale, split_fraction); ``outlets``, ``tubes`` and ``vessels`` have one
+    entry per daughter, in the model's order.
 
     Returns
     -------
@@ -342,13 +397,11 @@ def furcation_block(inlet, outlets, tubes, vessels, template, density: float, ap
 
     Raises
     ------
-    MeshError : fewer than 2 daughters, or degenerate geometry.
+    MeshError : fewer than 2 daughters, degenerate geometry, or a furcation of degree 3 or
+        more (not meshed yet: the decomposition into successive bifurcations is to do).
     """
     degree = len(tubes)
-    if degree < 2:
-        raise MeshError(f"a furcation needs 2 or more daughters, got {degree}")
-    if degree == 2:
-        return bifurcation_block(inlet, outlets, tubes, vessels, template, density,
-                                 layer_factor=layer_factor, separation_scale=separation_scale, apex=apex)
-    return NFurcationBlock.build(inlet, outlets, tubes, vessels, template, density,
-                                 layer_factor, separation_scale)
+    if degree != 2:
+        raise MeshError(f"furcation at inlet centre {np.round(np.asarray(inlet.center), 3).tolist()} has "
+                        f"{degree} daughters: only bifurcations are meshed so far")
+    return bifurcation_block(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
