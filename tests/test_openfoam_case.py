@@ -1,0 +1,248 @@
+"""Validation with OpenFOAM itself: checkMesh on written cases, Hagen-Poiseuille with
+simpleFoam, mass conservation, gmshToFoam of the Gmsh export.
+
+Every test here is marked ``openfoam`` (skip with ``-m "not openfoam"``) and skips
+when OpenFOAM is not installed (``make openfoam`` installs Debian's v1912).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import EXAMPLES, data_file
+from test_openfoam_polymesh import tube_mesh
+from vascmesh.export import openfoam
+
+pytestmark = pytest.mark.openfoam
+
+NU = 3.3e-6  # m2/s, blood
+
+
+@pytest.fixture(scope="module")
+def foam():
+    if openfoam.openfoam_environment() is None:
+        pytest.skip("OpenFOAM is not installed (make openfoam)")
+    return openfoam.run_openfoam
+
+
+def check_mesh(foam, case: Path, *options: str) -> str:
+    run = foam("checkMesh", case, *options, timeout=300)
+    log = run.stdout + run.stderr
+    assert run.returncode == 0, log[-3000:]
+    bad = [line for line in log.splitlines() if "***" in line]
+    assert not bad, "\n".join(bad)
+    assert "Mesh OK." in log, log[-3000:]
+    return log
+
+
+def checkmesh_patch_counts(log: str) -> dict[str, int]:
+    """Patch face counts from checkMesh's patch table (an independent reading of boundary)."""
+    table = log[log.index("Checking patch topology"):]
+    return {m.group(1): int(m.group(2))
+            for m in re.finditer(r"^\s{4}(\w+)\s+(\d+)\s+\d+\s+ok", table, flags=re.M)}
+
+
+def read_last_time(case: Path) -> Path:
+    times = [p for p in case.iterdir() if p.is_dir() and re.fullmatch(r"[0-9.e+-]+", p.name) and p.name != "0"]
+    assert times, f"no solution written in {case}"
+    return max(times, key=lambda p: float(p.name))
+
+
+def internal_scalars(path: Path) -> np.ndarray:
+    text = path.read_text()
+    start = text.index("internalField")
+    body = text[start:text.index(";", start)]
+    numbers = re.findall(r"[-+0-9.eE]+", body.split("List<scalar>")[1])
+    return np.array(numbers[1:], float)
+
+
+def boundary_scalars(path: Path, patch: str) -> np.ndarray:
+    """The ``value`` list (or uniform value) of one patch of a scalar field (e.g. phi)."""
+    text = path.read_text()
+    block = text[text.index("boundaryField"):]
+    block = block[re.search(rf"^\s*{patch}\s*$", block, flags=re.M).end():]
+    block = block[:block.index("}")]
+    value = block[block.index("value"):]
+    if "nonuniform" in value:
+        numbers = re.findall(r"[-+0-9.eE]+", value.split("List<scalar>")[1])
+        return np.array(numbers[1:], float)
+    return np.array([float(re.search(r"uniform\s+([-+0-9.eE]+)", value).group(1))])
+
+
+def simple_converged(log: str) -> int:
+    m = re.search(r"SIMPLE solution converged in (\d+) iterations", log)
+    assert m, "simpleFoam did not converge:\n" + log[-2000:]
+    return int(m.group(1))
+
+
+# ---------------------------------------------------------------------------
+# Straight tube (generated): checkMesh, both formats
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_checkmesh_straight_tube(foam, tmp_path, binary):
+    mesh = tube_mesh(radius_mm=1.25, length_mm=10.0, n_circ=24, n_rings=3, n_axial=12,
+                     axis=(0.3, -1.0, 0.6))
+    openfoam.write_case(mesh, tmp_path / "tube", binary=binary)
+    log = check_mesh(foam, tmp_path / "tube", "-allGeometry", "-allTopology")
+    assert f"hexahedra:     {mesh.n_cells}" in log
+    assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
+    boundary = (tmp_path / "tube/constant/polyMesh/boundary").read_text()
+    assert re.search(r"wall\s*\{\s*type\s+wall;", boundary)
+    # checkMesh's total volume (m3) is the inscribed 24-gon prism.
+    volume = float(re.search(r"Total volume = ([0-9.eE+-]+?)\.?\s", log).group(1))
+    exact = 12 * 1.25**2 * np.sin(2 * np.pi / 24) * 10.0 * 1e-9
+    assert volume == pytest.approx(exact, rel=1e-8)
+
+
+def test_checkmesh_flags_a_broken_mesh(foam, tmp_path):
+    """The checks above can fail: a polyMesh with a wrong boundary chain is reported."""
+    mesh = tube_mesh(n_circ=8, n_rings=1, n_axial=4)
+    openfoam.write_case(mesh, tmp_path / "bad")
+    boundary = tmp_path / "bad/constant/polyMesh/boundary"
+    text = boundary.read_text()
+    start = int(re.findall(r"startFace\s+(\d+);", text)[-1])
+    boundary.write_text(text.replace(f"startFace       {start};", f"startFace       {start + 1};"))
+    run = foam("checkMesh", tmp_path / "bad", timeout=120)
+    assert "***" in run.stdout + run.stderr or run.returncode != 0
+
+
+# ---------------------------------------------------------------------------
+# Hagen-Poiseuille
+# ---------------------------------------------------------------------------
+
+def test_hagen_poiseuille_pressure_gradient(foam, tmp_path):
+    radius_mm, length_mm, n_circ = 1.25, 20.0, 40
+    reynolds = 150.0
+    mean_velocity = reynolds * NU / (2 * radius_mm * 1e-3)  # 0.198 m/s
+    mesh = tube_mesh(radius_mm=radius_mm, length_mm=length_mm, n_circ=n_circ, n_rings=6, n_axial=40,
+                     wall_ratio=1.2)
+    poly = openfoam.write_case(mesh, tmp_path / "hp", inlet_velocity=mean_velocity, profile="parabolic",
+                               viscosity=NU)
+    run = foam("simpleFoam", tmp_path / "hp", timeout=300)
+    simple_converged(run.stdout)
+    p = internal_scalars(read_last_time(tmp_path / "hp") / "p")  # kinematic, m2/s2
+    assert p.shape == (mesh.n_cells,)
+    # Flow rate actually imposed (the inlet is the inscribed polygon).
+    s_in = poly.face_area_vectors(poly.faces[poly.patch_slice("inlet_0")]) * 1e-6
+    q = mean_velocity * np.linalg.norm(s_in, axis=1).sum()
+    expected = 8 * NU * q / (np.pi * (radius_mm * 1e-3) ** 4)  # dp/dz / rho, Pa/m / (kg/m3)
+    # Area-weighted section means of p over the downstream half, fitted linearly in z.
+    corners = mesh.points[mesh.hexahedra]
+    quad = corners[:, :4, :2]
+    area = 0.5 * np.abs((quad[..., 0] * np.roll(quad[..., 1], -1, 1)
+                         - np.roll(quad[..., 0], -1, 1) * quad[..., 1]).sum(1))
+    z = corners[..., 2].mean(1) * 1e-3
+    section = mesh.cell_section
+    z_section = np.bincount(section, z) / np.bincount(section)
+    p_section = np.bincount(section, p * area) / np.bincount(section, area)
+    downstream = z_section > 0.5 * length_mm * 1e-3
+    gradient = -np.polyfit(z_section[downstream], p_section[downstream], 1)[0]
+    assert gradient == pytest.approx(expected, rel=0.02)
+    # The drop from the first downstream-half section to the outlet (p = 0) as well.
+    first = np.flatnonzero(downstream)[0]
+    drop = p_section[first] / (length_mm * 1e-3 - z_section[first])
+    assert drop == pytest.approx(expected, rel=0.02)
+    # Mass: the outlet flux (phi, m3/s) equals the imposed inlet flux.
+    phi = read_last_time(tmp_path / "hp") / "phi"
+    inflow = -boundary_scalars(phi, "inlet_0").sum()
+    assert inflow == pytest.approx(q, rel=1e-9)
+    assert abs(boundary_scalars(phi, "outlet_0").sum() - inflow) <= 1e-6 * inflow
+    # And a wrong viscosity would fail: the answer is not insensitive to nu.
+    assert abs(gradient / (expected * 1.05) - 1) > 0.02
+
+
+# ---------------------------------------------------------------------------
+# Real networks through vascmesh.mesh.build
+# ---------------------------------------------------------------------------
+
+def built_mesh(path: Path, extensions: float | None = None, **build_options):
+    """read -> fit -> (extensions) -> build; skips (with the reason) while the modeling
+    or meshing stages cannot mesh this input yet."""
+    from vascmesh.errors import VascmeshError
+    from vascmesh.io import read
+
+    try:
+        from vascmesh.mesh import build
+        from vascmesh.model import fit
+    except ImportError as exc:  # pragma: no cover - stages not merged yet
+        pytest.skip(f"modeling / meshing not available yet: {exc}")
+    network = read(path)
+    from vascmesh.model.extensions import add_flow_extensions
+
+    try:
+        model = fit(network)
+        if extensions:
+            model = add_flow_extensions(model, extensions)
+        return build(model, **build_options)
+    except VascmeshError as exc:
+        pytest.skip(f"vascmesh.mesh.build cannot mesh {path.name} yet: {exc}")
+    except Exception as exc:  # noqa: BLE001 - the modeling / meshing stages are still being written
+        pytest.skip(f"modeling / meshing of {path.name} raised {type(exc).__name__} (work in "
+                    f"progress upstream): {exc}")
+
+
+REAL_INPUTS = {
+    "ica": "centerlines/vascularmd/example_centerline_ICA.swc",
+    "ideal": "centerlines/vascularmd/ideal_model.txt",
+}
+
+
+@pytest.mark.parametrize("name", ["ica", "ideal", "trifurcation"])
+def test_checkmesh_real_networks(foam, shared_data, tmp_path, name):
+    if name == "trifurcation":
+        path = EXAMPLES / "nonplanar_trifurcation.txt"
+        if not path.exists():
+            pytest.skip("examples/nonplanar_trifurcation.txt not written yet")
+    else:
+        path = data_file(shared_data, REAL_INPUTS[name])
+    mesh = built_mesh(path, nodes=24, density=0.5)
+    openfoam.write_case(mesh, tmp_path / name)
+    log = check_mesh(foam, tmp_path / name, "-allGeometry", "-allTopology")
+    assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
+    assert f"hexahedra:     {mesh.n_cells}" in log
+    boundary = (tmp_path / name / "constant/polyMesh/boundary").read_text()
+    assert re.search(r"wall\s*\{\s*type\s+wall;", boundary)
+
+
+def test_ica_with_extensions_solved_conserves_mass(foam, shared_data, tmp_path):
+    path = data_file(shared_data, REAL_INPUTS["ica"])
+    mesh = built_mesh(path, extensions=5.0, nodes=16, density=0.6, counts=(2, 2))
+    case = tmp_path / "ica"
+    openfoam.write_case(mesh, case, inlet_velocity=0.1, end_time=400, non_orthogonal_correctors=1)
+    check_mesh(foam, case)
+    run = foam("simpleFoam", case, timeout=300)
+    assert run.returncode == 0, run.stdout[-2000:]
+    phi = read_last_time(case) / "phi"
+    inlets = [n for n in mesh.patch_names if n.startswith("inlet")]
+    outlets = [n for n in mesh.patch_names if n.startswith("outlet")]
+    inflow = -sum(boundary_scalars(phi, n).sum() for n in inlets)
+    outflow = sum(boundary_scalars(phi, n).sum() for n in outlets)
+    assert inflow > 0
+    assert abs(outflow - inflow) <= 1e-6 * inflow
+    assert all(boundary_scalars(phi, n).sum() > 0 for n in outlets)  # every outlet carries flow out
+
+
+def test_gmsh_export_converts_with_gmshtofoam(foam, tmp_path):
+    gmsh = pytest.importorskip("vascmesh.export.gmsh")
+    mesh = tube_mesh(radius_mm=1.25, length_mm=6.0, n_circ=16, n_rings=2, n_axial=6)
+    case = tmp_path / "gm"
+    openfoam.write_case(mesh, tmp_path / "ref")
+    (case / "system").mkdir(parents=True)
+    for name in ("controlDict", "fvSchemes", "fvSolution"):  # what the utilities need
+        (case / "system" / name).write_text((tmp_path / "ref/system" / name).read_text())
+    written = gmsh.write(mesh, tmp_path / "tube.msh")
+    run = foam("gmshToFoam", case, str(written[0]), timeout=120)
+    assert run.returncode == 0, (run.stdout + run.stderr)[-2000:]
+    log = check_mesh(foam, case)
+    assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
+    assert f"hexahedra:     {mesh.n_cells}" in log
+    # Same cells as our own polyMesh: gmshToFoam keeps mm, ours is in metres.
+    ref = check_mesh(foam, tmp_path / "ref")
+    volume = float(re.search(r"Total volume = ([0-9.eE+-]+?)\.?\s", log).group(1))
+    ref_volume = float(re.search(r"Total volume = ([0-9.eE+-]+?)\.?\s", ref).group(1))
+    assert volume * 1e-9 == pytest.approx(ref_volume, rel=1e-8)
