@@ -1,0 +1,45 @@
+"""``vascmesh model IN -o model.vtp [--json]``: fit the model and report how well it fits."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def model(
+    source: Path = typer.Argument(..., help="Centerline file (any format vascmesh reads)."),
+    output: Path = typer.Option(None, "--output", "-o", help="Write the model for ParaView (.vtp)."),
+    json: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
+    lambda_s: float = typer.Option(None, help="Space smoothing weight for every vessel (default: AIC)."),
+    lambda_r: float = typer.Option(None, help="Radius smoothing weight for every vessel (default: AIC)."),
+    units: str = typer.Option("mm", help="Length unit of the file: mm, cm or m."),
+) -> None:
+    """Fit penalized-spline vessels and parametric furcations to a centerline network."""
+    import vascmesh.io as vio
+    from vascmesh.cli._common import print_json
+    from vascmesh.model import fit, summary
+
+    network = vio.read(source, units=units)
+    fitted = fit(network, lambda_s=lambda_s, lambda_r=lambda_r)
+    figures = summary(fitted)
+    if output is not None:
+        vio.write(fitted, output)
+    if json:
+        print_json(figures)
+        return
+    from rich.console import Console
+
+    console = Console()
+    dor, rre = figures["distance_over_radius"], figures["radius_rel_error"]
+    console.print(f"{figures['vessels']} vessels, furcations {figures['furcations']}, {figures['seconds']:.2f} s")
+    console.print(f"distance/radius median {dor['median']:.3f} p95 {dor['p95']:.3f} max {dor['max']:.3f}; "
+                  f"radius error median {rre['median']:.3f} p95 {rre['p95']:.3f}")
+    for w in figures["warnings"]:
+        console.print(f"[yellow]warning:[/] {w}")
+    if output is not None:
+        console.print(f"wrote {output}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("model")(model)
