@@ -1,0 +1,164 @@
+"""Furcation blocks: a hand-built Y bifurcation (cubic Hermite tubes) and the real ICA / BraVa."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from conftest import data_file
+from test_mesh_build import PolyVessel, cap_components, check_conforming
+from vascmesh.errors import MeshError
+from vascmesh.mesh import build
+from vascmesh.mesh.quality import scaled_jacobian
+from vascmesh.model.base import FurcationModel, NetworkModel, Section
+
+
+@dataclass(eq=False)
+class Hermite4D:
+    """Cubic Hermite curve in (x, y, z, r) between two end values and derivatives."""
+
+    p0: np.ndarray
+    p1: np.ndarray
+    m0: np.ndarray
+    m1: np.ndarray
+
+    def evaluate(self, t, derivative: int = 0):
+        t = np.atleast_1d(np.asarray(t, dtype=float))[:, None]
+        if derivative == 0:
+            h = [2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2]
+        else:
+            h = [6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t]
+        return h[0] * self.p0 + h[1] * self.m0 + h[2] * self.p1 + h[3] * self.m1
+
+
+def line_vessel(vid, start, direction, length, radius, **kw):
+    start, direction = np.asarray(start, float), np.asarray(direction, float)
+    direction = direction / np.linalg.norm(direction)
+    f = lambda t: np.c_[start + length * t[:, None] * direction, np.full_like(t, radius)]
+    df = lambda t: np.c_[np.tile(length * direction, (t.size, 1)), np.zeros_like(t)]
+    return PolyVessel(id=vid, branch=vid, start_point=0, end_point=0, length_mm=length, func=f, dfunc=df, **kw)
+
+
+def y_bifurcation(angle_deg=35.0, r0=1.0, r1=0.8, r2=0.7, out_of_plane_deg=0.0, inlet_cut=2.0, outlet_cut=2.0):
+    """Parent along +z ending at the origin; two straight daughters at +-angle in the xz plane
+    (the second tilted out of plane by ``out_of_plane_deg``); tubes are cubic Hermite curves
+    from the inlet cut to each outlet cut, C1 with the vessels."""
+    a = np.radians(angle_deg)
+    b = np.radians(out_of_plane_deg)
+    dirs = [np.array([np.sin(a), 0, np.cos(a)]),
+            np.array([-np.sin(a) * np.cos(b), np.sin(a) * np.sin(b), np.cos(a)])]
+    parent = line_vessel(0, [0, 0, -6.0], [0, 0, 1], 6.0, r0, downstream_furcation=0, t_end=1 - inlet_cut / 6.0)
+    daughters = [line_vessel(1 + j, [0, 0, 0], d, 8.0, r, upstream_furcation=0, t_start=outlet_cut / 8.0)
+                 for j, (d, r) in enumerate(zip(dirs, (r1, r2)))]
+    c0 = np.array([0, 0, -inlet_cut])
+    inlet = Section(center=c0, normal=np.array([0, 0, 1.0]), radius=r0)
+    outlets, tubes = [], []
+    for d, r in zip(dirs, (r1, r2)):
+        c = outlet_cut * d
+        outlets.append(Section(center=c, normal=d, radius=r))
+        chord = np.linalg.norm(c - c0)
+        tubes.append(Hermite4D(np.r_[c0, r0], np.r_[c, r], np.r_[chord * np.array([0, 0, 1.0]), 0.0],
+                               np.r_[chord * d, 0.0]))
+    apex = np.array([[0, 0, 0.0]])
+    furcation = FurcationModel(id=0, point=0, parent=0, daughters=[1, 2], inlet=inlet, outlets=outlets,
+                               tubes=tubes, apex=apex)
+    return NetworkModel(network=None, vessels=[parent] + daughters, furcations=[furcation])
+
+
+@pytest.mark.parametrize("out_of_plane", [0.0, 25.0])
+def test_y_bifurcation_is_valid_conforming_and_watertight(out_of_plane):
+    model = y_bifurcation(out_of_plane_deg=out_of_plane)
+    mesh = build(model, nodes=24, density=0.35, counts=(2, 2))
+    sj = mesh.cell_quality
+    assert (sj > 0).all()
+    np.testing.assert_allclose(sj, scaled_jacobian(mesh.points, mesh.hexahedra))
+    check_conforming(mesh)
+    counts = mesh.patch_face_counts()
+    assert set(counts) == {"wall", "inlet_0", "outlet_0", "outlet_1"}
+    for name in ("inlet_0", "outlet_0", "outlet_1"):
+        assert cap_components(mesh.patch_faces(name)) == 1
+    assert {r for r in mesh.regions} == {("vessel", 0), ("vessel", 1), ("vessel", 2), ("furcation", 0)}
+    # furcation wall nodes lie on one of the two tubes (union of spheres) within 2 % of r
+    fur = mesh.regions.index(("furcation", 0))
+    wall = mesh.patch_faces("wall")
+    cell_wall = np.unique(wall)
+    pts = mesh.points[np.unique(mesh.hexahedra[mesh.cell_region == fur])]
+    on_wall = np.intersect1d(np.unique(mesh.hexahedra[mesh.cell_region == fur]), cell_wall)
+    tau = np.linspace(0, 1, 4001)
+    gap = np.full(on_wall.size, np.inf)
+    for tube in model.furcations[0].tubes:
+        xyzr = tube.evaluate(tau)
+        d = np.linalg.norm(mesh.points[on_wall][:, None] - xyzr[None, :, :3], axis=2) - xyzr[None, :, 3]
+        gap = np.minimum(gap, np.abs(d.min(axis=1)) / xyzr[:, 3].min())
+    assert np.median(gap) < 0.02
+    assert pts.shape[0] > 0
+
+
+def _ica_mesh(shared_data):
+    import vascmesh.io as vio
+    from vascmesh import model as vmodel
+    net = vio.read(data_file(shared_data, "centerlines/vascularmd/example_centerline_ICA.swc"))
+    model = vmodel.fit(net)
+    return model, build(model)
+
+
+@pytest.fixture(scope="module")
+def ica(shared_data):
+    return _ica_mesh(shared_data)
+
+
+def test_ica_defaults_valid_conforming_wall_on_model(ica):
+    model, mesh = ica
+    sj = mesh.cell_quality
+    assert int((sj <= 0).sum()) == 0
+    check_conforming(mesh)
+    counts = mesh.patch_face_counts()
+    assert sorted(counts) == ["inlet_0", "outlet_0", "outlet_1", "outlet_2", "wall"]
+    assert len(model.furcations) == 2
+    # vessel wall nodes within 1 % of the local radius from the model surface
+    wall_nodes = np.unique(mesh.patch_faces("wall"))
+    for i, (kind, vid) in enumerate(mesh.regions):
+        if kind != "vessel":
+            continue
+        nodes = np.intersect1d(np.unique(mesh.hexahedra[mesh.cell_region == i]), wall_nodes)
+        v = model.vessels[vid]
+        t = np.linspace(v.t_start, v.t_end, 4000)
+        xyzr = v.evaluate(t)
+        from scipy.spatial import cKDTree
+        _, k = cKDTree(xyzr[:, :3]).query(mesh.points[nodes])
+        # distance to the section plane's centre: project on the local normal plane
+        tan = v.tangent(t[k])
+        rel = mesh.points[nodes] - xyzr[k, :3]
+        radial = rel - np.einsum("ij,ij->i", rel, tan)[:, None] * tan
+        err = np.abs(np.linalg.norm(radial, axis=1) - xyzr[k, 3]) / xyzr[k, 3]
+        assert np.quantile(err, 0.99) < 0.01, (vid, err.max())
+
+
+@pytest.mark.xfail(strict=True, reason="furcation blocks reach min 0.29 on ICA; target 0.45 not met yet")
+def test_ica_min_scaled_jacobian_target(ica):
+    assert ica[1].cell_quality.min() >= 0.45
+
+
+def test_trifurcation_refused_with_clear_error():
+    model = y_bifurcation()
+    f = model.furcations[0]
+    f.daughters.append(2)
+    f.outlets.append(f.outlets[1])
+    f.tubes.append(f.tubes[1])
+    with pytest.raises(MeshError, match="3 daughters"):
+        build(model)
+
+
+@pytest.mark.slow
+def test_brava_all_bifurcations_meshed(shared_data):
+    import vascmesh.io as vio
+    from vascmesh import model as vmodel
+    net = vio.read(data_file(shared_data, "centerlines/vascularmd/P1_whole_brain_BraVa.swc"))
+    model = vmodel.fit(net)
+    assert net.topology().furcation_degrees().get("2") == 78
+    mesh = build(model, nodes=48, density=0.25, counts=(4, 4))
+    assert sum(1 for k, _ in mesh.regions if k == "furcation") == len(model.furcations)
+    assert int((mesh.cell_quality <= 0).sum()) == 0
+    assert mesh.cell_quality.min() >= 0.25
