@@ -177,7 +177,6 @@ def test_move_control_point_local_and_continuous(ica):
     model = fit(ica)
     trunk = model.vessels[0]
     K = trunk.control_points.shape[0]
-    others = [v for v in model.vessels if v.id != 0 and not v.fixed_start or v.start_point != trunk.end_point]
     snapshot = {v.id: v.control_points.copy() for v in model.vessels}
     move_control_point(model, 0, K // 2, xyz=trunk.control_points[K // 2, :3] + [0.5, 0, 0], r=2.0)
     assert trunk.control_points[K // 2, 3] == 2.0
@@ -188,7 +187,6 @@ def test_move_control_point_local_and_continuous(ica):
     daughters = [v for v in model.vessels if v.start_point == trunk.end_point]
     assert daughters and all(np.allclose(d.evaluate(0.0)[:, :3], trunk.evaluate(1.0)[:, :3]) for d in daughters)
     assert_continuous(model)
-    del others
 
 
 def test_edit_errors(ica):

@@ -59,14 +59,6 @@ def _branch_data(network, points: np.ndarray) -> np.ndarray:
     return data
 
 
-def _start_derivative(parent: VesselModel, chord_mm: float) -> np.ndarray:
-    """The 4-D derivative a daughter must start with: the parent's unit tangent and radius slope
-    per mm, scaled by the daughter's chord length (its parameter speed)."""
-    d = parent.evaluate(1.0, 1)[0]
-    speed = np.linalg.norm(d[:3])
-    return np.concatenate([d[:3] / speed, [d[3] / speed]]) * chord_mm
-
-
 def _fit_vessel(vessel: VesselModel, problem, lambda_s, lambda_r):
     P, ls, lr = spline.fit_pspline(problem, lambda_s, lambda_r)
     vessel.control_points = P
@@ -235,7 +227,10 @@ def _reconstrain_daughters(model: NetworkModel, vessel: int) -> list[int]:
         prob.data[0, :3] = end[:3]
         dv.control_points = P
         dv.length_mm = float(vessel_arc(dv)[1][-1])
-        changed.append(d)
+        # P0 only shapes the first degree + 1 knot spans: the daughter's own downstream
+        # furcation needs a rebuild only when its inlet cut lies there.
+        if dv.t_end < dv.knots[spline.DEGREE + 1]:
+            changed.append(d)
     return changed
 
 

@@ -88,10 +88,10 @@ def order_daughters(inlet: Section, directions: np.ndarray):
     return np.argsort(azimuth), False
 
 
-def apex_between(tube_i, tube_j, n: int = 200):
+def apex_between(tube_i, tube_j, n: int = 200, n_other: int = 400):
     """The apex of two tubes sharing the inlet: the last point along tube i's wall facing
     tube j where it crosses tube j's surface.  Returns (point (3,), t on tube i)."""
-    poly_j, _ = sample_polyline(tube_j, 400)
+    poly_j, _ = sample_polyline(tube_j, n_other)
     t = np.linspace(0.0, 1.0, n)
     e = tube_i.evaluate(t)
     c, r = e[:, :3], e[:, 3]
@@ -118,18 +118,13 @@ def apex_between(tube_i, tube_j, n: int = 200):
         k = int(inside[-1])
     if k >= n - 1:
         return wall[-1], 1.0
-    lo, hi = t[k], t[k + 1]
-    for _ in range(20):  # bisection on the sign change of the signed distance
-        mid = 0.5 * (lo + hi)
-        em = tube_i.evaluate(mid)
-        wm, sdm = wall_sd(None, em[:, :3], em[:, 3], tube_i.tangent(mid))
-        if sdm[0] < 0:
-            lo = mid
-        else:
-            hi = mid
-    em = tube_i.evaluate(0.5 * (lo + hi))
-    wm, _ = wall_sd(None, em[:, :3], em[:, 3], tube_i.tangent(0.5 * (lo + hi)))
-    return wm[0], 0.5 * (lo + hi)
+    # Linear interpolation of the signed distance between the last inside sample and the
+    # next one (200 samples along the tube: the apex is placed to ~0.5 % of its length).
+    w = sd[k] / (sd[k] - sd[k + 1]) if sd[k] != sd[k + 1] else 0.0
+    t_apex = float(t[k] + np.clip(w, 0.0, 1.0) * (t[k + 1] - t[k]))
+    em = tube_i.evaluate(t_apex)
+    wm, _ = wall_sd(None, em[:, :3], em[:, 3], tube_i.tangent(t_apex))
+    return wm[0], t_apex
 
 
 def circle_points(section: Section, n: int = 48) -> np.ndarray:
@@ -209,7 +204,7 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) 
     pairs = [(k, k + 1) for k in range(degree - 1)]
     if not planar:
         pairs.append((degree - 1, 0))
-    apex = np.array([apex_between(data_tubes[i], data_tubes[j])[0] for i, j in pairs]).reshape(-1, 3)
+    apex = np.array([apex_between(data_tubes[i], data_tubes[j], 100, 200)[0] for i, j in pairs]).reshape(-1, 3)
 
     # 2. Outlet cuts alpha radii past the apexes (measured along each daughter).
     s_out, s_hi = [], []
