@@ -14,6 +14,9 @@ Conventions (every producer and consumer relies on them)
   right-hand normal points out of the domain.
 - ``boundary_patch`` (F,) int: index into ``patch_names`` (``"wall"``,
   ``"inlet_0"``, ``"outlet_0"``, ``"outlet_1"``, ...).
+- ``cell_quality`` (H,) float64, optional attribute set by ``vascmesh.mesh.build``: the
+  scaled Jacobian of every cell computed during the build (pass it to the writers'
+  ``scaled_jacobian=`` to avoid recomputing it).
 """
 
 from __future__ import annotations
