@@ -110,11 +110,23 @@ def patch_type(name: str) -> str:
 # HexMesh -> PolyMesh
 # ----------------------------------------------------------------------------
 
+def _sorted_columns(quads: np.ndarray):
+    """The four vertex columns of each quad in increasing order (a 5-comparator sorting
+    network: much faster than ``np.sort(axis=1)`` on rows of 4)."""
+    a, b, c, d = (quads[:, j] for j in range(4))
+    a, b = np.minimum(a, b), np.maximum(a, b)
+    c, d = np.minimum(c, d), np.maximum(c, d)
+    a, c = np.minimum(a, c), np.maximum(a, c)
+    b, d = np.minimum(b, d), np.maximum(b, d)
+    b, c = np.minimum(b, c), np.maximum(b, c)
+    return a, b, c, d
+
+
 def _face_keys(quads: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
     """Two uint64 words that identify a quad whatever its vertex order or start."""
-    s = np.sort(quads, axis=1).astype(np.uint64)
-    shift = np.uint64(32)
-    return (s[:, 0] << shift) | s[:, 1], (s[:, 2] << shift) | s[:, 3]
+    a, b, c, d = _sorted_columns(np.asarray(quads, dtype=np.int64))
+    # Labels are < 2^31, so both words are non-negative int64 viewed as uint64.
+    return ((a << 32) | b).view(np.uint64), ((c << 32) | d).view(np.uint64)
 
 
 def _void_keys(k1: np.ndarray, k2: np.ndarray) -> np.ndarray:
@@ -122,8 +134,8 @@ def _void_keys(k1: np.ndarray, k2: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.stack([k1, k2], axis=1)).view("V16").ravel()
 
 
-def _sort_keys(k1: np.ndarray, k2: np.ndarray) -> np.ndarray:
-    """An order that puts equal (k1, k2) keys next to each other.
+def _sort_keys(k1: np.ndarray, k2: np.ndarray):
+    """An order that puts equal (k1, k2) keys next to each other, and the sorted keys.
 
     One argsort of a 64-bit mix of both words (about 5x faster than a two-key
     lexsort); a collision of the mix between different faces that end up
@@ -133,11 +145,22 @@ def _sort_keys(k1: np.ndarray, k2: np.ndarray) -> np.ndarray:
         mixed = k1 * np.uint64(0x9E3779B97F4A7C15) + (k2 ^ (k2 >> np.uint64(29)))
     order = np.argsort(mixed)
     m = mixed[order]
-    same_mix = m[1:] == m[:-1]
-    same_key = (k1[order][1:] == k1[order][:-1]) & (k2[order][1:] == k2[order][:-1])
-    if np.any(same_mix & ~same_key):
+    k1s, k2s = k1[order], k2[order]
+    same_key = (k1s[1:] == k1s[:-1]) & (k2s[1:] == k2s[:-1])
+    if np.any((m[1:] == m[:-1]) & ~same_key):
         order = np.lexsort((k2, k1))
-    return order
+        k1s, k2s = k1[order], k2[order]
+        same_key = (k1s[1:] == k1s[:-1]) & (k2s[1:] == k2s[:-1])
+    return order, same_key
+
+
+# Signs of the 8 corners in the centre Jacobian (sums of +side minus -side nodes
+# along xi, eta, zeta of a VTK hexahedron).
+_CENTRE_AXES = np.array([
+    [-1, 1, 1, -1, -1, 1, 1, -1],
+    [-1, -1, 1, 1, -1, -1, 1, 1],
+    [-1, -1, -1, -1, 1, 1, 1, 1],
+], dtype=np.float64)
 
 
 def _check_right_handed(mesh) -> None:
@@ -147,11 +170,8 @@ def _check_right_handed(mesh) -> None:
     bad = []
     for start in range(0, hexes.shape[0], 1 << 18):
         corners = points[hexes[start:start + (1 << 18)]]
-        # Jacobian at the cell centre (sums of +side minus -side nodes per axis).
-        xi = corners[:, [1, 2, 5, 6]].sum(1) - corners[:, [0, 3, 4, 7]].sum(1)
-        eta = corners[:, [2, 3, 6, 7]].sum(1) - corners[:, [0, 1, 4, 5]].sum(1)
-        zeta = corners[:, [4, 5, 6, 7]].sum(1) - corners[:, [0, 1, 2, 3]].sum(1)
-        det = np.einsum("ij,ij->i", xi, np.cross(eta, zeta))
+        axes = np.einsum("ak,nkj->naj", _CENTRE_AXES, corners)
+        det = np.einsum("nj,nj->n", axes[:, 0], np.cross(axes[:, 1], axes[:, 2]))
         bad.append(start + np.flatnonzero(~(det > 0)))
     bad = np.concatenate(bad) if bad else np.empty(0, dtype=np.int64)
     if bad.size:
@@ -214,9 +234,7 @@ def to_polymesh(mesh) -> PolyMesh:
     faces = hexes[:, HEX_FACES].reshape(-1, 4)  # (6H, 4), outward from their cell
     cells = np.repeat(np.arange(n_cells, dtype=np.int64), 6)
     k1, k2 = _face_keys(faces, n_points)
-    order = _sort_keys(k1, k2)
-    k1s, k2s = k1[order], k2[order]
-    same = (k1s[1:] == k1s[:-1]) & (k2s[1:] == k2s[:-1])
+    order, same = _sort_keys(k1, k2)
     if np.any(same[1:] & same[:-1]):
         i = int(np.flatnonzero(same[1:] & same[:-1])[0]) + 1
         shared = np.unique(cells[order[i - 1:i + 2]])
@@ -298,15 +316,19 @@ _POW10 = 10 ** np.arange(19, dtype=np.uint64)
 
 def _uint_columns(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Digits of non-negative integers, right-aligned: chars (n, W) uint8 and a keep mask."""
-    values = values.astype(np.uint64)
     top = int(values.max()) if values.size else 0
+    # 32-bit division is several times faster than 64-bit; labels always fit.
+    work = values.astype(np.uint32 if top < 2**32 else np.uint64)
     width = max(1, len(str(top)))
     chars = np.empty((values.shape[0], width), dtype=np.uint8)
     keep = np.empty((values.shape[0], width), dtype=bool)
+    ten = work.dtype.type(10)
     for j in range(width):  # one pass per digit position, whole arrays at once
         col = width - 1 - j
-        chars[:, col] = (values // _POW10[j] % np.uint64(10)).astype(np.uint8) + ord("0")
-        keep[:, col] = values >= _POW10[j] if j else True
+        keep[:, col] = (work > 0) if j else True
+        quotient = work // ten
+        chars[:, col] = (work - quotient * ten).astype(np.uint8) + ord("0")
+        work = quotient
     return chars, keep
 
 
@@ -328,8 +350,15 @@ def _literal(text: str, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _join(pieces) -> bytes:
-    chars = np.concatenate([c for c, _ in pieces], axis=1)
-    keep = np.concatenate([k for _, k in pieces], axis=1)
+    width = sum(c.shape[1] for c, _ in pieces)
+    n = pieces[0][0].shape[0]
+    chars = np.empty((n, width), dtype=np.uint8)
+    keep = np.empty((n, width), dtype=bool)
+    col = 0
+    for c, k in pieces:
+        chars[:, col:col + c.shape[1]] = c
+        keep[:, col:col + c.shape[1]] = k
+        col += c.shape[1]
     return chars[keep].tobytes()
 
 
