@@ -36,35 +36,45 @@ _ZETA = np.array([4, 5, 6, 7, 0, 1, 2, 3])
 _CENTRE_PLUS = np.array([[1, 2, 5, 6], [2, 3, 6, 7], [4, 5, 6, 7]])
 _CENTRE_MINUS = np.array([[0, 3, 4, 7], [0, 1, 4, 5], [0, 1, 2, 3]])
 
-DEFAULT_CHUNK = 1 << 18  # cells per chunk: 262 144 cells, ~50 MB of float64 work arrays
+DEFAULT_CHUNK = 1 << 12  # cells per chunk: 4096 cells (~2 MB work arrays, cache resident: fastest)
 
 
-def _chunk_scaled_jacobian(corners: np.ndarray, degenerate_value: float) -> np.ndarray:
-    """Scaled Jacobian of a chunk of cells given their corner coordinates (n, 8, 3)."""
-    origin = corners[:, _CORNER]
-    xi = corners[:, _XI] - origin
-    eta = corners[:, _ETA] - origin
-    zeta = corners[:, _ZETA] - origin
-    plus = corners[:, _CENTRE_PLUS].sum(axis=2)
-    minus = corners[:, _CENTRE_MINUS].sum(axis=2)
-    axes = plus - minus  # (n, 3 axes, 3 coords)
-    # Stack the centre frame as a 9th evaluation point.
-    xi = np.concatenate([xi, axes[:, None, 0]], axis=1)
-    eta = np.concatenate([eta, axes[:, None, 1]], axis=1)
-    zeta = np.concatenate([zeta, axes[:, None, 2]], axis=1)
+def _chunk_scaled_jacobian(x: np.ndarray, y: np.ndarray, z: np.ndarray, degenerate_value: float) -> np.ndarray:
+    """Scaled Jacobian of a chunk of cells from their corner coordinates, one (n, 8) array per axis.
 
-    determinant = np.einsum("nkj,nkj->nk", xi, np.cross(eta, zeta))
-    len_xi = np.einsum("nkj,nkj->nk", xi, xi)
-    len_eta = np.einsum("nkj,nkj->nk", eta, eta)
-    len_zeta = np.einsum("nkj,nkj->nk", zeta, zeta)
-    collapsed = ((len_xi <= VERDICT_DBL_MIN) | (len_eta <= VERDICT_DBL_MIN)
-                 | (len_zeta <= VERDICT_DBL_MIN)).any(axis=1)
-    lengths = np.sqrt(len_xi * len_eta * len_zeta)
+    Structure-of-arrays with plain ufuncs on (n, 9) blocks (8 corners + centre):
+    about 4x faster than (n, 8, 3) arrays with np.cross / einsum, whose inner
+    dimension of 3 is too short for numpy to vectorise well.
+    """
+    n = x.shape[0]
+    edge = []
+    for ends in (_XI, _ETA, _ZETA):  # the three edge vectors, per axis (3 x 3 small loops)
+        components = []
+        for coord in (x, y, z):
+            block = np.empty((n, 9))
+            np.subtract(coord[:, ends], coord, out=block[:, :8])
+            components.append(block)
+        edge.append(components)
+    for axis in range(3):  # the centre frame: principal axes
+        for k, coord in enumerate((x, y, z)):
+            edge[axis][k][:, 8] = (coord[:, _CENTRE_PLUS[axis]].sum(axis=1)
+                                   - coord[:, _CENTRE_MINUS[axis]].sum(axis=1))
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = edge
+    determinant = ax * (by * cz - bz * cy)
+    determinant += ay * (bz * cx - bx * cz)
+    determinant += az * (bx * cy - by * cx)
+    len_a = ax * ax + ay * ay + az * az
+    len_b = bx * bx + by * by + bz * bz
+    len_c = cx * cx + cy * cy + cz * cz
+    collapsed = ((len_a <= VERDICT_DBL_MIN) | (len_b <= VERDICT_DBL_MIN) | (len_c <= VERDICT_DBL_MIN)).any(axis=1)
+    len_a *= len_b
+    len_a *= len_c
+    np.sqrt(len_a, out=len_a)
     with np.errstate(divide="ignore", invalid="ignore"):
-        normalised = determinant / lengths
-    result = normalised.min(axis=1)
+        determinant /= len_a
+    result = determinant.min(axis=1)
     result[collapsed] = degenerate_value
-    return np.clip(result, -VERDICT_DBL_MAX, VERDICT_DBL_MAX)
+    return np.clip(result, -VERDICT_DBL_MAX, VERDICT_DBL_MAX, out=result)
 
 
 def scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, chunk: int = DEFAULT_CHUNK,
@@ -78,7 +88,7 @@ def scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, chunk: int = DEFA
     hexahedra : (H, 8) int array, node indices in VTK order (bottom quad 0-1-2-3,
         node k+4 above node k).
     chunk : number of cells processed at once; bounds the working memory
-        (about 200 bytes per cell).
+        (about 500 bytes per cell).
     degenerate_value : value given to a cell with a collapsed edge (zero length).
         Verdict returns ``VERDICT_DBL_MAX`` (1e30) there, which would hide a
         collapsed cell among perfect ones; vascmesh reports 0 by default so that
@@ -119,9 +129,10 @@ def scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, chunk: int = DEFA
         bad = int(np.flatnonzero((hexahedra < 0).any(1) | (hexahedra >= points.shape[0]).any(1))[0])
         raise MeshError(f"hexahedron {bad} references node {hexahedra[bad].tolist()} outside the "
                         f"{points.shape[0]} points")
+    px, py, pz = (np.ascontiguousarray(points[:, k]) for k in range(3))
     for start in range(0, n_cells, chunk):
-        stop = min(start + chunk, n_cells)
-        out[start:stop] = _chunk_scaled_jacobian(points[hexahedra[start:stop]], degenerate_value)
+        block = hexahedra[start:start + chunk]
+        out[start:start + chunk] = _chunk_scaled_jacobian(px[block], py[block], pz[block], degenerate_value)
     return out
 
 
