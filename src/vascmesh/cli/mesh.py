@@ -77,6 +77,8 @@ def mesh(
     json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
 ) -> None:
     """Mesh a centerline network with structured hexahedra and write it (never silently invalid)."""
+    import numpy as np
+
     from vascmesh import io
     from vascmesh.errors import MeshError
 
@@ -120,7 +122,13 @@ def mesh(
             hexmesh, deformation = deform_to_surface(hexmesh, deform_to, max_distance)
             deform_record = deformation.to_dict()
         progress.stage("checking quality")
-        quality = hexmesh.quality()
+        from vascmesh.mesh.quality import report
+
+        # build() leaves the scaled Jacobian it computed in cell_quality: reuse it unless the points moved
+        known = getattr(hexmesh, "cell_quality", None) if deform_record is None else None
+        if known is not None and np.shape(known) != (hexmesh.n_cells,):
+            known = None
+        quality = report(hexmesh, scaled_jacobian_values=known)
         seconds["mesh"] = time.perf_counter() - start
         if quality.n_nonpositive and not allow_invalid:
             raise MeshError(f"{output}: not written: {quality.n_nonpositive} cells have a scaled Jacobian <= 0 "
