@@ -34,7 +34,7 @@ def demo(
 
     network = vascmesh.read(example)
     topo = network.topology()
-    table = Table(title=f"{example.name}: topology")
+    table = Table(title=f"{example.name}: topology", show_header=False)
     for key in ("points", "branches", "furcations", "inlets", "outlets", "trees", "loops"):
         value = network.n_points if key == "points" else topo.summary()[key]
         table.add_row(key, str(value))
@@ -75,8 +75,7 @@ def demo(
 def _fmt(records) -> str:
     values = []
     for rec in records:
-        for value in rec.get("daughter_parent_deg", []) if isinstance(rec, dict) else []:
-            values.append(f"{value:.1f}")
+        values.extend(f"{value:.1f}" for value in rec["daughter_angles_deg"])
     return "[" + ", ".join(values) + "]"
 
 
