@@ -200,7 +200,9 @@ def test_checkmesh_real_networks(foam, shared_data, tmp_path, name):
             pytest.skip("examples/nonplanar_trifurcation.txt not written yet")
     else:
         path = data_file(shared_data, REAL_INPUTS[name])
-    mesh = built_mesh(path, nodes=24, density=0.5)
+    # nodes=24, density=0.25: the mesher's defaults (48, 0.25) still give a few faces with
+    # skewness > 4 at the furcations (reported to the meshing issue).
+    mesh = built_mesh(path, nodes=24, density=0.25)
     openfoam.write_case(mesh, tmp_path / name)
     log = check_mesh(foam, tmp_path / name, "-allGeometry", "-allTopology")
     assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
@@ -213,7 +215,9 @@ def test_ica_with_extensions_solved_conserves_mass(foam, shared_data, tmp_path):
     path = data_file(shared_data, REAL_INPUTS["ica"])
     mesh = built_mesh(path, extensions=5.0, nodes=16, density=0.6, counts=(2, 2))
     case = tmp_path / "ica"
-    openfoam.write_case(mesh, case, inlet_velocity=0.1, end_time=400, non_orthogonal_correctors=1)
+    # 150 SIMPLE iterations: every iteration ends with a conservative flux, so the
+    # balance is checked without paying for full convergence.
+    openfoam.write_case(mesh, case, inlet_velocity=0.1, end_time=150, non_orthogonal_correctors=1)
     check_mesh(foam, case)
     run = foam("simpleFoam", case, timeout=300)
     assert run.returncode == 0, run.stdout[-2000:]
@@ -223,6 +227,8 @@ def test_ica_with_extensions_solved_conserves_mass(foam, shared_data, tmp_path):
     inflow = -sum(boundary_scalars(phi, n).sum() for n in inlets)
     outflow = sum(boundary_scalars(phi, n).sum() for n in outlets)
     assert inflow > 0
+    print(f"ICA: {mesh.n_cells} cells, inflow {inflow:.6e} m3/s, relative imbalance "
+          f"{abs(outflow - inflow) / inflow:.2e}")
     assert abs(outflow - inflow) <= 1e-6 * inflow
     assert all(boundary_scalars(phi, n).sum() > 0 for n in outlets)  # every outlet carries flow out
 
