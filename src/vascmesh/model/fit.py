@@ -28,6 +28,8 @@ DEFAULTS = {
     "inlet_cut_radii": 2.0,
     "outlet_cut_radii": 1.0,
     "min_sweep_radii": 0.25,
+    "max_curvature_radius": 0.5,
+    "curvature_tolerance_radii": 0.25,
 }
 
 
@@ -59,8 +61,10 @@ def _branch_data(network, points: np.ndarray) -> np.ndarray:
     return data
 
 
-def _fit_vessel(vessel: VesselModel, problem, lambda_s, lambda_r):
-    P, ls, lr = spline.fit_pspline(problem, lambda_s, lambda_r)
+def _fit_vessel(vessel: VesselModel, problem, lambda_s, lambda_r, options):
+    P, ls, lr = spline.fit_pspline(problem, lambda_s, lambda_r,
+                                   max_curvature_radius=options.get("max_curvature_radius"),
+                                   tolerance_radii=options.get("curvature_tolerance_radii", 0.25))
     vessel.control_points = P
     vessel.knots = problem.knots
     vessel.lambda_s, vessel.lambda_r = ls, lr
@@ -123,9 +127,12 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
             vessel.fixed_start = 1
         problem = spline.PSplineProblem(u=u, data=data, knots=knots, order=opts["penalty_order"], fixed=fixed)
         vessel._problem = problem
-        _fit_vessel(vessel, problem, lambda_s, lambda_r)
+        _fit_vessel(vessel, problem, lambda_s, lambda_r, opts)
         vessels[b] = vessel
     model = NetworkModel(network=network, vessels=vessels, furcations=[], options=opts, warnings=[])
+    for f in topo.furcations:
+        for b in np.flatnonzero(topo.branch_end == f):
+            vessels[int(b)].feeds_furcation = True
     _initial_groups(model, topo)
     _build_all_furcations(model)
     model.seconds = time.process_time() - start
@@ -262,7 +269,7 @@ def refit_vessel(model: NetworkModel, vessel: int, lambda_s: float | None = None
         fixed[v.control_points.shape[0] - 1] = v.control_points[-1].copy()
         v.fixed_end = 1
     trial = spline.PSplineProblem(prob.u, prob.data, prob.knots, prob.order, fixed)
-    _fit_vessel(v, trial, lambda_s, lambda_r)
+    _fit_vessel(v, trial, lambda_s, lambda_r, model.options)
     _rebuild_furcations(model, [vessel])
     return model
 

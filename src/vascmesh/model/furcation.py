@@ -137,15 +137,66 @@ def circle_points(section: Section, n: int = 48) -> np.ndarray:
     return section.center + section.radius * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
 
 
+# Tangent lengths tried for the Hermite tubes, in chords: 9 log-spaced values each end.
+_LENGTHS = np.geomspace(0.35, 3.0, 9)
+_T = np.linspace(0.0, 1.0, 33)
+# Hermite basis (value, first, second derivative) at _T: columns p0, d0, p1, d1.
+_H = [np.stack(h, axis=1) for h in (
+    (2 * _T**3 - 3 * _T**2 + 1, _T**3 - 2 * _T**2 + _T, -2 * _T**3 + 3 * _T**2, _T**3 - _T**2),
+    (6 * _T**2 - 6 * _T, 3 * _T**2 - 4 * _T + 1, -6 * _T**2 + 6 * _T, 3 * _T**2 - 2 * _T),
+    (12 * _T - 6, 6 * _T - 4, -12 * _T + 6, 6 * _T - 2))]
+
+
+def tube_tangent_lengths(a, ta, b, tb):
+    """Hermite tangent lengths (mm) of the tube from (a, ta) to (b, tb) that keep it least bent.
+
+    ``a``, ``b``: (4,) end points (x, y, z, r); ``ta``, ``tb``: (4,) 4-D tangents scaled to
+    unit spatial length (radius slope per mm).  The tube's shape depends on the two
+    lengths only: they are chosen on a 9 x 9 grid (0.35 to 3 chords, all candidates
+    evaluated at once) to minimise the largest curvature x radius along it, so the swept
+    furcation tube cannot fold (kappa r < 1) where the default (one chord each, as in
+    Zakaria et al.) would, e.g. when a daughter leaves at a wide angle close to the
+    inlet.  Ties go to the candidate nearest one chord each.
+
+    Returns (length at a, length at b, largest curvature x radius of that tube).
+    """
+    chord = max(float(np.linalg.norm(b[:3] - a[:3])), 1e-9)
+    la, lb = np.meshgrid(chord * _LENGTHS, chord * _LENGTHS, indexing="ij")
+    la, lb = la.ravel(), lb.ravel()  # (C,)
+    # position / derivatives for every candidate: fixed part plus length x tangent part
+    out = []
+    for h in _H:
+        fixed = h[:, 0:1] * a + h[:, 2:3] * b  # (S, 4)
+        out.append(fixed[None] + la[:, None, None] * (h[:, 1:2] * ta)[None]
+                   + lb[:, None, None] * (h[:, 3:4] * tb)[None])  # (C, S, 4)
+    value, d1, d2 = out
+    v1, v2 = d1[..., :3], d2[..., :3]
+    cross = np.stack([v1[..., 1] * v2[..., 2] - v1[..., 2] * v2[..., 1],
+                      v1[..., 2] * v2[..., 0] - v1[..., 0] * v2[..., 2],
+                      v1[..., 0] * v2[..., 1] - v1[..., 1] * v2[..., 0]], axis=-1)
+    speed = np.sqrt((v1**2).sum(axis=-1))
+    kappa = np.sqrt((cross**2).sum(axis=-1)) / np.maximum(speed, 1e-12) ** 3
+    radius = value[..., 3]
+    kr = np.where(radius > 0, kappa * radius, np.inf).max(axis=1)
+    kr = np.where(speed.min(axis=1) > 1e-6 * chord, kr, np.inf)  # no cusp
+    score = kr + 1e-3 * (np.log(la / chord) ** 2 + np.log(lb / chord) ** 2)
+    best = int(np.argmin(score))
+    return float(la[best]), float(lb[best]), float(kr[best])
+
+
 def _hermite_tube(vessels, parent: int, t_in: float, daughter: int, t_out: float) -> HermiteTube:
     """The tube from the parent's inlet section to a daughter's outlet section: cubic Hermite
     whose end derivatives are the vessels' 4-D tangents (direction and radius slope per mm)
-    scaled by the chord, so position, direction and radius are continuous at both cuts."""
+    scaled by the lengths of :func:`tube_tangent_lengths`, so position, direction and radius
+    are continuous at both cuts and the tube bends as little as its ends allow."""
     pv, dv = vessels[parent], vessels[daughter]
     a, da = pv.evaluate(t_in)[0], pv.evaluate(t_in, 1)[0]
     b, db = dv.evaluate(t_out)[0], dv.evaluate(t_out, 1)[0]
-    chord = max(np.linalg.norm(b[:3] - a[:3]), 1e-9)
-    return HermiteTube(a, da / np.linalg.norm(da[:3]) * chord, b, db / np.linalg.norm(db[:3]) * chord)
+    ta, tb = da / np.linalg.norm(da[:3]), db / np.linalg.norm(db[:3])
+    la, lb, kr = tube_tangent_lengths(a, ta, b, tb)
+    tube = HermiteTube(a, ta * la, b, tb * lb)
+    tube.max_curvature_radius = kr
+    return tube
 
 
 def _data_tube(vessels, parent, t_in, path, daughter, t_reach):
@@ -218,21 +269,51 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) 
         s_hi.append(dv.length_mm - min_sweep * float(dv.evaluate(1.0)[0, 3]))
     s_out, s_hi = np.array(s_out), np.array(s_hi)
 
-    # 3. Hermite tubes to the outlets; push an outlet downstream until its disc is clear
-    #    of every other tube (then the union of tubes cannot fold over an outlet).
+    # 3. Hermite tubes to the outlets.  Push an outlet downstream until its disc is clear
+    #    of every other tube (then the union of tubes cannot fold over an outlet) and
+    #    until its tube bends no tighter than curvature x radius = max_kr (a swept tube
+    #    folds at 1): a daughter leaving at a wide angle needs a longer tube to turn.
+    #    When an outlet cannot move further, the inlet cut moves upstream instead.
+    max_kr = 0.96 * options.get("max_curvature_radius", 0.5)
+    s_in_lo = max(s_lo, s_in - 4.0 * r_f)
+    # a daughter that feeds a furcation keeps room for that one's inlet cut (no merging
+    # caused by a longer tube)
+    s_bent_hi = np.array([max(s0, min(hi, vessels[d].length_mm - (beta + min_sweep) * float(vessels[d].evaluate(1.0)[0, 3])))
+                          if getattr(vessels[d], "feeds_furcation", False) else hi
+                          for (d, _), s0, hi in zip(daughters, s_out, s_hi)])
     for _ in range(40):
         s_out = np.minimum(s_out, s_hi)
         t_outs = [float(t_at_arc(vessels[d], s)) for (d, _), s in zip(daughters, s_out)]
         tubes = [_hermite_tube(vessels, group.parent, t_in, d, to) for (d, _), to in zip(daughters, t_outs)]
         outlets = [_section(vessels[d], to) for (d, _), to in zip(daughters, t_outs)]
+        kr = np.array([tb.max_curvature_radius for tb in tubes])
+        bent = kr > max_kr
+        radii = np.array([o.radius for o in outlets])
+        room = s_out < s_bent_hi - 1e-9
+        pull = bool((bent & ~room).any()) and s_in > s_in_lo + 1e-9
+        if (bent & room).any() or pull:
+            # the clearance check waits until the tubes are bent right (they change)
+            s_out = np.where(bent & room, np.minimum(s_out + 0.5 * np.minimum(kr / max_kr, 3.0) * radii,
+                                                     s_bent_hi), s_out)
+            if pull:
+                s_in = max(s_in_lo, s_in - 0.5 * r_f)
+                t_in = float(t_at_arc(pv, s_in))
+                inlet = _section(pv, t_in)
+            continue
         polys = [sample_polyline(tb, 300)[0] for tb in tubes]
         blocked = np.array([not _clear(circle_points(outlets[k]), polys[:k] + polys[k + 1:]) for k in range(degree)])
-        movable = blocked & (s_out < s_hi)
+        movable = blocked & (s_out < s_hi - 1e-9)
         if not movable.any():
             break
-        s_out = s_out + movable * 0.25 * np.array([o.radius for o in outlets])
+        s_out = s_out + movable * 0.25 * radii
+    else:
+        polys = [sample_polyline(tb, 300)[0] for tb in tubes]
+        blocked = np.array([not _clear(circle_points(outlets[k]), polys[:k] + polys[k + 1:]) for k in range(degree)])
     for k in np.flatnonzero(blocked):
         warnings.append(f"vessel {daughters[k][0]}: too short to clear the outlet of furcation at point {group.point}")
+    for k in np.flatnonzero(bent):
+        warnings.append(f"furcation at point {group.point}: the tube to vessel {daughters[k][0]} bends to "
+                        f"curvature x radius {tubes[k].max_curvature_radius:.2f} with its cuts at their limits")
 
     # 4. Final apexes on the tubes themselves, and the apical sections there.
     apex, apical = [], []

@@ -77,6 +77,10 @@ class PSplineProblem:
     knots: np.ndarray
     order: int  # difference penalty order (2 or 3)
     fixed: dict  # control point index -> (4,) value
+    # Set by fit_pspline when a curvature bound is asked for: the bound met, the largest
+    # curvature x radius of the unbounded fit and how far (in radii) the bound moved
+    # the model away from the data (see limit_curvature); None = no bound asked.
+    curvature: dict | None = None
 
     @property
     def n_control(self) -> int:
@@ -97,14 +101,15 @@ def _free_split(problem: PSplineProblem, cols: slice):
     return N, D, free_idx, fixed_idx, fixed_val
 
 
-def _normal_pieces(N, D, free_idx, fixed_idx, fixed_val, data):
+def _normal_pieces(N, D, free_idx, fixed_idx, fixed_val, data, weights=None):
     NF, NC = N[:, free_idx], N[:, fixed_idx]
     DF, DC = D[:, free_idx], D[:, fixed_idx]
+    WDF = DF if weights is None else weights[:, None] * DF
     y = data - NC @ fixed_val if fixed_idx.size else data.copy()
     G = NF.T @ NF
-    Q = DF.T @ DF
+    Q = WDF.T @ DF
     b = NF.T @ y
-    e = DF.T @ (DC @ fixed_val) if fixed_idx.size else np.zeros_like(b)
+    e = WDF.T @ (DC @ fixed_val) if fixed_idx.size else np.zeros_like(b)
     return NF, G, Q, b, e, y
 
 
@@ -157,15 +162,26 @@ def solve_fixed_lambda(G, Q, b, e, lam: float) -> np.ndarray:
     return linalg.solveh_banded(_to_banded(A, DEGREE), b - lam * e, check_finite=False)
 
 
-def fit_pspline(problem: PSplineProblem, lambda_s: float | None = None, lambda_r: float | None = None):
+def fit_pspline(problem: PSplineProblem, lambda_s: float | None = None, lambda_r: float | None = None,
+                max_curvature_radius: float | None = None, tolerance_radii: float = 0.25):
     """Fit the control points of ``problem``.
 
     Parameters
     ----------
     problem : data, knots, penalty order and fixed control points (a NaN coordinate
-        in a fixed value leaves that coordinate free).
+        in a fixed value leaves that coordinate free).  Its ``curvature`` record is
+        set when a curvature bound is asked for.
     lambda_s, lambda_r : smoothing weights for space and radius (dimensionless:
         penalty over data misfit, both in mm^2); None = chosen by AIC.
+    max_curvature_radius : upper bound on curvature x model radius along the whole
+        vessel (dimensionless, < 1 so the swept tube cannot fold on itself); None = no
+        bound.  When meeting it would move the model more than ``tolerance_radii``
+        local radii further from a data point than the unbounded fit, the bound is
+        relaxed step by step (x 1.1, 1.2, 1.4, 1.6, 1.8, never to 0.95 or more): the data
+        themselves bend that tightly.  See :func:`limit_curvature`.
+    tolerance_radii : the extra distance to the data, in local radii, that the bound
+        may cost beyond the data's own scatter (twice the RMS distance of the data to
+        the unbounded fit).
 
     Returns
     -------
@@ -173,8 +189,10 @@ def fit_pspline(problem: PSplineProblem, lambda_s: float | None = None, lambda_r
     """
     K = problem.n_control
     P = np.zeros((K, 4))
-    lambdas = []
-    for cols, lam in ((slice(0, 3), lambda_s), (slice(3, 4), lambda_r)):
+    lambdas = [0.0, 0.0]
+    problem.curvature = None
+    # Radius first: the curvature bound on the space fit is relative to the model radius.
+    for slot, cols, lam in ((1, slice(3, 4), lambda_r), (0, slice(0, 3), lambda_s)):
         N, D, free_idx, fixed_idx, fv = _free_split(problem, cols)
         if fixed_idx.size:
             P[fixed_idx, cols] = fv
@@ -182,8 +200,152 @@ def fit_pspline(problem: PSplineProblem, lambda_s: float | None = None, lambda_r
         if lam is None:
             lam = aic_search(NF, G, Q, b, e, y)[0]
         P[free_idx, cols] = solve_fixed_lambda(G, Q, b, e, lam)
-        lambdas.append(float(lam))
+        lambdas[slot] = float(lam)
+    if max_curvature_radius is not None and problem.n_control > len(problem.fixed):
+        pieces = _free_split(problem, slice(0, 3))
+        P, problem.curvature = _bounded_fit(problem, P, lambdas[0], float(max_curvature_radius),
+                                            tolerance_radii, pieces)
     return P, lambdas[0], lambdas[1]
+
+
+def _data_distance(problem: PSplineProblem, P: np.ndarray) -> np.ndarray:
+    """Distance (m,) from each data point to the spline, over the local model radius, on
+    the 16-per-span samples (brute force: m x S is small)."""
+    _, B0, _, _ = basis_derivatives(problem.knots, 16)
+    curve = B0 @ P
+    d2 = ((problem.data[:, None, :3] - curve[None, :, :3]) ** 2).sum(axis=2)
+    nearest = np.argmin(d2, axis=1)
+    return np.sqrt(d2[np.arange(d2.shape[0]), nearest]) / np.maximum(curve[nearest, 3], 1e-9)
+
+
+def _bounded_fit(problem, P, lam, max_kr, tolerance_radii, pieces):
+    """The curvature-bounded space fit, relaxing the bound only as far as the data need.
+
+    Ladder of bounds (tightest first).  When even the loosest costs more than the
+    tolerance, the misfit does not come from the bound's level but from kinks in the
+    data (BraVa's back-tracking points): the tightest bound is kept.
+    """
+    free_kr = float(curvature_radius_product(problem.knots, P, 16)[0].max())
+    m = problem.data.shape[0]
+    record = {"bound": max_kr, "free_kr": free_kr, "kr": free_kr, "departure_radii": np.zeros(m)}
+    if free_kr <= max_kr:
+        return P, record
+    base = _data_distance(problem, P)
+    ladder = [c for c in max_kr * np.array([1.0, 1.1, 1.2, 1.4, 1.6, 1.8]) if c < 0.95] or [max_kr]
+    tried = {}
+
+    def attempt(i):
+        if i not in tried:
+            # aim 2 % under the bound: the samples miss the peaks between them by less
+            Pc = limit_curvature(problem, P, lam, 0.98 * ladder[i], pieces)
+            departure = np.maximum(_data_distance(problem, Pc) - base, 0.0)
+            kr = float(curvature_radius_product(problem.knots, Pc, 16)[0].max())
+            tried[i] = (Pc, {"bound": float(ladder[i]), "free_kr": free_kr, "kr": kr,
+                             "departure_radii": departure})
+        return tried[i]
+
+    # The bound may move the model by the tolerance plus the data's own scatter about the
+    # unbounded fit (twice its RMS, in radii): sparse, noisy files (BraVa) get the room
+    # their noise already takes, dense clean ones (the ICA) keep close to their data.
+    allowed = tolerance_radii + 2.0 * float(np.sqrt(np.mean(base**2)))
+
+    def within(i):
+        return bool(attempt(i)[1]["departure_radii"].max() <= allowed)
+
+    if within(0) or len(ladder) == 1 or not within(len(ladder) - 1):
+        return attempt(0)
+    i = next(i for i in range(1, len(ladder)) if within(i))
+    return attempt(i)
+
+
+_BASIS_CACHE: dict = {}
+
+
+def basis_derivatives(knots: np.ndarray, samples_per_span: int = 8):
+    """Sample parameters (S,) and the (S, K) basis matrices of the value, first and second
+    derivative there, ``samples_per_span`` per knot span (cached per knot vector: the
+    clamped uniform knots depend only on K)."""
+    key = (knots.shape[0], samples_per_span, knots.tobytes())
+    hit = _BASIS_CACHE.get(key)
+    if hit is None:
+        K = knots.shape[0] - DEGREE - 1
+        spans = K - DEGREE
+        u = np.linspace(0.0, 1.0, spans * samples_per_span + 1)
+        eye = BSpline(knots, np.eye(K), DEGREE, extrapolate=False)
+        hit = (u, eye(u), eye.derivative(1)(u), eye.derivative(2)(u))
+        if len(_BASIS_CACHE) > 256:
+            _BASIS_CACHE.clear()
+        _BASIS_CACHE[key] = hit
+    return hit
+
+
+def curvature_radius_product(knots: np.ndarray, control_points: np.ndarray, samples_per_span: int = 8):
+    """Curvature x radius (dimensionless) of the spline at ``samples_per_span`` samples per
+    knot span, and the (S, K) value basis there."""
+    _, B0, B1, B2 = basis_derivatives(knots, samples_per_span)
+    d1 = B1 @ control_points[:, :3]
+    d2 = B2 @ control_points[:, :3]
+    r = np.maximum(B0 @ control_points[:, 3], 0.0)
+    speed = np.sqrt(np.einsum("ij,ij->i", d1, d1))
+    # the cross product written out: np.cross costs more than the rest on these small arrays
+    cx = d1[:, 1] * d2[:, 2] - d1[:, 2] * d2[:, 1]
+    cy = d1[:, 2] * d2[:, 0] - d1[:, 0] * d2[:, 2]
+    cz = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    kappa = np.sqrt(cx * cx + cy * cy + cz * cz) / np.maximum(speed, 1e-300) ** 3
+    return kappa * r, B0
+
+
+def limit_curvature(problem: PSplineProblem, P: np.ndarray, lam: float, max_kr: float, pieces,
+                    max_iterations: int = 60):
+    """Bend the space fit no tighter than curvature x radius = ``max_kr``.
+
+    A swept tube of radius r around a centerline of curvature kappa folds on itself where
+    kappa r >= 1 (the inner wall's normal offset passes the centre of curvature), so the
+    mesher needs kappa r < 1 with a margin.  Sparse data (BraVa: ~2 mm between points for
+    0.5 mm radii, turning 30-60 degrees per step near furcations) make the AIC spline
+    overshoot between points.
+
+    The bound is the convex constraint |C''(u_s)| <= max_kr |C'(u_s)|^2 / r(u_s) at
+    samples u_s (|C''| >= its normal part, so it implies the bound on kappa r); it is met
+    by a local penalty sum_s w_s |C''(u_s)|^2 added to the P-spline objective, whose
+    weights follow the constraint's Lagrange multipliers: multiplied up where the bound
+    is broken, relaxed where it is slack.  Penalising only where the bend is too tight,
+    instead of raising lambda for the whole vessel, spreads the bend over the shortest
+    stretch that can hold it and keeps the AIC fit elsewhere (a larger global lambda
+    does not even work: the bend moves to the clamped ends and tightens there).  The
+    system keeps the P-spline's band (bandwidth = degree).
+
+    Returns the control points (the closest to the bound reached if it was not met).
+    """
+    N, D, free_idx, fixed_idx, fv = pieces
+    kr, _ = curvature_radius_product(problem.knots, P, 16)
+    if kr.max() <= max_kr:
+        return P
+    _, B0, B1, B2 = basis_derivatives(problem.knots, 16)
+    NF, G, Q, b, e, y = _normal_pieces(N, D, free_idx, fixed_idx, fv, problem.data[:, :3])
+    B2F, B2C = B2[:, free_idx], B2[:, fixed_idx]
+    c2_fixed = B2C @ fv if fixed_idx.size else np.zeros((B2.shape[0], 3))
+    # weight scale: one sample's |C''|^2 on a par with one data point's squared misfit
+    seed = np.trace(G) / max(np.trace(B2F.T @ B2F), 1e-300) * B2.shape[0] / max(N.shape[0], 1)
+    w = np.zeros(B2.shape[0])
+    A0 = G + lam * Q
+    rhs0 = b - lam * e
+    best = None
+    for _ in range(max_iterations):
+        ratio = kr / max_kr
+        w = np.where(ratio > 1.0, np.maximum(w, 1e-3 * seed) * np.minimum(ratio, 3.0) ** 4,
+                     w * np.sqrt(np.maximum(ratio, 0.25)))
+        WB = w[:, None] * B2F
+        A = A0 + WB.T @ B2F
+        rhs = rhs0 - WB.T @ c2_fixed
+        P = P.copy()
+        P[free_idx, :3] = solve_fixed_lambda(A, np.zeros_like(A), rhs, np.zeros_like(rhs), 0.0)
+        kr, _ = curvature_radius_product(problem.knots, P, 16)
+        if kr.max() <= max_kr:
+            return P
+        if best is None or kr.max() < best[0]:
+            best = (kr.max(), P)
+    return best[1]
 
 
 def start_constraint(knots: np.ndarray, position: np.ndarray, derivative: np.ndarray) -> dict:
