@@ -40,13 +40,13 @@ Conventions
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import numpy as np
 
 from vascmesh.errors import ReadError, WriteError
 from vascmesh.io._atomic import atomic_path
+from vascmesh.io._vtk import captured_vtk_errors
 from vascmesh.io.repair import merge_coincident, orient_from_inlets, repair_zero_radii
 from vascmesh.network import Network
 
@@ -55,31 +55,6 @@ FLOW_DIRECTED = "vascmesh_flow_directed"
 
 
 # ---------------------------------------------------------------------- reading
-@contextlib.contextmanager
-def _captured_vtk_errors():
-    """Collect VTK's error and warning text instead of printing it, so that a bad
-    file becomes one ReadError with VTK's own explanation."""
-    import vtk
-
-    sink = vtk.vtkStringOutputWindow()
-    previous = vtk.vtkOutputWindow.GetInstance()
-    previous.Register(None)
-    vtk.vtkOutputWindow.SetInstance(sink)
-    # VTK 9 also logs every error to stderr through vtkLogger; silence it meanwhile.
-    verbosity = vtk.vtkLogger.GetCurrentVerbosityCutoff()
-    vtk.vtkLogger.SetStderrVerbosity(vtk.vtkLogger.VERBOSITY_OFF)
-    messages: list[str] = []
-    try:
-        yield messages, sink
-    finally:
-        text = sink.GetOutput()
-        if text:
-            messages.append(text)
-        vtk.vtkLogger.SetStderrVerbosity(verbosity)
-        vtk.vtkOutputWindow.SetInstance(previous)
-        previous.UnRegister(None)
-
-
 def _first_error(messages: list[str]) -> str:
     text = " ".join(messages)
     # VTK messages look like "ERROR: In file.cxx, line 123\nvtkReader (0x..): what is wrong"
@@ -125,7 +100,7 @@ def _load_polydata(path: Path):
         reader.ReadAllFieldsOn()
         reader.ReadAllVectorsOn()
     reader.SetFileName(str(path))
-    with _captured_vtk_errors() as (messages, sink):
+    with captured_vtk_errors() as (messages, sink):
         reader.Update()
         errors = sink.GetOutput()
     output = reader.GetOutput() if xml else reader.GetOutputDataObject(0)
@@ -363,7 +338,7 @@ def write(network: Network, path) -> None:
     writer.SetInputData(polydata)
     with atomic_path(path) as tmp:
         writer.SetFileName(str(tmp))
-        with _captured_vtk_errors() as (_, sink):
+        with captured_vtk_errors() as (_, sink):
             ok = writer.Write()
             errors = sink.GetOutput()
         if ok != 1 or (errors and "ERROR" in errors.upper()):
