@@ -95,6 +95,16 @@ def mesh(
         from vascmesh.model import fit
 
         model = fit(network)
+        # (modeling) refuse a model whose data bend tighter than the lumen (hairpin) or that
+        # folds (curvature x radius near 1): the swept mesh would invert or misplace the wall
+        from vascmesh.model import check_model
+
+        model_problems = check_model(model)
+        if model_problems and not allow_invalid:
+            from vascmesh.errors import ModelError
+
+            raise ModelError(f"{source}: not meshed: {'; '.join(model_problems[:5])} -- rerun with "
+                             "--allow-invalid to mesh it anyway")
         if extensions is not None:
             from vascmesh.model.extensions import add_flow_extensions
 

@@ -25,6 +25,14 @@ Additions made by the modeling side (no existing name changed its meaning):
   ``swept`` False (``t_start == t_end``): the mesher must not sweep it, the
   furcation block covers it (its tubes run through it).
 - :meth:`NetworkModel.sample` gives the model centerline back as a Network.
+- Curvature bound (second pass): every vessel is fitted with curvature x radius <=
+  ``options["max_curvature_radius"]`` (0.5) along its whole length, relaxed per vessel
+  only where the data need it (recorded on the vessel's fitting problem), and every
+  furcation tube stays under 0.48; a swept tube folds at 1.
+  :attr:`NetworkModel.hairpins` lists the places where the data bend tighter than the
+  bound can follow (the model departs from them by more than the tolerance in the swept
+  part); ``vascmesh.model.check_model`` reports them with any fold made by edits, and the
+  mesh CLI refuses such a model.
 """
 
 from __future__ import annotations
@@ -179,6 +187,8 @@ class NetworkModel:
     furcations : the FurcationModels.
     options : the fitting options used.
     warnings : what the fitting reported.
+    hairpins : where the data bend tighter than the curvature bound lets the model
+        follow, in the swept part of a vessel (see :func:`vascmesh.model.check_model`).
     """
 
     network: object
@@ -186,6 +196,8 @@ class NetworkModel:
     furcations: list[FurcationModel]
     options: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    # [{"vessel", "t" (parameters of the data points left too far), "departure_radii"}]
+    hairpins: list[dict] = field(default_factory=list)
 
     def sample(self, spacing_mm: float = 0.5):
         """The model centerline as a Network: points every ``spacing_mm`` (at most) along

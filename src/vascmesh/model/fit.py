@@ -29,7 +29,7 @@ DEFAULTS = {
     "outlet_cut_radii": 1.0,
     "min_sweep_radii": 0.25,
     "max_curvature_radius": 0.5,
-    "curvature_tolerance_radii": 0.25,
+    "curvature_tolerance_radii": 0.75,
 }
 
 
@@ -135,8 +135,75 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
             vessels[int(b)].feeds_furcation = True
     _initial_groups(model, topo)
     _build_all_furcations(model)
+    _find_hairpins(model)
     model.seconds = time.process_time() - start
     return model
+
+
+def _find_hairpins(model: NetworkModel) -> None:
+    """Data points of a swept vessel part that the curvature-bounded fit had to leave further
+    than the tolerance (the data turn tighter than the lumen can): a hairpin."""
+    model.hairpins = []
+    for v in model.vessels:
+        record = getattr(v._problem, "curvature", None) or {}
+        far = record.get("too_far")
+        if far is None or not v.swept:
+            continue
+        u = v._problem.u
+        inside = far & (u >= v.t_start) & (u <= v.t_end)
+        over = record["over_bound_t"]
+        over = over[(over >= v.t_start) & (over <= v.t_end)]
+        if inside.any() or over.size:
+            dep = float(record["departure_radii"][inside].max()) if inside.any() else 0.0
+            model.hairpins.append({"vessel": v.id, "t": sorted(u[inside].tolist() + over.tolist()),
+                                   "departure_radii": dep, "curvature_radius": record["kr"]})
+            model.warnings.append(
+                f"vessel {v.id} (from point {v.start_point} to {v.end_point}): the data bend tighter than its lumen "
+                f"radius allows (unbounded curvature x radius {record['free_kr']:.2f}); bounded to "
+                f"{record['bound']:.2f}, the model reaches {record['kr']:.2f} and leaves {int(inside.sum())} data "
+                f"point(s) up to {dep:.2f} radii away")
+
+
+def check_model(model: NetworkModel, max_curvature_radius: float = 0.9, n: int = 400) -> list[str]:
+    """Problems that would make a swept mesh of the model fold or misrepresent the data.
+
+    Checks: the hairpins found by :func:`fit`; curvature x radius of every swept vessel
+    part and every furcation tube below ``max_curvature_radius`` (a swept tube folds at
+    1; edits such as :func:`move_control_point` can break the bound the fit keeps);
+    each furcation by :func:`vascmesh.model.furcation.check_furcation`.
+
+    Parameters
+    ----------
+    model : NetworkModel.
+    max_curvature_radius : the largest curvature x radius tolerated (dimensionless).
+    n : samples per vessel / tube.
+
+    Returns
+    -------
+    list of str, empty when the model can be meshed.
+    """
+    from vascmesh.model.furcation import check_furcation
+    from vascmesh.model.geometry import curvature
+
+    problems = [f"vessel {h['vessel']}: hairpin, the data bend tighter than the lumen radius "
+                f"(model curvature x radius {h['curvature_radius']:.2f}, {h['departure_radii']:.2f} radii away from "
+                "the data)" for h in model.hairpins]
+    for v in model.vessels:
+        if not v.swept:
+            continue
+        t = np.linspace(v.t_start, v.t_end, n)
+        kr = curvature(v, t) * v.evaluate(t)[:, 3]
+        if kr.max() >= max_curvature_radius:
+            problems.append(f"vessel {v.id}: curvature x radius reaches {kr.max():.2f} at t = {t[np.argmax(kr)]:.3f} "
+                            "(the swept tube folds at 1)")
+    t = np.linspace(0.0, 1.0, n)
+    for f in model.furcations:
+        for k, tube in enumerate(f.tubes):
+            kr = curvature(tube, t) * tube.evaluate(t)[:, 3]
+            if kr.max() >= max_curvature_radius:
+                problems.append(f"furcation {f.id} (point {f.point}): tube {k} curvature x radius reaches {kr.max():.2f}")
+        problems += [f"furcation {f.id} (point {f.point}): {p}" for p in check_furcation(f) if "curvature" not in p]
+    return problems
 
 
 def _initial_groups(model: NetworkModel, topo) -> None:

@@ -239,9 +239,10 @@ def _bounded_fit(problem, P, lam, max_kr, tolerance_radii, pieces):
             # aim 2 % under the bound: the samples miss the peaks between them by less
             Pc = limit_curvature(problem, P, lam, 0.98 * ladder[i], pieces)
             departure = np.maximum(_data_distance(problem, Pc) - base, 0.0)
-            kr = float(curvature_radius_product(problem.knots, Pc, 16)[0].max())
-            tried[i] = (Pc, {"bound": float(ladder[i]), "free_kr": free_kr, "kr": kr,
-                             "departure_radii": departure})
+            kr_samples = curvature_radius_product(problem.knots, Pc, 16)[0]
+            u = basis_derivatives(problem.knots, 16)[0]
+            tried[i] = (Pc, {"bound": float(ladder[i]), "free_kr": free_kr, "kr": float(kr_samples.max()),
+                             "departure_radii": departure, "over_bound_t": u[kr_samples > 1.02 * ladder[i]]})
         return tried[i]
 
     # The bound may move the model by the tolerance plus the data's own scatter about the
@@ -250,10 +251,19 @@ def _bounded_fit(problem, P, lam, max_kr, tolerance_radii, pieces):
     allowed = tolerance_radii + 2.0 * float(np.sqrt(np.mean(base**2)))
 
     def within(i):
-        return bool(attempt(i)[1]["departure_radii"].max() <= allowed)
+        record = attempt(i)[1]
+        return bool(record["departure_radii"].max() <= allowed and record["over_bound_t"].size == 0)
 
-    if within(0) or len(ladder) == 1 or not within(len(ladder) - 1):
+    if within(0) or len(ladder) == 1:
         return attempt(0)
+    if not within(len(ladder) - 1):
+        # Not a matter of the bound's level: kinks in the data (BraVa), or a real hairpin
+        # tighter than ~ the radius.  Keep the tightest bound and flag the data points
+        # left further than allowed and where the bound was not reached (fit() reports
+        # those in the swept part).
+        Pc, record = attempt(0)
+        record["too_far"] = record["departure_radii"] > allowed
+        return Pc, record
     i = next(i for i in range(1, len(ladder)) if within(i))
     return attempt(i)
 
