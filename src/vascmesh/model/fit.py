@@ -269,7 +269,8 @@ def _rebuild_furcations(model: NetworkModel, vessel_ids) -> None:
             touched.add(fid)
     for fid in sorted(touched):
         try:
-            model.furcations[fid] = build_group(model.vessels, model._groups[fid], fid, model.options, model.warnings)
+            model.furcations[fid] = build_group(model.vessels, model._groups[fid], fid, model.options, model.warnings,
+                                                 warm_start=True)
         except CutConflict:
             model.warnings.append(f"furcation {fid}: parent vessel now too short for its cuts; cuts kept")
 
@@ -462,6 +463,7 @@ def summary(model: NetworkModel) -> dict:
         "lambda_s": stats(ls),
         "lambda_r": stats(lr),
         "seconds": float(getattr(model, "seconds", 0.0)),
+        "hairpins": len(model.hairpins),
         "warnings": list(model.warnings),
     }
 

@@ -47,6 +47,7 @@ class Group:
     parent: int
     daughters: list = field(default_factory=list)  # [(vessel id, [internal vessel ids])]
     internal: list = field(default_factory=list)
+    cuts: tuple | None = None  # (inlet arc mm, {daughter: outlet arc mm}) of the last build
 
 
 class CutConflict(Exception):
@@ -216,10 +217,14 @@ def _clear(ring, polys) -> bool:
     return True
 
 
-def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) -> FurcationModel:
+def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
+                warm_start: bool = False) -> FurcationModel:
     """Model one (merged) furcation and set the cut parameters of the vessels around it.
 
     The parent's ``t_start`` must already be final (groups are built upstream first).
+    ``warm_start`` (edits): the cut search starts from the last build's cuts where those
+    were longer, so a drag does not search again for the lengths it already found
+    (cuts then never shorten during an edit session; a fresh fit finds the shortest).
     Raises CutConflict when the parent cannot hold the inlet cut.
     """
     beta = options["inlet_cut_radii"]
@@ -274,8 +279,15 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) 
     #    until its tube bends no tighter than curvature x radius = max_kr (a swept tube
     #    folds at 1): a daughter leaving at a wide angle needs a longer tube to turn.
     #    When an outlet cannot move further, the inlet cut moves upstream instead.
+    if warm_start and group.cuts is not None:
+        s_in_prev, s_out_prev = group.cuts
+        s_in = float(np.clip(min(s_in, s_in_prev), s_lo, s_in))
+        t_in = float(t_at_arc(pv, s_in))
+        inlet = _section(pv, t_in)
+        s_out = np.maximum(s_out, [s_out_prev.get(d, 0.0) for d, _ in daughters])
     max_kr = 0.96 * options.get("max_curvature_radius", 0.5)
     s_in_lo = max(s_lo, s_in - 4.0 * r_f)
+    _tube_cache: dict = {}
     # a daughter that feeds a furcation keeps room for that one's inlet cut (no merging
     # caused by a longer tube)
     s_bent_hi = np.array([max(s0, min(hi, vessels[d].length_mm - (beta + min_sweep) * float(vessels[d].evaluate(1.0)[0, 3])))
@@ -284,7 +296,10 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) 
     for _ in range(40):
         s_out = np.minimum(s_out, s_hi)
         t_outs = [float(t_at_arc(vessels[d], s)) for (d, _), s in zip(daughters, s_out)]
-        tubes = [_hermite_tube(vessels, group.parent, t_in, d, to) for (d, _), to in zip(daughters, t_outs)]
+        # only the tubes whose cuts moved are rebuilt (the length search is the costly part)
+        tubes = [_tube_cache.get((d, t_in, to)) or _tube_cache.setdefault(
+                 (d, t_in, to), _hermite_tube(vessels, group.parent, t_in, d, to))
+                 for (d, _), to in zip(daughters, t_outs)]
         outlets = [_section(vessels[d], to) for (d, _), to in zip(daughters, t_outs)]
         kr = np.array([tb.max_curvature_radius for tb in tubes])
         bent = kr > max_kr
@@ -293,8 +308,10 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) 
         pull = bool((bent & ~room).any()) and s_in > s_in_lo + 1e-9
         if (bent & room).any() or pull:
             # the clearance check waits until the tubes are bent right (they change)
-            s_out = np.where(bent & room, np.minimum(s_out + 0.5 * np.minimum(kr / max_kr, 3.0) * radii,
-                                                     s_bent_hi), s_out)
+            # kappa r falls about as 1 / chord: lengthen each bent tube's chord in proportion
+            chords = np.array([np.linalg.norm(o.center - inlet.center) for o in outlets])
+            step = np.maximum(0.25 * radii, chords * (np.minimum(kr / max_kr, 4.0) - 1.0))
+            s_out = np.where(bent & room, np.minimum(s_out + step, s_bent_hi), s_out)
             if pull:
                 s_in = max(s_in_lo, s_in - 0.5 * r_f)
                 t_in = float(t_at_arc(pv, s_in))
@@ -323,6 +340,7 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list) 
         apical.append(_section(tubes[i], t_apex))
     apex = np.array(apex).reshape(-1, 3)
 
+    group.cuts = (float(s_in), {d: float(so) for (d, _), so in zip(daughters, s_out)})
     pv.t_end = t_in
     pv.downstream_furcation = fid
     for (d, _), to in zip(daughters, t_outs):
