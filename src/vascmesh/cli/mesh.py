@@ -101,10 +101,10 @@ def mesh(
 
         model_problems = check_model(model)
         if model_problems and not allow_invalid:
-            from vascmesh.errors import ModelError
-
-            raise ModelError(f"{source}: not meshed: {'; '.join(model_problems[:5])} -- rerun with "
-                             "--allow-invalid to mesh it anyway")
+            regions = [("vessel", h["vessel"]) for h in model.hairpins] or [("model", 0)]
+            raise MeshError(f"{output}: not written: the model of {source.name} cannot be meshed faithfully: "
+                            f"{'; '.join(model_problems[:5])} -- rerun with --allow-invalid to mesh it anyway",
+                            regions=regions)
         if extensions is not None:
             from vascmesh.model.extensions import add_flow_extensions
 
