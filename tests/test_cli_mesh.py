@@ -104,6 +104,24 @@ def test_inverted_mesh_is_not_written_without_allow_invalid(tmp_path):
     assert result.exception.regions  # names the vessels / furcations at fault
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hairpin.swc"]  # nothing else
 
+
+
+def test_inverted_cells_are_refused_then_written_and_reported_with_allow_invalid(tmp_path, monkeypatch):
+    """A model made to follow the hairpin (no curvature bound) gives inverted cells: the CLI
+    refuses them at the mesh check, and writes them, reported, only with --allow-invalid."""
+    import functools
+
+    import vascmesh.model
+
+    monkeypatch.setattr(vascmesh.model, "fit", functools.partial(vascmesh.model.fit, max_curvature_radius=None))
+    monkeypatch.setattr(vascmesh.model, "check_model", lambda model: [])
+    source = hairpin(tmp_path / "hairpin.swc")
+    out = tmp_path / "hairpin.vtu"
+    result = invoke("mesh", source, "-o", out, "--nodes", 16)
+    assert result.exit_code == 1 and isinstance(result.exception, MeshError)
+    assert "--allow-invalid" in str(result.exception) and result.exception.regions
+    assert not out.exists()
+
     result = invoke("mesh", source, "-o", out, "--nodes", 16, "--allow-invalid", "--json")
     assert result.exit_code == 0, result.output
     record = json.loads(result.stdout)
