@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from scipy.sparse import csgraph
 from scipy import sparse
+from scipy.spatial import cKDTree
 
 from vascmesh.errors import ExtractionError
 from vascmesh.network import Network
@@ -94,7 +95,9 @@ def _closest_point_to_lines(points, directions, prior, weight):
 
 
 def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float = 0.5,
-         spur_radii: float = 2.0, report: dict | None = None) -> Network:
+         spur_radii: float = 2.0, linearity_threshold: float = 0.4, fill_min: float = 0.75,
+         lobe_max: float = 1.03,
+         report: dict | None = None) -> Network:
     """Extract the centerline network of a vessel surface.
 
     Parameters
@@ -119,6 +122,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         non-manifold, holes in the wall, no tube found).
     """
     from vascmesh.extract.preprocess import preprocess
+    from vascmesh.extract.curves import laplacian_smooth, linearity
     from vascmesh.extract.sections import SectionCutter, refine
     from vascmesh.extract.skeleton import geodesic_distance, reeb_skeleton
 
@@ -197,12 +201,103 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     all_t = np.concatenate([_tangents(s[0]) for s in samples])
     owner = np.concatenate(owner)
     sec = refine(cutter, all_xyz, all_t, all_r)
-    # a good section: closed contour around the sample, round, and the sample did not jump
-    round_ = sec.valid & (sec.mean_distance > 0) & (np.abs(sec.radius / np.maximum(sec.mean_distance, 1e-300) - 1) < 0.08)
-    stay = sec.valid & (np.linalg.norm(np.nan_to_num(sec.centroid) - all_xyz, axis=1) < 0.75 * all_r)
-    good = round_ & stay
+    # --- which sections are trustworthy: a branch's tube section, not a joint or an end zone
+    valid = sec.valid
+    centre = np.where(valid[:, None], np.nan_to_num(sec.centroid), all_xyz)
+    round_ = valid & (sec.mean_distance > 0) & (np.abs(sec.radius / np.maximum(sec.mean_distance, 1e-300) - 1) < 0.08)
+    stay = valid & (np.linalg.norm(centre - all_xyz, axis=1) < 0.75 * all_r)
+    # in-plane inscribed / area-equivalent radius: ~1 on a round section, lower on the
+    # figure-8 section that cuts two daughters before they part (VMTK's ridge has split there)
+    fill = sec.inscribed / np.maximum(sec.radius, 1e-300)
+    psi = np.ones(all_xyz.shape[0])
+    if valid.sum() >= 3:
+        # Laplacian smoothing, then PCA linearity of the neighbourhood (Tagliasacchi et al. 2009)
+        cloud = laplacian_smooth(centre[valid], sec.radius[valid])
+        psi[valid] = linearity(cloud, 2.0 * sec.radius[valid])
+    lobes = sec.lobe_ratio >= lobe_max
+    trusted = round_ & stay & ~lobes & (fill >= fill_min) & (psi >= linearity_threshold)
+    chain_trusted = [_continuous(np.flatnonzero(owner == c)[1:-1], trusted, centre, sec.normal, sec.radius)
+                     for c in range(len(chains))]
+    radius_from_cut = open_end.copy()
 
-    # --- assemble: key nodes (ends, junctions) + good samples of each chain
+    # --- root (inlet end) of the skeleton tree, and each node's hop count from it
+    deg = np.array([len(x) for x in adj])
+    end_nodes = np.flatnonzero(keep & (deg == 1))
+
+    def end_radius(node):
+        for c, path in enumerate(chains):
+            if node in (path[0], path[-1]) and chain_trusted[c]:
+                j = chain_trusted[c][-1] if path[-1] == node else chain_trusted[c][0]
+                return float(sec.radius[j])
+        return float(radii[node])
+
+    if inlet_xyz is not None:
+        root_node = int(end_nodes[np.argmin(np.linalg.norm(positions[end_nodes] - inlet_xyz, axis=1))])
+    elif loops and prep.report.get("open_ends_in_file", 0):
+        big = loop_centre[int(np.argmax(loop_radius))]
+        root_node = int(end_nodes[np.argmin(np.linalg.norm(positions[end_nodes] - big, axis=1))])
+    else:
+        root_node = int(end_nodes[np.argmax([end_radius(e) for e in end_nodes.tolist()])])
+    rows = [a for a, nb in enumerate(adj) for _ in nb]
+    cols = [b for nb in adj for b in nb]
+    hops = csgraph.shortest_path(sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_nodes, n_nodes)),
+                                 unweighted=True, indices=root_node)
+
+    # --- furcations at the junction centre.  Where the upstream branch's sections stop being
+    # tube sections, its ridge of inscribed-sphere centres splits (the sphere starts touching
+    # the crotch): the furcation is its last trustworthy section centre.
+    for node in np.flatnonzero(keep & (deg >= 3)).tolist():
+        placed = False
+        for c, path in enumerate(chains):
+            if node not in (path[0], path[-1]) or not chain_trusted[c]:
+                continue
+            towards = path[-1] == node
+            neighbour = path[-2] if towards else path[1]
+            if not hops[neighbour] < hops[node]:
+                continue
+            j = chain_trusted[c][-1] if towards else chain_trusted[c][0]
+            if np.linalg.norm(centre[j] - positions[node]) < 4.0 * max(radii[node], sec.radius[j]):
+                positions[node] = centre[j]
+                radii[node] = sec.radius[j]
+                radius_from_cut[node] = True
+                chain_trusted[c].remove(j)
+                placed = True
+            break
+        if placed:
+            continue
+        # no usable upstream section: closest point to the incident branches' axis lines
+        p_list, d_list = [], []
+        for c, path in enumerate(chains):
+            ids = chain_trusted[c]
+            if len(ids) < 2 or node not in (path[0], path[-1]):
+                continue
+            end = ids[-3:] if path[-1] == node else ids[:3]
+            p_list.append(centre[end].mean(0))
+            d_list.append(sec.normal[end].mean(0))
+        if len(p_list) >= 2:
+            d = np.array(d_list)
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            guess = _closest_point_to_lines(np.array(p_list), d, positions[node], 1.0 / radii[node] ** 2)
+            if np.linalg.norm(guess - positions[node]) < 3 * radii[node]:
+                positions[node] = guess
+    for node in np.flatnonzero(keep & (deg == 1) & ~open_end).tolist():
+        # Closed end: the band centroid lies on the cap but off the axis; the end point is
+        # where the axis of the last good section leaves the surface (the cap's axial extremity).
+        for c, path in enumerate(chains):
+            ids = chain_trusted[c]
+            if not ids or node not in (path[0], path[-1]):
+                continue
+            j = ids[-1] if path[-1] == node else ids[0]
+            c0, n, rr = centre[j], sec.normal[j], sec.radius[j]
+            n = n if np.dot(positions[node] - c0, n) >= 0 else -n
+            hit = _ray_hit(pts, prep.faces, c0, n)
+            if np.isfinite(hit) and hit < 4 * rr + np.linalg.norm(positions[node] - c0):
+                positions[node] = c0 + hit * n
+                radii[node] = rr
+                radius_from_cut[node] = True
+            break
+
+    # --- assemble: key nodes (ends, furcations) + trustworthy sections of each chain
     out_xyz, out_r, out_edges = [], [], []
     node_index = {}
 
@@ -213,79 +308,31 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
             out_r.append(float(radii[node]))
         return node_index[node]
 
-    chain_pts = []
     for c, path in enumerate(chains):
-        sel = np.flatnonzero(owner == c)
-        interior = sel[1:-1]
-        gi = interior[good[interior]]
-        chain_pts.append((path[0], path[-1], sec.centroid[gi], sec.radius[gi], sec.normal[gi]))
-
-    # furcations at the junction centre: closest point to the incident branches' axis lines
-    deg = np.array([len(a) for a in adj])
-    for node in np.flatnonzero(keep & (deg >= 3)).tolist():
-        p_list, d_list = [], []
-        for a, b, xyz, r, nrm in chain_pts:
-            if xyz.shape[0] < 2:
-                continue
-            if a == node:
-                p_list.append(xyz[:3].mean(0)), d_list.append(nrm[:3].mean(0))
-            elif b == node:
-                p_list.append(xyz[-3:].mean(0)), d_list.append(nrm[-3:].mean(0))
-        if len(p_list) >= 2:
-            d = np.array(d_list)
-            d /= np.linalg.norm(d, axis=1, keepdims=True)
-            centre = _closest_point_to_lines(np.array(p_list), d, positions[node], 1.0 / radii[node] ** 2)
-            if np.linalg.norm(centre - positions[node]) < 3 * radii[node]:
-                positions[node] = centre
-    for node in np.flatnonzero(keep & (deg == 1) & ~open_end).tolist():
-        # Closed end: the band centroid lies on the cap but off the axis; the end point is
-        # where the axis of the last good section leaves the surface (the cap's axial extremity).
-        for a, b, xyz, r, nrm in chain_pts:
-            if xyz.shape[0] == 0 or node not in (a, b):
-                continue
-            c, n, rr = (xyz[-1], nrm[-1], r[-1]) if b == node else (xyz[0], -nrm[0], r[0])
-            n = n if np.dot(positions[node] - c, n) >= 0 else -n
-            hit = _ray_hit(pts, prep.faces, c, n)
-            if np.isfinite(hit) and hit < 4 * rr + np.linalg.norm(positions[node] - c):
-                positions[node] = c + hit * n
-            break
-
-    for a, b, xyz, r, _ in chain_pts:
-        ia = key_point(a)
-        prev = ia
-        # junction zone: drop samples closer to a furcation than its radius
+        ids = chain_trusted[c]
+        xyz, r = _mls_branch(positions[path[0]], centre[ids], positions[path[-1]], sec.radius[ids], spacing)
+        prev = key_point(path[0])
         for j in range(xyz.shape[0]):
-            if any(deg[k] >= 3 and np.linalg.norm(xyz[j] - positions[k]) < radii[k] for k in (a, b)):
-                continue
             out_xyz.append(xyz[j])
             out_r.append(float(r[j]))
             cur = len(out_xyz) - 1
             out_edges.append((prev, cur))
             prev = cur
-        ib = key_point(b)
-        out_edges.append((prev, ib))
+        out_edges.append((prev, key_point(path[-1])))
     out_xyz = np.array(out_xyz)
     out_r = np.array(out_r)
     for node, i in node_index.items():
         out_xyz[i] = positions[node]
     out_edges = np.array(out_edges, dtype=np.int64)
-    # key-point radii: from the nearest section point
-    key_ids = np.array(list(node_index.values()))
-    others = np.setdiff1d(np.arange(out_xyz.shape[0]), key_ids)
-    if others.size:
-        from scipy.spatial import cKDTree
-
+    # radii of key points never cut (open ends keep their ring's): from the nearest section point
+    key_ids = np.array([i for node, i in node_index.items() if not radius_from_cut[node]], dtype=np.int64)
+    others = np.setdiff1d(np.arange(out_xyz.shape[0]), np.array(list(node_index.values())))
+    if key_ids.size and others.size:
         _, nn = cKDTree(out_xyz[others]).query(out_xyz[key_ids])
         out_r[key_ids] = out_r[others[nn]]
 
     # --- orient from the inlet
-    end_ids = np.array([node_index[n] for n in np.flatnonzero(keep & (deg == 1)).tolist() if n in node_index])
-    if inlet_xyz is not None:
-        root = int(end_ids[np.argmin(np.linalg.norm(out_xyz[end_ids] - inlet_xyz, axis=1))])
-    elif loops and prep.report.get("open_ends_in_file", 0):
-        root = int(end_ids[np.argmin(np.linalg.norm(out_xyz[end_ids] - loop_centre[int(np.argmax(loop_radius))], axis=1))])
-    else:
-        root = int(end_ids[np.argmax(out_r[end_ids])])
+    root = node_index[root_node]
     n_out = out_xyz.shape[0]
     graph = sparse.coo_matrix((np.ones(out_edges.shape[0]), (out_edges[:, 0], out_edges[:, 1])), shape=(n_out, n_out))
     order, pred = csgraph.breadth_first_order(graph, root, directed=False, return_predecessors=True)
@@ -297,8 +344,66 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         report.update(prep.report)
         report["seconds"] = seconds
         report["level_spacing_mm"] = h
-        report["sections_dropped"] = int((~good).sum())
+        report["sections"] = int(all_xyz.shape[0])
+        report["sections_in_joints_or_ends"] = int(all_xyz.shape[0] - sum(len(x) for x in chain_trusted))
+        report["sections_psi_below_threshold"] = int((valid & (psi < linearity_threshold)).sum())
     return net.with_warnings(*prep.warnings) if prep.warnings else net
+
+
+def _continuous(ids, trusted, centre, normal, radius, max_turn_deg=30.0, max_radius_jump=0.15, max_side_step=0.35):
+    """The trustworthy samples of a chain that continue its middle part.
+
+    Near a furcation the ROSA iteration can slide a sample into the daughter next
+    to it, whose section is also round: such a sample is recognised by a jump
+    from the samples before it along the chain: its centre steps sideways (more
+    than ``max_side_step`` radii across the previous plane normal), its plane
+    turns (more than ``max_turn_deg`` from the mean normal of the last three
+    samples: mesh noise tilts single normals by ~10 degrees) or its radius jumps.
+    Starting from the trustworthy sample nearest the chain's middle, the walk
+    towards each end stops at the first jump; what lies beyond belongs to
+    another branch.
+    """
+    good = ids[trusted[ids]]
+    if good.size == 0:
+        return []
+    mid = int(np.argmin(np.abs(good - ids.mean())))
+    cos_max = np.cos(np.radians(max_turn_deg))
+    keep = [good[mid]]
+    for step in (1, -1):
+        accepted = [good[mid]]
+        k = mid + step
+        while 0 <= k < good.size:
+            j, prev = good[k], accepted[-1]
+            recent = normal[accepted[-3:]]
+            recent = recent * np.sign(recent @ normal[prev] + 1e-300)[:, None]
+            mean_n = recent.sum(axis=0)
+            mean_n /= np.linalg.norm(mean_n)
+            step_mm = centre[j] - centre[prev]
+            side = np.linalg.norm(step_mm - (step_mm @ normal[prev]) * normal[prev]) / radius[prev]
+            if (abs(float(normal[j] @ mean_n)) < cos_max or abs(radius[j] / radius[prev] - 1) > max_radius_jump
+                    or side > max_side_step):
+                break
+            accepted.append(j)
+            k += step
+        keep += accepted[1:]
+    return sorted(int(j) for j in keep)
+
+
+def _mls_branch(start, centres, end, radius, spacing, bandwidth_r=1.0):
+    """Interior points of one branch after 1-D MLS smoothing (quadratic, Gaussian width 1 r).
+
+    The trustworthy section centres are already about ``spacing`` radii apart, so the
+    MLS step of Shi, Guo et al. only smooths here (it does not need to thin); the key
+    points ``start`` and ``end`` anchor the arc length but are not moved.
+    """
+    from vascmesh.extract.curves import mls_resample
+
+    if centres.shape[0] < 3:
+        return centres, radius
+    xyz = np.concatenate([start[None], centres, end[None]])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])[1:-1]
+    fit = mls_resample(s, np.concatenate([centres, radius[:, None]], axis=1), s, bandwidth_r * radius)
+    return fit[:, :3], fit[:, 3]
 
 
 def _ray_hit(points, faces, origin, direction):

@@ -13,7 +13,9 @@ From it come
   of the smallest eigenvalue of the covariance of the surface normals along the
   cut, since on a tube all normals are perpendicular to the axis;
 - ROSA's position (eq. 3): the point closest, in least squares, to the normal
-  lines of the cut facets (a 3x3 closed-form solve per section).
+  lines of the cut facets (a 3x3 closed-form solve per section);
+- the in-plane inscribed radius about the centroid (distance to the nearest
+  contour segment), which tells a tube's section from one across a joint.
 
 All sections are computed together: candidate triangles come from one cKDTree
 query, contours are found with one connected-component labelling, and the
@@ -38,6 +40,8 @@ class Sections:
     normal: np.ndarray  # (Q, 3) ROSA plane normal (smallest-eigenvalue eigenvector)
     rosa_point: np.ndarray  # (Q, 3) least-squares point of the normal lines
     valid: np.ndarray  # (Q,) a closed contour winds around the centre
+    inscribed: np.ndarray = None  # (Q,) in-plane distance from the centroid to the contour, mm
+    lobe_ratio: np.ndarray = None  # (Q,) largest off-centre inscribed circle / the centre's (> 1: lobes)
 
 
 class SectionCutter:
@@ -75,7 +79,7 @@ class SectionCutter:
         lists = self.tree.query_ball_point(centres, reach + self.max_reach)
         counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=n_q)
         out = Sections(np.full((n_q, 3), np.nan), np.zeros(n_q), np.zeros(n_q), normals.copy(),
-                       np.full((n_q, 3), np.nan), np.zeros(n_q, dtype=bool))
+                       np.full((n_q, 3), np.nan), np.zeros(n_q, dtype=bool), np.zeros(n_q), np.zeros(n_q))
         if counts.sum() == 0 and self.big.size == 0:
             return out
         tri = self.small[np.concatenate([np.asarray(x, dtype=np.int64) for x in lists] + [np.zeros(0, np.int64)])]
@@ -173,6 +177,32 @@ class SectionCutter:
         lhs[~valid] = np.eye(3)
         rosa_point = np.linalg.solve(lhs, rhs[:, :, None])[:, :, 0]
         rosa_point[~valid] = np.nan
+        # Largest circle about the centroid inside the contour: distance to the nearest segment.
+        # About the radius on a round section; much less on the figure-8 section cut across two
+        # daughters before they part (the centroid then sits in the waist).
+        ca = centroid[q_sel]
+        ab = pb[sel] - pa[sel]
+        t = np.clip(np.einsum("ij,ij->i", ca - pa[sel], ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
+        gap = np.linalg.norm(pa[sel] + t[:, None] * ab - ca, axis=1)
+        inscribed = np.full(n_q, np.inf)
+        np.minimum.at(inscribed, q_sel, gap)
+        out.inscribed = np.where(valid, inscribed, 0.0)
+        # Lobes: a figure-8 section (two daughters before they part) has larger inscribed
+        # circles off its centre, along its long axis; an ellipse has its largest at the centre.
+        w = seg_len[:, None] * (mid[sel] - ca)
+        spread = np.zeros((n_q, 3, 3))
+        np.add.at(spread, q_sel, w[:, :, None] * (mid[sel] - ca)[:, None, :])
+        spread[~valid] = np.eye(3)
+        long_axis = np.linalg.eigh(spread)[1][:, :, 2]
+        radius_q = np.sqrt(np.abs(a_q) / np.pi)
+        best = np.zeros(n_q)
+        for t in (-0.6, -0.4, -0.2, 0.2, 0.4, 0.6):
+            probe = ca + (t * radius_q[q_sel])[:, None] * long_axis[q_sel]
+            tt = np.clip(np.einsum("ij,ij->i", probe - pa[sel], ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
+            gap_t = np.full(n_q, np.inf)
+            np.minimum.at(gap_t, q_sel, np.linalg.norm(pa[sel] + tt[:, None] * ab - probe, axis=1))
+            best = np.maximum(best, np.where(valid, gap_t, 0.0))
+        out.lobe_ratio = np.where(valid, best / np.maximum(out.inscribed, 1e-300), 0.0)
         out.centroid = centroid
         out.radius = np.sqrt(np.abs(a_q) / np.pi)
         out.mean_distance = mean_distance
@@ -196,3 +226,4 @@ def refine(cutter: SectionCutter, centres, normals, radius_guess, iterations: in
         r = np.where(moved, result.radius, r)
     final = cutter.cut(c, n, 2.5 * r)
     return final
+

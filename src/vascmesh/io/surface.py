@@ -117,18 +117,23 @@ class _VtkErrors:
 
 
 def _read_vtk_family(path: Path, suffix: str):
-    import vtk  # heavy: imported on use
-    from vtk.util.numpy_support import vtk_to_numpy
+    # Only the VTK modules needed: ``import vtk`` loads every module (1.5 s, most of the
+    # run time on a 10 k-vertex VTP).
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonCore import vtkObject
+    from vtkmodules.vtkCommonDataModel import vtkPolyData
+    from vtkmodules.vtkFiltersGeometry import vtkGeometryFilter
 
-    vtk.vtkObject.GlobalWarningDisplayOff()
+    vtkObject.GlobalWarningDisplayOff()
     if suffix == ".vtp":
-        reader = vtk.vtkXMLPolyDataReader()
+        from vtkmodules.vtkIOXML import vtkXMLPolyDataReader as reader_type
     elif suffix == ".vtk":
-        reader = vtk.vtkGenericDataObjectReader()
+        from vtkmodules.vtkIOLegacy import vtkGenericDataObjectReader as reader_type
     elif suffix == ".ply":
-        reader = vtk.vtkPLYReader()
+        from vtkmodules.vtkIOPLY import vtkPLYReader as reader_type
     else:
-        reader = vtk.vtkOBJReader()
+        from vtkmodules.vtkIOGeometry import vtkOBJReader as reader_type
+    reader = reader_type()
     if path.stat().st_size == 0:
         raise ReadError(path, "empty file")
     errors = _VtkErrors(reader)
@@ -138,8 +143,8 @@ def _read_vtk_family(path: Path, suffix: str):
     if errors.messages or output is None:
         first = errors.messages[0].strip().splitlines()[-1] if errors.messages else "no data"
         raise ReadError(path, f"not a readable {suffix[1:].upper()} surface: {first}")
-    if not isinstance(output, vtk.vtkPolyData):
-        geometry = vtk.vtkGeometryFilter()
+    if not isinstance(output, vtkPolyData):
+        geometry = vtkGeometryFilter()
         geometry.SetInputData(output)
         geometry.Update()
         output = geometry.GetOutput()
