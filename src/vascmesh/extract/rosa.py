@@ -10,10 +10,21 @@ Pipeline (``rosa``):
 4. every branch is resampled every ``spacing`` radii and each sample is moved by
    ROSA iterations on its cutting plane (:mod:`vascmesh.extract.sections`):
    plane normal = smallest-eigenvalue eigenvector of the normals' covariance,
-   position = the section centroid; radius = area-equivalent radius of the cut;
-5. samples whose section is not a single closed tube contour (joints, caps)
-   are dropped and each furcation is placed at the junction centre, the
-   least-squares point closest to the axis lines of the branches that meet.
+   position = the section centroid; radius = area-equivalent radius of the cut
+   (unbiased by how the mesh spreads its vertices around the ring);
+5. a section is trusted as a tube section when its contour is closed, round
+   (area radius ~ mean distance), has no lobes (largest inscribed circle at its
+   centre: a figure-8 across two daughters has them off-centre, where VMTK's
+   inscribed-sphere ridge has already split), its inscribed circle fills it
+   (>= 0.75 of the area radius) and the PCA linearity psi of the Laplacian-
+   smoothed centres is >= 0.4 (Tagliasacchi's joint test; with one point per
+   section it rarely fires: the shape tests do most of the work); a walk from
+   each branch's middle drops samples that slid into a neighbouring daughter;
+6. each furcation is placed where the upstream branch's last trusted section
+   is (the ridge split), else at the least-squares point of the branches' axis
+   lines; closed ends where the last section's axis leaves the cap;
+7. the trusted centres of each branch are smoothed by 1-D quadratic MLS
+   (width 1 r; a quadratic does not pull bends inwards as Laplacian smoothing does).
 """
 
 from __future__ import annotations
