@@ -40,9 +40,10 @@ from vascmesh.geometry import unit
 from vascmesh.mesh.frames import perpendicular, rotation_minimizing_frames
 
 TUBE_SAMPLES = 129
-# Where the trunk ends (daughter centrelines this many mean radii apart): 0.9 gave the
-# best minimum scaled Jacobian on the ICA furcations among 0.6, 0.9, 1.2.
-SPLIT_FRACTION = 0.9
+# Where the trunk ends (daughter centrelines this many mean radii apart). With the block
+# optimisation (optimise_block), 1.2 gave the best minimum scaled Jacobian on the ICA
+# furcations among 0.6, 0.9, 1.2, 1.5 (0.17, 0.44, 0.46-0.52, 0.48).
+SPLIT_FRACTION = 1.2
 
 
 @dataclass(eq=False)
@@ -106,7 +107,7 @@ class BifurcationBlock:
         inlet = store.add(self.inlet) if inlet_ids is None else inlet_ids
         trunk = store.add(self.trunk)
         split = trunk[-1]
-        upper_ids = store.add(self.separation[self.upper])
+        upper_ids = store.add(self.separation_upper)
         separation = split.copy()
         separation[self.upper] = upper_ids
         sweeps, outlets = [[inlet] + list(trunk)], {}
@@ -379,6 +380,7 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
                              daughters=daughters, inlet_center=c0)
     block.trunk = np.stack(trunk)
     block.upper = upper
+    block.separation_upper = separation[upper]
     block.mirror = template.mirror
     return block
 
@@ -404,4 +406,71 @@ def furcation_block(inlet, outlets, tubes, vessels, template, density: float, ap
     if degree != 2:
         raise MeshError(f"furcation at inlet centre {np.round(np.asarray(inlet.center), 3).tolist()} has "
                         f"{degree} daughters: only bifurcations are meshed so far")
-    return bifurcation_block(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
+    optimise = options.pop("optimise", True)
+    block = bifurcation_block(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
+    if optimise:
+        centers, radii = _sphere_samples(tubes)
+        optimise_block(block, template, centers, radii)
+    return block
+
+
+class _LocalStore:
+    """A node store like build's, that remembers the arrays it was given so that new
+    coordinates can be written back into them (in place)."""
+
+    def __init__(self):
+        self.arrays: list[np.ndarray] = []
+        self.count = 0
+
+    def add(self, xyz: np.ndarray) -> np.ndarray:
+        n = int(np.prod(xyz.shape[:-1]))
+        ids = np.arange(self.count, self.count + n, dtype=np.int64).reshape(xyz.shape[:-1])
+        self.arrays.append(xyz)
+        self.count += n
+        return ids
+
+    def points(self) -> np.ndarray:
+        return np.concatenate([a.reshape(-1, 3) for a in self.arrays], axis=0)
+
+    def write_back(self, points: np.ndarray) -> None:
+        start = 0
+        for a in self.arrays:
+            n = int(np.prod(a.shape[:-1]))
+            a[...] = points[start:start + n].reshape(a.shape)
+            start += n
+
+
+def block_cells(block, template):
+    """The block's own node store, hexahedra (local ids), fixed and wall node masks.
+
+    Returns
+    -------
+    (store, hexahedra (H, 8), fixed (P,) bool, wall (P,) bool): the fixed nodes are the
+    inlet and outlet sections (shared with the vessels); the wall nodes those of the
+    template's wall in every row.
+    """
+    store = _LocalStore()
+    ids = block.allocate(store)
+    quads = template.quads
+    hexes, wall = [], np.zeros(store.count, dtype=bool)
+    for sweep in ids["sweeps"]:
+        rows = np.stack(sweep)
+        wall[rows[:, template.wall].ravel()] = True
+        hexes.append(np.concatenate([rows[:-1][:, quads], rows[1:][:, quads]], axis=2).reshape(-1, 8))
+    fixed = np.zeros(store.count, dtype=bool)
+    fixed[ids["inlet"]] = True
+    for out in ids["outlets"].values():
+        fixed[out] = True
+    return store, np.concatenate(hexes), fixed, wall
+
+
+def optimise_block(block, template, centers: np.ndarray, radii: np.ndarray, **options) -> None:
+    """Raise the worst scaled Jacobians of a block in place (see
+    :func:`vascmesh.mesh.smoothing.optimise_hexahedra`); wall nodes stay on the union of
+    spheres ``centers`` (S, 3) mm, ``radii`` (S,) mm (the furcation surface)."""
+    from vascmesh.mesh.smoothing import optimise_hexahedra, sphere_projector
+
+    store, hexes, fixed, wall = block_cells(block, template)
+    pts = store.points()
+    new = optimise_hexahedra(pts, hexes, fixed, wall=wall, project=sphere_projector(centers, radii), **options)
+    store.write_back(new)

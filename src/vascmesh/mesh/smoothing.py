@@ -1,0 +1,263 @@
+"""Quality optimisation of a block of hexahedra: raise the worst corner scaled Jacobians.
+
+Why an optimisation and not Laplacian smoothing: the furcation blocks have a fold (the
+separation surface meets the split section at a right angle) and a concave crease on
+the wall; Laplacian smoothing pulls nodes toward the centroid of their neighbours, which
+flattens the fold and can invert cells there. Here the objective is the quality metric
+itself (Knupp, "Achieving finite element mesh quality via optimization of the Jacobian
+matrix norm and associated quantities", IJNME 48, 2000, in spirit): every corner of every
+cell whose scaled Jacobian is below a target pays a quadratic penalty
+
+    E = sum over corners (target - s)_+^2,    s = a . (b x c) / (|a| |b| |c|),
+
+with a, b, c the corner's three edge vectors (the Verdict corner frames of
+:mod:`vascmesh.mesh.quality`). Its gradient is analytic:
+
+    ds/da = (b x c) / (|a||b||c|) - s a / |a|^2   (and cyclically for b, c),
+
+scattered to the four nodes of each corner with ``np.bincount``. Each iteration moves
+every free node against the gradient, scaled by its squared local edge length (a Jacobi
+preconditioner: the step is a fraction of the local cell size); a step is accepted only
+when the worst scaled Jacobian of the optimised cells does not decrease and the
+penalty decreases (else the step is halved), so the result is never worse than the
+input. Wall nodes move too, then are projected back onto the surface.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Verdict corner frames (the same as vascmesh.mesh.quality): corner, xi, eta, zeta.
+_DEBUG = False
+_CORNER = np.array([0, 1, 2, 3, 4, 5, 6, 7])
+_XI = np.array([1, 2, 3, 0, 7, 4, 5, 6])
+_ETA = np.array([3, 0, 1, 2, 5, 6, 7, 4])
+_ZETA = np.array([4, 5, 6, 7, 0, 1, 2, 3])
+
+
+def corner_scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, gradient: bool = False):
+    """Scaled Jacobian at the 8 corners of each hexahedron, and optionally its gradient.
+
+    Parameters
+    ----------
+    points : (P, 3) node coordinates (any length unit).
+    hexahedra : (H, 8) node indices, VTK order.
+    gradient : also return the derivatives with respect to the corner's 4 nodes.
+
+    Returns
+    -------
+    s : (H, 8) corner scaled Jacobians.
+    nodes : (H, 8, 4) the node of each corner and its xi, eta, zeta neighbours (only with
+        ``gradient``).
+    grad : (H, 8, 4, 3) ds/dx of those nodes, in 1 / length unit (only with ``gradient``).
+    """
+    # Structure of arrays: (H, 8) per coordinate; numpy vectorises these far better than
+    # (H, 8, 3) arrays with np.cross (an inner dimension of 3).
+    px, py, pz = (np.ascontiguousarray(points[:, k])[hexahedra] for k in range(3))
+    ax, ay, az = px[:, _XI] - px, py[:, _XI] - py, pz[:, _XI] - pz
+    bx, by, bz = px[:, _ETA] - px, py[:, _ETA] - py, pz[:, _ETA] - pz
+    cx, cy, cz = px[:, _ZETA] - px, py[:, _ZETA] - py, pz[:, _ZETA] - pz
+    # b x c, c x a, a x b
+    bcx, bcy, bcz = by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx
+    det = ax * bcx + ay * bcy + az * bcz
+    la2 = np.maximum(ax * ax + ay * ay + az * az, 1e-300)
+    lb2 = np.maximum(bx * bx + by * by + bz * bz, 1e-300)
+    lc2 = np.maximum(cx * cx + cy * cy + cz * cz, 1e-300)
+    inv_length = 1.0 / np.sqrt(la2 * lb2 * lc2)
+    s = det * inv_length
+    if not gradient:
+        return s
+    cax, cay, caz = cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax
+    abx, aby, abz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    fa, fb, fc = s / la2, s / lb2, s / lc2
+    ga = np.stack([bcx * inv_length - fa * ax, bcy * inv_length - fa * ay, bcz * inv_length - fa * az], axis=-1)
+    gb = np.stack([cax * inv_length - fb * bx, cay * inv_length - fb * by, caz * inv_length - fb * bz], axis=-1)
+    gc = np.stack([abx * inv_length - fc * cx, aby * inv_length - fc * cy, abz * inv_length - fc * cz], axis=-1)
+    grad = np.stack([-(ga + gb + gc), ga, gb, gc], axis=2)
+    nodes = np.stack([hexahedra[:, _CORNER], hexahedra[:, _XI], hexahedra[:, _ETA], hexahedra[:, _ZETA]], axis=2)
+    return s, nodes, grad
+
+
+def _corner_gradient(points: np.ndarray, corner_nodes: np.ndarray):
+    """Scaled Jacobian of individual corners and its gradient.
+
+    corner_nodes : (m, 4) the corner node and its xi, eta, zeta neighbours.
+    Returns s (m,) and grad (m, 4, 3).
+    """
+    x0 = points[corner_nodes[:, 0]]
+    a = points[corner_nodes[:, 1]] - x0
+    b = points[corner_nodes[:, 2]] - x0
+    c = points[corner_nodes[:, 3]] - x0
+    bxc, cxa, axb = np.cross(b, c), np.cross(c, a), np.cross(a, b)
+    la2 = np.maximum(np.einsum("mi,mi->m", a, a), 1e-300)
+    lb2 = np.maximum(np.einsum("mi,mi->m", b, b), 1e-300)
+    lc2 = np.maximum(np.einsum("mi,mi->m", c, c), 1e-300)
+    inv_length = 1.0 / np.sqrt(la2 * lb2 * lc2)
+    s = np.einsum("mi,mi->m", a, bxc) * inv_length
+    ga = bxc * inv_length[:, None] - (s / la2)[:, None] * a
+    gb = cxa * inv_length[:, None] - (s / lb2)[:, None] * b
+    gc = axb * inv_length[:, None] - (s / lc2)[:, None] * c
+    return s, np.stack([-(ga + gb + gc), ga, gb, gc], axis=1)
+
+
+def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndarray,
+                       wall: np.ndarray | None = None, project=None, target: float = 0.55,
+                       iterations: int = 200, step: float = 0.1, active_below: float = 0.75,
+                       rings: int = 2, margin: float = 0.05) -> np.ndarray:
+    """Move the free nodes of a hexahedral block to raise its worst corner scaled Jacobians.
+
+    Parameters
+    ----------
+    points : (P, 3) node coordinates, mm.
+    hexahedra : (H, 8) node indices (VTK order) of the block.
+    fixed : (P,) bool, nodes that must not move (sections shared with other blocks).
+    wall : optional (P,) bool, nodes on the wall: after each step they are put back on
+        the surface by ``project`` (keeping their initial offset from it).
+    project : callable ``project(points (K, 3)) -> (K, 3)``, the nearest surface points.
+    target : stop when every corner has a scaled Jacobian of at least this.
+    iterations : at most this many steps.
+    step : largest move of a step, as a fraction of the local edge length.
+    active_below : only cells with scaled Jacobian below this, and ``rings`` layers of cells
+        around them, are optimised (the rest of the block is already good; this keeps the
+        cost proportional to the poor region).
+    rings : layers of neighbouring cells added around the poor ones.
+    margin : the penalty acts on the corners within ``margin`` of the current worst.
+
+    Returns
+    -------
+    (P, 3) the optimised coordinates (a new array; ``points`` is not modified). The
+    minimum corner scaled Jacobian of the block is never lower than the input's.
+    """
+    from scipy import sparse
+
+    pts = np.array(points, dtype=np.float64)
+    n_points = pts.shape[0]
+    if hexahedra.shape[0] == 0:
+        return pts
+    corner = corner_scaled_jacobian(pts, hexahedra)
+    poor = corner.min(axis=1) < active_below
+    if not poor.any() or corner.min() >= target:
+        return pts
+    # Grow the region by node adjacency: cells sharing a node with a poor cell.
+    for _ in range(rings):
+        touched = np.zeros(n_points, dtype=bool)
+        touched[hexahedra[poor].ravel()] = True
+        poor = touched[hexahedra].any(axis=1)
+    cells = hexahedra[poor]
+    s_cell = corner[poor]  # (C, 8) current corner values
+    free = np.zeros(n_points, dtype=bool)
+    free[cells.ravel()] = True
+    free &= ~np.asarray(fixed, dtype=bool)
+    # Only nodes all of whose cells are in the region may move (cells outside it are
+    # not re-checked).
+    outside = np.zeros(n_points, dtype=bool)
+    outside[hexahedra[~poor].ravel()] = True
+    free &= ~outside
+    on_wall = np.zeros(n_points, bool) if wall is None else np.asarray(wall, dtype=bool) & free
+    if project is None:
+        free &= ~on_wall
+        on_wall[:] = False
+    if not free.any():
+        return pts
+    # Every corner as (corner node, xi, eta, zeta) rows; node -> cells incidence.
+    corner_nodes = np.stack([cells[:, _CORNER], cells[:, _XI], cells[:, _ETA], cells[:, _ZETA]], axis=2)
+    corner_rows = corner_nodes.reshape(-1, 4)
+    n_cells = cells.shape[0]
+    incidence = sparse.csr_matrix((np.ones(cells.size, dtype=np.int8),
+                                   (cells.ravel(), np.repeat(np.arange(n_cells), 8))),
+                                  shape=(n_points, n_cells))
+    # Squared local edge length per node (mean over its corners' three edges).
+    edge2 = np.zeros(n_points)
+    np.add.at(edge2, corner_nodes[..., 0].ravel(), sum(
+        np.einsum("hki,hki->hk", pts[corner_nodes[..., j]] - pts[corner_nodes[..., 0]],
+                  pts[corner_nodes[..., j]] - pts[corner_nodes[..., 0]]) for j in (1, 2, 3)).ravel() / 3)
+    h = np.sqrt(edge2 / np.maximum(np.bincount(corner_nodes[..., 0].ravel(), minlength=n_points), 1))
+    # Keep the wall nodes' offsets from ``project``'s surface (the sweeps put them on the
+    # tubes in their normal planes, not exactly on the sphere envelope), so projecting only
+    # slides them along the surface.
+    wall_nodes = np.flatnonzero(on_wall)
+    offset = pts[wall_nodes] - project(pts[wall_nodes]) if wall_nodes.size else None
+    wall_slot = np.full(n_points, -1)
+    wall_slot[wall_nodes] = np.arange(wall_nodes.size)
+
+    min_cur = float(s_cell.min())
+    eta = step
+    for _ in range(iterations):
+        if min_cur >= target:
+            break
+        # Smoothed max-min: a quadratic penalty on the corners within ``margin`` of the worst.
+        goal = min(target, min_cur + margin)
+        hot = np.flatnonzero((s_cell < goal).ravel())
+        s_hot, grad = _corner_gradient(pts, corner_rows[hot])
+        weight = 2.0 * (goal - s_hot)  # -dE/ds
+        nodes = corner_rows[hot].ravel()
+        g = (grad * weight[:, None, None]).reshape(-1, 3)
+        moved = np.unique(nodes)
+        moved = moved[free[moved]]
+        if moved.size == 0:
+            break
+        local = np.searchsorted(moved, nodes)
+        keep = (local < moved.size) & (moved[np.minimum(local, moved.size - 1)] == nodes)
+        ascent = np.stack([np.bincount(local[keep], weights=g[keep, k], minlength=moved.size)
+                           for k in range(3)], axis=1) * (h[moved] ** 2)[:, None]
+        norm = np.linalg.norm(ascent, axis=1) / np.maximum(h[moved], 1e-300)
+        if not norm.max() > 0:
+            break
+        ascent /= norm.max()
+        affected = np.unique(incidence[moved].indices)
+        e_old = np.sum(np.maximum(goal - s_cell[affected], 0.0) ** 2)
+        others = np.ones(n_cells, dtype=bool)
+        others[affected] = False
+        min_others = float(s_cell[others].min()) if others.any() else np.inf
+        for _ in range(10):  # backtracking
+            trial = pts[moved] + eta * ascent
+            slots = wall_slot[moved]
+            w = slots >= 0
+            if w.any():
+                trial[w] = project(trial[w]) + offset[slots[w]]
+            saved = pts[moved].copy()
+            pts[moved] = trial
+            s_new = corner_scaled_jacobian(pts, cells[affected])
+            e_new = np.sum(np.maximum(goal - s_new, 0.0) ** 2)
+            min_new = min(float(s_new.min()), min_others)
+            if e_new < e_old and min_new >= min_cur - 1e-12:
+                s_cell[affected] = s_new
+                min_cur = min_new
+                eta = min(eta * 1.5, step)
+                break
+            pts[moved] = saved
+            eta *= 0.5
+        else:
+            break
+    return pts
+
+
+def sphere_projector(centers: np.ndarray, radii: np.ndarray, candidates: int = 8):
+    """The nearest-point map onto the boundary of a union of spheres (a tube sampled as
+    spheres): each point goes onto the sphere of smallest signed distance among the
+    ``candidates`` spheres with the nearest centres (the radius varies slowly along a
+    tube, so the best sphere is among them).
+
+    Parameters
+    ----------
+    centers : (S, 3) mm. radii : (S,) mm.
+
+    Returns
+    -------
+    callable ``project(points (K, 3)) -> (K, 3)`` in mm.
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(centers)
+    k = min(candidates, centers.shape[0])
+
+    def project(points: np.ndarray) -> np.ndarray:
+        dist, idx = tree.query(points, k=k)
+        dist, idx = dist.reshape(len(points), -1), idx.reshape(len(points), -1)
+        best = np.argmin(dist - radii[idx], axis=1)
+        rows = np.arange(points.shape[0])
+        sphere = idx[rows, best]
+        d = np.maximum(dist[rows, best], 1e-300)
+        return centers[sphere] + (radii[sphere] / d)[:, None] * (points - centers[sphere])
+
+    return project
