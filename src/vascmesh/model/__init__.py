@@ -6,9 +6,11 @@
 
 from vascmesh.model.base import Curve4D, FurcationModel, NetworkModel, Section, VesselModel
 from vascmesh.model.fit import branch_angles, check_model, fit, fit_errors, move_control_point, refit_vessel, summary
+from vascmesh.model.extensions import add_flow_extensions
 from vascmesh.model.furcation import check_furcation
 
 __all__ = [
     "Curve4D", "FurcationModel", "NetworkModel", "Section", "VesselModel",
     "fit", "refit_vessel", "move_control_point", "branch_angles", "fit_errors", "summary", "check_furcation", "check_model",
+    "add_flow_extensions",
 ]
