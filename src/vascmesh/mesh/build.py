@@ -1,5 +1,18 @@
 """Assembly of the whole hexahedral mesh from a NetworkModel.
 
+Stages (each timed in ``mesh.timings``, CPU seconds):
+
+1. furcation blocks: each built, its cells checked (:func:`swept_scaled_jacobian` on its
+   own sections) and, if some invert, rebuilt with the next repair of
+   :data:`FURCATION_REPAIRS` -- only that block is rebuilt and re-checked;
+2. vessel sections: parameters, centres, normals (repaired where consecutive sections
+   cross inside the lumen, :func:`smooth_section_normals`), frames for all vessels in
+   one batched rotation-minimizing propagation, twist absorption;
+3. vessel sweeps: the nodes of each vessel in one broadcast, its cells checked;
+4. assembly, once: global node ids, (H, 8) connectivity (int32 while the node count
+   allows it: half the memory of int64), regions, sections, wall and cap faces, all
+   written into preallocated arrays.
+
 Every section of the mesh (vessel sections, furcation inlet / outlet sections, the
 intermediate sections of the furcation blocks, the folded first sections of each
 daughter sweep) is one row of node indices in template order. A vessel shares its
@@ -18,8 +31,10 @@ import numpy as np
 
 from vascmesh.errors import MeshError, TopologyError
 from vascmesh.mesh.hexmesh import HexMesh
+from vascmesh.mesh.quality import swept_scaled_jacobian
 from vascmesh.mesh.section import ogrid_template
-from vascmesh.mesh.vessel import section_parameters, section_points, vessel_frames
+from vascmesh.mesh.vessel import (section_parameters, section_points, smooth_section_normals,
+                                  vessel_frames)
 
 #: repairs tried, in order, on a furcation block with inverted cells. Inverted cells in a
 #: block come from the fold where the daughters leave the separation surface: moving
@@ -82,7 +97,8 @@ def build(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4),
 
     Returns
     -------
-    HexMesh, with ``repaired`` listing the automatic repairs made.
+    HexMesh, with ``repaired`` listing the automatic repairs made, ``cell_quality`` the
+    scaled Jacobian of every cell and ``timings`` the CPU seconds of each stage.
 
     Raises
     ------
@@ -91,8 +107,6 @@ def build(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4),
         could not fix (``regions`` lists the vessels / furcations), unless
         ``allow_invalid``.
     """
-    from vascmesh.mesh.quality import scaled_jacobian
-
     report = progress or (lambda stage, fraction: None)
     if density <= 0:
         raise MeshError(f"density must be > 0, got {density}")
@@ -104,23 +118,26 @@ def build(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4),
                                 "tree (remove the loop edges first, e.g. with vascmesh edit)")
     template = ogrid_template(nodes, layers, counts, grading)
     vessels, furcations = model.vessels, model.furcations
-    timings = {}
+    timings = {"furcation blocks": 0.0, "vessel sections": 0.0, "vessel sweeps": 0.0, "quality": 0.0,
+               "assembly": 0.0}
+    repaired: list[str] = []
 
-    # Furcation blocks: independent of each other and of the vessels.
-    t0 = time.perf_counter()
-    params = [dict() for _ in furcations]
-    blocks = [_furcation_block(f, template, density, params[i]) for i, f in enumerate(furcations)]
-    report("furcations", 1.0)
-    timings["furcations"] = time.perf_counter() - t0
+    # 1. Furcation blocks: independent of each other and of the vessels; each is checked
+    # on its own cells and only a block with inverted cells is rebuilt.
+    pieces = []
+    for fid, furcation in enumerate(furcations):
+        pieces.append(_repaired_block(fid, furcation, template, density, timings, repaired))
+        report("furcation blocks", (fid + 1) / max(len(furcations), 1))
 
-    # Vessel sections: parameters, centres, frames (one RMF per vessel, with twist).
-    t0 = time.perf_counter()
+    # 2. Vessel sections.
+    t0 = time.process_time()
     outlet_of = {}  # daughter vessel id -> (furcation, daughter index)
-    for fid, blk in enumerate(blocks):
-        for j, d in enumerate(blk.top_daughters):
+    for fid, piece in enumerate(pieces):
+        for j, d in enumerate(piece.block.top_daughters):
             outlet_of[d.vessel] = (fid, j)
-    centers, tangents, radii, first_e1, last_e1, last_axis = [], [], [], [], [], []
-    for v in vessels:
+    swept = [v for v in vessels if _is_swept(v)]
+    centers, normals, tangents, radii, first_e1, last_e1, last_axis = [], [], [], [], [], [], []
+    for v in swept:
         t = section_parameters(v, density)
         xyzr = v.evaluate(t)
         d = v.evaluate(t, derivative=1)[:, :3]
@@ -128,138 +145,207 @@ def build(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4),
         c, r = xyzr[:, :3].copy(), xyzr[:, 3].copy()
         up = outlet_of.get(v.id)
         if up is not None:
-            blk_out = blocks[up[0]].top_daughters[up[1]]
+            blk_out = pieces[up[0]].block.top_daughters[up[1]]
             first_e1.append(blk_out.outlet_e1)
             c[0], tan[0], r[0] = blk_out.outlet_center, blk_out.outlet_normal, blk_out.outlet_radius
         else:
             first_e1.append(None)
         if v.downstream_furcation >= 0:
-            blk = blocks[v.downstream_furcation]
+            blk = pieces[v.downstream_furcation].block
             last_e1.append(blk.inlet_e1)
             last_axis.append(blk.inlet_normal)
             c[-1], tan[-1] = blk.inlet_center, blk.inlet_normal
         else:
             last_e1.append(None)
             last_axis.append(None)
-        centers.append(c); tangents.append(tan); radii.append(r)
-    e1s, quarters, twist_deg = vessel_frames(centers, tangents, first_e1, last_e1, last_axis)
-    report("vessel frames", 1.0)
-    timings["vessel frames"] = time.perf_counter() - t0
+        normal, repair = smooth_section_normals(c, tan, r)
+        if repair is not None and repair["ok"]:
+            a, b = repair["sections"]
+            repaired.append(f"vessel {v.id}: section normals smoothed over sections {a}-{b} (consecutive "
+                            f"sections crossed inside the lumen, clearance {repair['min_clearance_before']:.2f}"
+                            f" -> {repair['min_clearance_after']:.2f}; max tilt {repair['max_tilt_deg']:.0f} deg)")
+        centers.append(c); normals.append(normal); tangents.append(tan); radii.append(r)
+    if swept:
+        e1s, quarters, twist_deg = vessel_frames(centers, normals, first_e1, last_e1, last_axis)
+    else:
+        e1s, quarters, twist_deg = [], np.zeros(0, dtype=np.int64), np.zeros(0)
+    timings["vessel sections"] = time.process_time() - t0
+    report("vessel sections", 1.0)
 
-    repaired: list[str] = []
-    attempt = [0] * len(furcations)
-    while True:
-        mesh, bad_regions = _assemble(model, template, blocks, centers, tangents, radii, e1s, quarters,
-                                      outlet_of, scaled_jacobian, report)
-        fixable = [fid for kind, fid in bad_regions if kind == "furcation" and attempt[fid] < len(FURCATION_REPAIRS)]
-        if not fixable:
-            break
-        for fid in fixable:
-            name, p = FURCATION_REPAIRS[attempt[fid]]
-            attempt[fid] += 1
-            blocks[fid] = _furcation_block(furcations[fid], template, density, p)
-            repaired.append(f"furcation {fid}: {name}")
+    # 3. Vessel sweeps: nodes and quality, vessel by vessel (bounded memory).
+    sweep_points, sweep_quality = [], []
+    for k, v in enumerate(swept):
+        t0 = time.process_time()
+        tilted = tangents[k] if np.any(np.abs(normals[k] - tangents[k]) > 1e-12) else None
+        pts = section_points(template.xy, centers[k], radii[k], e1s[k], normals[k], tilted)
+        t1 = time.process_time()
+        sweep_points.append(pts)
+        sweep_quality.append(swept_scaled_jacobian(pts, template.quads))
+        t2 = time.process_time()
+        timings["vessel sweeps"] += t1 - t0
+        timings["quality"] += t2 - t1
+        report("vessel sweeps", (k + 1) / len(swept))
+
+    # 4. Assembly, once.
+    t0 = time.process_time()
+    mesh = _assemble(template, vessels, pieces, swept, sweep_points, sweep_quality, quarters, outlet_of)
+    timings["assembly"] = time.process_time() - t0
+    report("assembly", 1.0)
+
+    sj = mesh.cell_quality
+    bad_regions = [mesh.regions[i] for i in np.unique(mesh.cell_region[sj <= 0])]
     mesh.repaired = repaired
-    mesh.warnings.extend(f"vessel {v}: twist of {twist_deg[v]:.1f} deg spread along it"
-                         for v in range(len(vessels)) if abs(twist_deg[v]) > 30)
+    mesh.timings = timings
+    mesh.warnings.extend(f"vessel {v.id}: twist of {twist_deg[k]:.1f} deg spread along it"
+                         for k, v in enumerate(swept) if abs(twist_deg[k]) > 30)
     if bad_regions and not allow_invalid:
-        sj = mesh.cell_quality
         raise MeshError(f"{int((sj <= 0).sum())} hexahedra have a scaled Jacobian <= 0 after repair, in "
                         + ", ".join(f"{k} {i}" for k, i in bad_regions)
                         + " (pass allow_invalid=True to keep them)", bad_regions)
     return mesh
 
 
-def _assemble(model, template, blocks, centers, tangents, radii, e1s, quarters, outlet_of,
-              scaled_jacobian, report):
-    """Allocate nodes and cells for the blocks and the vessel sweeps; return (mesh, bad regions)."""
-    store = _Points()
-    rows: list[np.ndarray] = []  # per section row: (n_nodes,) global ids
-    pairs: list[tuple[int, int, int, int]] = []  # (row a, row b, region, section index)
-    wall_pairs: list[int] = []  # indices into pairs that carry wall faces (all, here)
-    regions: list[tuple[str, int]] = []
-    inlet_ids, outlet_ids = {}, {}
+def _is_swept(vessel) -> bool:
+    # a vessel inside a merged n-furcation has t_start == t_end: the block covers it
+    return bool(getattr(vessel, "swept", vessel.t_end > vessel.t_start))
 
-    def add_row(ids):
-        rows.append(ids)
-        return len(rows) - 1
 
-    for fid, blk in enumerate(blocks):
-        region = len(regions)
-        regions.append(("furcation", fid))
-        ids = blk.allocate(store)
-        inlet_ids[fid] = ids["inlet"]
-        section = 0
-        for sweep in ids["sweeps"]:
-            row_ids = [add_row(r) for r in sweep]
-            for a, b in zip(row_ids[:-1], row_ids[1:]):
-                pairs.append((a, b, region, section))
-                section += 1
-        for j, val in ids["outlets"].items():
-            outlet_ids[(fid, j)] = val
+class _BlockPiece:
+    """A furcation block with its nodes in a block-local store and its cells' quality."""
 
-    inlet_caps, outlet_caps = [], []
-    for v, vessel in enumerate(model.vessels):
-        region = len(regions)
-        regions.append(("vessel", v))
-        n = centers[v].shape[0]
-        pts = section_points(template.xy, centers[v], radii[v], e1s[v], tangents[v])
-        lo = 0
-        vessel_rows = []
-        if v in outlet_of:
-            vessel_rows.append(outlet_ids[outlet_of[v]])
-            lo = 1
-        hi = n
-        last = None
-        if vessel.downstream_furcation >= 0:
-            last = inlet_ids[vessel.downstream_furcation][template.turn(-int(quarters[v]))]
-            hi = n - 1
-        if hi > lo:
-            new = store.add(pts[lo:hi])
-            vessel_rows.extend(list(new))
-        if last is not None:
-            vessel_rows.append(last)
-        if len(vessel_rows) < 2:
-            raise MeshError(f"vessel {v} has fewer than 2 sections", [("vessel", v)])
-        row_ids = [add_row(r) for r in vessel_rows]
-        for k, (a, b) in enumerate(zip(row_ids[:-1], row_ids[1:])):
-            pairs.append((a, b, region, k))
-        if v not in outlet_of:
-            inlet_caps.append(row_ids[0])
-        if vessel.downstream_furcation < 0:
-            outlet_caps.append(row_ids[-1])
-    report("nodes", 1.0)
+    def __init__(self, block, template):
+        self.block = block
+        store = _Points()
+        ids = block.allocate(store)
+        self.points = store.array()
+        self.sweeps = [np.stack(rows) for rows in ids["sweeps"]]  # each (S, n_nodes) local ids
+        self.inlet = np.asarray(ids["inlet"])
+        self.outlets = {j: np.asarray(v) for j, v in ids["outlets"].items()}
+        self.quality = [swept_scaled_jacobian(self.points[rows], template.quads) for rows in self.sweeps]
+        self.n_cells = sum(q.size for q in self.quality)
+        self.n_bad = int(sum(int((q <= 0).sum()) for q in self.quality))
+        self.min_quality = min((float(q.min()) for q in self.quality if q.size), default=1.0)
 
-    row_array = np.stack(rows)  # (R, n_nodes)
-    pair_array = np.asarray(pairs, dtype=np.int64)
-    a_rows = row_array[pair_array[:, 0]]
-    b_rows = row_array[pair_array[:, 1]]
-    quads = template.quads
-    hexahedra = np.concatenate([a_rows[:, quads], b_rows[:, quads]], axis=2).reshape(-1, 8)
+
+def _repaired_block(fid, furcation, template, density, timings, repaired) -> _BlockPiece:
+    """Build furcation ``fid``'s block; if cells invert, try :data:`FURCATION_REPAIRS` in
+    order on this block alone and keep the first valid one (else the best)."""
+    t0 = time.process_time()
+    piece = _BlockPiece(_furcation_block(furcation, template, density, {}), template)
+    best, best_name = piece, None
+    for name, params in FURCATION_REPAIRS:
+        if best.n_bad == 0:
+            break
+        try:
+            candidate = _BlockPiece(_furcation_block(furcation, template, density, params), template)
+        except MeshError:
+            continue
+        if (candidate.n_bad, -candidate.min_quality) < (best.n_bad, -best.min_quality):
+            best, best_name = candidate, name
+    if best_name is not None:
+        repaired.append(f"furcation {fid}: {best_name}"
+                        + ("" if best.n_bad == 0 else f" ({best.n_bad} cells still inverted)"))
+    timings["furcation blocks"] += time.process_time() - t0
+    return best
+
+
+def _assemble(template, vessels, pieces, swept, sweep_points, sweep_quality, quarters, outlet_of) -> HexMesh:
+    """Global node ids, connectivity, regions, sections and patches, written once into
+    preallocated arrays; ``sweep_points`` is emptied as the vessels' nodes are copied."""
+    n_nodes, quads = template.n_nodes, template.quads
     n_q = quads.shape[0]
-    cell_region = np.repeat(pair_array[:, 2].astype(np.int32), n_q)
-    cell_section = np.repeat(pair_array[:, 3].astype(np.int32), n_q)
+    n_wall = template.wall_edges.shape[0]
     e0, e1 = template.wall_edges[:, 0], template.wall_edges[:, 1]
-    wall = np.stack([a_rows[:, e0], a_rows[:, e1], b_rows[:, e1], b_rows[:, e0]], axis=2).reshape(-1, 4)
-    faces = [wall]
+    n_furcations = len(pieces)
+    regions = [("furcation", fid) for fid in range(n_furcations)] + [("vessel", v.id) for v in vessels]
+
+    # Sizes: block nodes (their inlet / outlet sections included), then each vessel's own
+    # sections (without the end sections it shares with blocks).
+    own = []
+    for k, v in enumerate(swept):
+        n_sections = sweep_points[k].shape[0]
+        lo = 1 if v.id in outlet_of else 0
+        hi = n_sections - 1 if v.downstream_furcation >= 0 else n_sections
+        if n_sections < 2 or hi < lo:
+            raise MeshError(f"vessel {v.id} has fewer than 2 sections", [("vessel", v.id)])
+        own.append((lo, hi))
+    block_offset = np.cumsum([0] + [p.points.shape[0] for p in pieces])
+    vessel_offset = block_offset[-1] + np.cumsum([0] + [(hi - lo) * n_nodes for lo, hi in own])
+    n_points = int(vessel_offset[-1])
+    pair_counts = [sum(rows.shape[0] - 1 for rows in p.sweeps) for p in pieces] + \
+                  [pts.shape[0] - 1 for pts in sweep_points]
+    n_cells = int(sum(pair_counts)) * n_q
+    index = np.int32 if n_points < 2**31 - 1 else np.int64
+
+    points = np.empty((n_points, 3))
+    hexahedra = np.empty((n_cells, 8), dtype=index)
+    cell_region = np.empty(n_cells, dtype=np.int32)
+    cell_section = np.empty(n_cells, dtype=np.int32)
+    cell_quality = np.empty(n_cells)
+    wall = np.empty((int(sum(pair_counts)) * n_wall, 4), dtype=index)
+    cursor = {"cell": 0, "wall": 0}
+
+    def emit(rows, region, quality, first_section=0):
+        """Cells and wall faces between consecutive rows (S, n_nodes) of global ids."""
+        n_pairs = rows.shape[0] - 1
+        c, w = cursor["cell"], cursor["wall"]
+        cells = hexahedra[c:c + n_pairs * n_q].reshape(n_pairs, n_q, 8)
+        cells[..., :4] = rows[:-1][:, quads]
+        cells[..., 4:] = rows[1:][:, quads]
+        cell_region[c:c + n_pairs * n_q] = region
+        cell_section[c:c + n_pairs * n_q] = np.repeat(np.arange(first_section, first_section + n_pairs,
+                                                                dtype=np.int32), n_q)
+        cell_quality[c:c + n_pairs * n_q] = quality.reshape(-1)
+        faces = wall[w:w + n_pairs * n_wall].reshape(n_pairs, n_wall, 4)
+        faces[..., 0] = rows[:-1][:, e0]
+        faces[..., 1] = rows[:-1][:, e1]
+        faces[..., 2] = rows[1:][:, e1]
+        faces[..., 3] = rows[1:][:, e0]
+        cursor["cell"] += n_pairs * n_q
+        cursor["wall"] += n_pairs * n_wall
+
+    inlet_ids, outlet_ids = {}, {}
+    for fid, piece in enumerate(pieces):
+        off = int(block_offset[fid])
+        points[off:off + piece.points.shape[0]] = piece.points
+        inlet_ids[fid] = (piece.inlet + off).astype(index)
+        for j, ids in piece.outlets.items():
+            outlet_ids[(fid, j)] = (ids + off).astype(index)
+        section = 0
+        for rows, quality in zip(piece.sweeps, piece.quality):
+            emit((rows + off).astype(index), fid, quality, section)
+            section += rows.shape[0] - 1
+
+    inlet_rows, outlet_rows = [], []
+    for k, v in enumerate(swept):
+        pts = sweep_points[k]
+        lo, hi = own[k]
+        base = int(vessel_offset[k])
+        rows = np.empty((pts.shape[0], n_nodes), dtype=index)
+        rows[lo:hi] = (base + np.arange((hi - lo) * n_nodes)).reshape(hi - lo, n_nodes)
+        points[base:base + (hi - lo) * n_nodes] = pts[lo:hi].reshape(-1, 3)
+        sweep_points[k] = None  # free the vessel's nodes as soon as they are copied
+        if lo == 1:
+            rows[0] = outlet_ids[outlet_of[v.id]]
+        else:
+            inlet_rows.append(rows[0].copy())
+        if hi < pts.shape[0]:
+            rows[-1] = inlet_ids[v.downstream_furcation][template.turn(-int(quarters[k]))]
+        else:
+            outlet_rows.append(rows[-1].copy())
+        emit(rows, n_furcations + v.id, sweep_quality[k])
+
     patch_names = ["wall"]
+    faces = [wall]
     patch = [np.zeros(wall.shape[0], dtype=np.int32)]
-    for k, r in enumerate(inlet_caps):
-        patch_names.append(f"inlet_{k}")
-        faces.append(row_array[r][quads][:, ::-1])
-        patch.append(np.full(n_q, len(patch_names) - 1, dtype=np.int32))
-    for k, r in enumerate(outlet_caps):
-        patch_names.append(f"outlet_{k}")
-        faces.append(row_array[r][quads])
-        patch.append(np.full(n_q, len(patch_names) - 1, dtype=np.int32))
-    points = store.array()
-    report("cells", 1.0)
-    sj = scaled_jacobian(points, hexahedra)
-    bad = np.unique(cell_region[sj <= 0])
-    bad_regions = [regions[i] for i in bad]
+    for prefix, caps, flip in (("inlet", inlet_rows, True), ("outlet", outlet_rows, False)):
+        for k, row in enumerate(caps):
+            patch_names.append(f"{prefix}_{k}")
+            # inlet caps face upstream: the template quads reversed
+            faces.append(row[quads][:, ::-1] if flip else row[quads])
+            patch.append(np.full(n_q, len(patch_names) - 1, dtype=np.int32))
     mesh = HexMesh(points=points, hexahedra=hexahedra, cell_region=cell_region, cell_section=cell_section,
                    regions=regions, boundary_faces=np.concatenate(faces), boundary_patch=np.concatenate(patch),
                    patch_names=patch_names)
-    mesh.cell_quality = sj
-    report("quality", 1.0)
-    return mesh, bad_regions
+    mesh.cell_quality = cell_quality
+    return mesh
