@@ -136,19 +136,64 @@ def test_ica_defaults_valid_conforming_wall_on_model(ica):
         assert np.quantile(err, 0.99) < 0.01, (vid, err.max())
 
 
-@pytest.mark.xfail(strict=True, reason="furcation blocks reach min 0.29 on ICA; target 0.45 not met yet")
 def test_ica_min_scaled_jacobian_target(ica):
-    assert ica[1].cell_quality.min() >= 0.45
+    model, mesh = ica
+    assert mesh.cell_quality.min() >= 0.45
+    # the furcation blocks, not only the vessels, reach it
+    for i, (kind, _) in enumerate(mesh.regions):
+        if kind == "furcation":
+            assert mesh.cell_quality[mesh.cell_region == i].min() >= 0.45
+    assert mesh.repaired == []
 
 
-def test_trifurcation_refused_with_clear_error():
-    model = y_bifurcation()
+def test_block_optimisation_raises_the_minimum_and_keeps_the_shared_sections():
+    from vascmesh.mesh import furcation as fur
+    from vascmesh.mesh.section import ogrid_template
+
+    model = y_bifurcation(angle_deg=55.0)
     f = model.furcations[0]
-    f.daughters.append(2)
-    f.outlets.append(f.outlets[1])
-    f.tubes.append(f.tubes[1])
-    with pytest.raises(MeshError, match="3 daughters"):
-        build(model)
+    template = ogrid_template(24, (0.2, 0.4, 0.4), (2, 2))
+    raw = fur.furcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35, optimise=False)
+    store, hexes, fixed, wall = fur.block_cells(raw, template)
+    before = store.points()
+    opt = fur.furcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35)
+    store2, hexes2, _, _ = fur.block_cells(opt, template)
+    after = store2.points()
+    np.testing.assert_array_equal(hexes, hexes2)
+    sj_before, sj_after = scaled_jacobian(before, hexes), scaled_jacobian(after, hexes)
+    assert sj_before.min() < 0.5 < sj_after.min()  # 0.48 -> 0.55 here
+    # inlet and outlet sections are shared with the vessels: untouched
+    np.testing.assert_array_equal(after[fixed], before[fixed])
+    # wall nodes moved only along the tubes: as close to the union of the tubes as before
+    tau = np.linspace(0, 1, 2001)
+
+    def wall_gap(points):
+        gap = np.full(int(wall.sum()), np.inf)
+        for tube in f.tubes:
+            xyzr = tube.evaluate(tau)
+            d = np.linalg.norm(points[wall][:, None] - xyzr[None, :, :3], axis=2) - xyzr[None, :, 3]
+            gap = np.minimum(gap, np.abs(d).min(axis=1))
+        return gap
+
+    assert np.max(wall_gap(after) - wall_gap(before)) <= 0.01 * 0.7
+
+
+@pytest.mark.openfoam
+def test_ica_defaults_pass_checkmesh(ica, tmp_path):
+    """OpenFOAM's checkMesh -allGeometry -allTopology on ICA at the defaults (48 nodes):
+    no ``***`` line (skewness was 5.4 before the block optimisation) and ``Mesh OK.``."""
+    from vascmesh.export import openfoam
+
+    if openfoam.openfoam_environment() is None:
+        pytest.skip("OpenFOAM is not installed (make openfoam)")
+    _, mesh = ica
+    openfoam.write_case(mesh, tmp_path / "ica")
+    run = openfoam.run_openfoam("checkMesh", tmp_path / "ica", "-allGeometry", "-allTopology", timeout=300)
+    log = run.stdout + run.stderr
+    assert run.returncode == 0, log[-2000:]
+    assert not [line for line in log.splitlines() if "***" in line], log[-3000:]
+    assert "Mesh OK." in log
+    assert f"hexahedra:     {mesh.n_cells}" in log
 
 
 @pytest.mark.slow

@@ -37,7 +37,7 @@ import numpy as np
 
 from vascmesh.errors import MeshError
 from vascmesh.geometry import unit
-from vascmesh.mesh.frames import perpendicular, rotation_minimizing_frames
+from vascmesh.mesh.frames import perpendicular, rotate_about, rotation_minimizing_frames, signed_angle
 
 TUBE_SAMPLES = 129
 # Where the trunk ends (daughter centrelines this many mean radii apart). With the block
@@ -71,6 +71,7 @@ class DaughterSweep:
     outlet_center: np.ndarray = None
     outlet_normal: np.ndarray = None
     outlet_radius: float = 0.0
+    quarters: int = 0
 
 
 @dataclass(eq=False)
@@ -260,7 +261,8 @@ def _split_parameter(tubes, fraction: float) -> float:
 
 def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
                       layer_factor: float = 1.0, separation_scale: float = 1.0,
-                      apex=None, split_fraction: float = SPLIT_FRACTION) -> BifurcationBlock:
+                      apex=None, split_fraction: float = SPLIT_FRACTION,
+                      outlet_e1=None) -> BifurcationBlock:
     """Build the hex block of a bifurcation.
 
     Parameters
@@ -278,6 +280,11 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
         ends where the daughter centrelines are this many mean radii apart; the
         separation surface then spans only the last part up to the apex, so the
         daughters' cells leave it at a steep angle.
+    outlet_e1 : optional pair of reference vectors (or None) for the daughters' outlet
+        sections: the outlet frame is then that vector turned by the quarter turn
+        nearest to the tube's rotation-minimizing frame (``DaughterSweep.quarters``), and
+        the remaining twist (at most 45 degrees) is spread along the daughter's sweep
+        (used between the successive blocks of an n-furcation).
 
     Returns
     -------
@@ -366,31 +373,254 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
         n_out = unit(np.asarray(outlets[j].normal, dtype=float))
         u1 = tube.u[-1] - np.dot(tube.u[-1], n_out) * n_out
         e1_out = unit(u1)
+        target_xy, quarters = xy, 0
+        if outlet_e1 is not None and outlet_e1[j] is not None:
+            # Twist: the prescribed frame up to a quarter turn (a relabelling of the
+            # template), the rest as a rotation of the sweep's target coordinates.
+            psi = float(signed_angle(e1_out, unit(np.asarray(outlet_e1[j], dtype=float)), n_out))
+            quarters = int(np.round(psi / (np.pi / 2)))
+            rest = psi - quarters * np.pi / 2
+            e1_out = rotate_about(e1_out, n_out, rest)
+            cos_r, sin_r = np.cos(rest), np.sin(rest)
+            target_xy = np.c_[cos_r * xy[:, 0] - sin_r * xy[:, 1], sin_r * xy[:, 0] + cos_r * xy[:, 1]]
         outlet_pts = (np.asarray(outlets[j].center, dtype=float)
                       + float(outlets[j].radius) * (xy[:, :1] * e1_out + xy[:, 1:] * np.cross(n_out, e1_out)))
         r_mean = float(np.mean(tube.radii))
         n_layers = max(3, int(np.ceil(layer_factor * tube.length_mm / (density * r_mean))))
         s = np.linspace(0.0, 1.0, n_layers + 1)[1:-1][:, None]
-        layers = _tube_path(tube, start, xy, rho, np.broadcast_to(s, (s.shape[0], xy.shape[0])))
+        layers = _tube_path(tube, start, target_xy, rho, np.broadcast_to(s, (s.shape[0], xy.shape[0])))
         daughters.append(DaughterSweep(vessel=int(vessels[j]), outlet_e1=e1_out, outlet=outlet_pts,
                                        layers=layers, first_inlet=first_inlet, first_mirror=sign > 0,
                                        outlet_center=np.asarray(outlets[j].center, dtype=float),
-                                       outlet_normal=n_out, outlet_radius=float(outlets[j].radius)))
+                                       outlet_normal=n_out, outlet_radius=float(outlets[j].radius),
+                                       quarters=quarters % 4))
     block = BifurcationBlock(inlet_e1=e1, inlet_normal=n0, inlet=inlet_pts, separation=separation,
                              daughters=daughters, inlet_center=c0)
     block.trunk = np.stack(trunk)
+    block.tubes = list(tubes)
     block.upper = upper
     block.separation_upper = separation[upper]
     block.mirror = template.mirror
     return block
 
 
+# n-furcations: where the virtual tube of a group of daughters may end (tube parameters,
+# tried in order) and how clear of the other group its outlet must be (x its radius).
+GROUP_END_CANDIDATES = np.linspace(0.4, 0.85, 10)
+GROUP_END_CLEARANCE = 0.1
+
+
+class _HermiteTube:
+    """A cubic Hermite curve in (x, y, z, r): a tube from a section to an outlet section."""
+
+    def __init__(self, p0, d0, p1, d1):
+        self.p0, self.d0, self.p1, self.d1 = (np.asarray(a, dtype=float) for a in (p0, d0, p1, d1))
+
+    def evaluate(self, t, derivative: int = 0):
+        t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, 1.0)[:, None]
+        if derivative == 0:
+            h = (2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2)
+        else:
+            h = (6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t)
+        return h[0] * self.p0 + h[1] * self.d0 + h[2] * self.p1 + h[3] * self.d1
+
+
+class _GroupTube:
+    """The virtual tube of a group of daughters over [0, ``end``] of their tubes (reparameterised
+    to [0, 1]): centre the mean of their centres, radius the mean over the group of (own radius
+    + half the distance to that centre): between the members' mean radius and the circle
+    enclosing them (which would grow so fast that it would stay fused with the other
+    group's tubes)."""
+
+    def __init__(self, tubes, end: float):
+        self.tubes, self.end = list(tubes), float(end)
+
+    def _value(self, t):
+        tau = self.end * np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, 1.0)
+        xyzr = np.stack([tube.evaluate(tau) for tube in self.tubes])  # (m, n, 4)
+        center = xyzr[:, :, :3].mean(axis=0)
+        radius = (0.5 * np.linalg.norm(xyzr[:, :, :3] - center[None], axis=2) + xyzr[:, :, 3]).mean(axis=0)
+        return np.c_[center, radius]
+
+    def evaluate(self, t, derivative: int = 0):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if derivative == 0:
+            return self._value(t)
+        # central differences (one-sided at the ends): the radius is not polynomial.
+        h = 1e-5
+        lo, hi = np.clip(t - h, 0, 1), np.clip(t + h, 0, 1)
+        return (self._value(hi) - self._value(lo)) / (hi - lo)[:, None]
+
+
+def daughter_groups(inlet, tubes) -> tuple[list[int], list[int]]:
+    """Split the daughters of an n-furcation into two groups, by single linkage on the angles
+    between their directions seen from the inlet centre (toward each tube's middle): the
+    longest link of the minimum spanning tree is the widest gap between daughters.
+
+    Returns
+    -------
+    two lists of daughter indices (the first holds daughter 0).
+    """
+    c0 = np.asarray(inlet.center, dtype=float)
+    d = unit(np.stack([t.evaluate(np.array([0.5]))[0, :3] for t in tubes]) - c0)
+    angle = np.arccos(np.clip(d @ d.T, -1.0, 1.0))
+    n = len(tubes)
+    # Prim's minimum spanning tree on a handful of daughters.
+    in_tree, links = [0], []
+    while len(in_tree) < n:
+        rest = [k for k in range(n) if k not in in_tree]
+        sub = angle[np.ix_(in_tree, rest)]
+        i, j = np.unravel_index(np.argmin(sub), sub.shape)
+        links.append((in_tree[i], rest[j], sub[i, j]))
+        in_tree.append(rest[j])
+    cut = int(np.argmax([w for _, _, w in links]))
+    group = {0}
+    kept = [(a, b) for k, (a, b, _) in enumerate(links) if k != cut]
+    changed = True
+    while changed:
+        changed = False
+        for a, b in kept:
+            if (a in group) != (b in group):
+                group |= {a, b}
+                changed = True
+    first = sorted(group)
+    return first, [k for k in range(n) if k not in group]
+
+
+def _group_end(member_tubes, other_tubes) -> float:
+    """Tube parameter where a group's virtual tube ends (the next bifurcation block begins):
+    the first of GROUP_END_CANDIDATES where the virtual outlet's wall circle lies outside
+    every tube of the other group by GROUP_END_CLEARANCE x its radius (else the block's
+    separation surface would reach past the virtual outlet)."""
+    centers, radii = _sphere_samples(other_tubes)
+    angle = 2 * np.pi * np.arange(24) / 24
+    for end in GROUP_END_CANDIDATES:
+        virtual = _GroupTube(member_tubes, end)
+        c = virtual.evaluate(np.array([1.0]))[0]
+        n = unit(virtual.evaluate(np.array([1.0]), derivative=1)[0, :3])
+        e1 = perpendicular(n)
+        e2 = np.cross(n, e1)
+        ring = c[:3] + c[3] * (np.cos(angle)[:, None] * e1 + np.sin(angle)[:, None] * e2)
+        depth = (np.linalg.norm(ring[:, None] - centers[None], axis=2) - radii[None]).min()
+        if depth > GROUP_END_CLEARANCE * c[3]:
+            return float(end)
+    return float(GROUP_END_CANDIDATES[-1])
+
+
+@dataclass(eq=False)
+class NFurcationBlock:
+    """An n-furcation as successive bifurcation blocks (see :func:`furcation_block`).
+
+    ``first`` is the bifurcation block at the inlet; ``children[j]`` the block (bifurcation
+    or n-furcation) that continues the first block's daughter j when it is a group's
+    virtual tube, else None; ``members[j]`` the real daughter indices of that daughter.
+    """
+
+    first: BifurcationBlock
+    children: list
+    members: list
+    degree: int
+
+    @property
+    def inlet_e1(self):
+        return self.first.inlet_e1
+
+    @property
+    def inlet_normal(self):
+        return self.first.inlet_normal
+
+    @property
+    def inlet_center(self):
+        return self.first.inlet_center
+
+    @property
+    def top_daughters(self) -> list[DaughterSweep]:
+        out = [None] * self.degree
+        for j, child in enumerate(self.children):
+            if child is None:
+                out[self.members[j][0]] = self.first.daughters[j]
+            else:
+                for k, sweep in zip(self.members[j], child.top_daughters):
+                    out[k] = sweep
+        return out
+
+    def allocate(self, store, inlet_ids=None) -> dict:
+        """As :meth:`BifurcationBlock.allocate`; ``outlets`` keyed by real daughter index."""
+        ids = self.first.allocate(store, inlet_ids)
+        sweeps, outlets = list(ids["sweeps"]), {}
+        for j, child in enumerate(self.children):
+            if child is None:
+                outlets[self.members[j][0]] = ids["outlets"][j]
+                continue
+            # The virtual outlet's frame is the child's inlet frame turned by q quarter
+            # turns: its node i sits where the child's node turn(-q)[i] does.
+            q = self.first.daughters[j].quarters
+            virtual = ids["outlets"][j]
+            child_inlet = np.empty_like(virtual)
+            child_inlet[self._turn(-q)] = virtual
+            sub = child.allocate(store, child_inlet)
+            sweeps.extend(sub["sweeps"])
+            for k, out in sub["outlets"].items():
+                outlets[self.members[j][k]] = out
+        return {"inlet": ids["inlet"], "sweeps": sweeps, "outlets": outlets}
+
+    def _turn(self, quarters):
+        perm = np.arange(self.first.mirror.size)
+        for _ in range(int(quarters) % 4):
+            perm = self.first.quarter_turn[perm]
+        return perm
+
+
+def _nfurcation(inlet, outlets, tubes, vessels, template, density, apex=None, **options):
+    """Bifurcation block, or an n-furcation decomposed into successive bifurcation blocks."""
+    from vascmesh.model.base import Section
+
+    degree = len(tubes)
+    if degree == 2:
+        block = bifurcation_block(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
+        block.quarter_turn = template.quarter_turn
+        return block
+    groups = daughter_groups(inlet, tubes)
+    first_tubes, first_outlets, first_vessels, children_specs = [], [], [], []
+    for members in groups:
+        if len(members) == 1:
+            k = members[0]
+            first_tubes.append(tubes[k]); first_outlets.append(outlets[k]); first_vessels.append(vessels[k])
+            children_specs.append(None)
+            continue
+        member_tubes = [tubes[k] for k in members]
+        others = [tubes[k] for k in range(degree) if k not in members]
+        virtual = _GroupTube(member_tubes, _group_end(member_tubes, others))
+        end = virtual.evaluate(np.array([1.0]))[0]
+        normal = unit(virtual.evaluate(np.array([1.0]), derivative=1)[0, :3])
+        section = Section(center=end[:3].copy(), normal=normal, radius=float(end[3]))
+        # The group's own tubes: from the virtual section to each member's outlet, C1 there
+        # (cubic Hermite, end derivatives of chord length, radius linear).
+        sub_tubes = []
+        for k in members:
+            c1, n1, r1 = (np.asarray(outlets[k].center, float), unit(np.asarray(outlets[k].normal, float)),
+                          float(outlets[k].radius))
+            chord = float(np.linalg.norm(c1 - section.center))
+            sub_tubes.append(_HermiteTube(np.r_[section.center, section.radius], np.r_[chord * normal, r1 - section.radius],
+                                          np.r_[c1, r1], np.r_[chord * n1, r1 - section.radius]))
+        child = _nfurcation(section, [outlets[k] for k in members], sub_tubes, [vessels[k] for k in members],
+                            template, density, **options)
+        first_tubes.append(virtual); first_outlets.append(section); first_vessels.append(-1)
+        children_specs.append(child)
+    outlet_e1 = [None if c is None else c.inlet_e1 for c in children_specs]
+    first = bifurcation_block(inlet, first_outlets, first_tubes, first_vessels, template, density,
+                              outlet_e1=outlet_e1, **options)
+    first.quarter_turn = template.quarter_turn
+    return NFurcationBlock(first=first, children=children_specs, members=groups, degree=degree)
+
+
 def furcation_block(inlet, outlets, tubes, vessels, template, density: float, apex=None, **options):
     """The block of a furcation (see the module docstring).
 
     Parameters are those of :func:`bifurcation_block` (``options``: layer_factor,
-    separation_scale, split_fraction); ``outlets``, ``tubes`` and ``vessels`` have one
-    entry per daughter, in the model's order.
+    separation_scale, split_fraction, and ``optimise`` (default True): run
+    :func:`optimise_block`); ``outlets``, ``tubes`` and ``vessels`` have one entry per
+    daughter, in the model's order.
 
     Returns
     -------
@@ -399,19 +629,33 @@ def furcation_block(inlet, outlets, tubes, vessels, template, density: float, ap
 
     Raises
     ------
-    MeshError : fewer than 2 daughters, degenerate geometry, or a furcation of degree 3 or
-        more (not meshed yet: the decomposition into successive bifurcations is to do).
+    MeshError : fewer than 2 daughters, or degenerate geometry.
     """
     degree = len(tubes)
-    if degree != 2:
+    if degree < 2:
         raise MeshError(f"furcation at inlet centre {np.round(np.asarray(inlet.center), 3).tolist()} has "
-                        f"{degree} daughters: only bifurcations are meshed so far")
+                        f"{degree} daughter(s): a furcation needs at least 2")
     optimise = options.pop("optimise", True)
-    block = bifurcation_block(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
+    block = _nfurcation(inlet, outlets, tubes, vessels, template, density, apex=apex if degree == 2 else None,
+                        **options)
     if optimise:
-        centers, radii = _sphere_samples(tubes)
+        centers, radii = _sphere_samples(_all_tubes(block, tubes))
         optimise_block(block, template, centers, radii)
     return block
+
+
+def _all_tubes(block, tubes):
+    """The real tubes and those of every sub-block (virtual group tubes, group tubes)."""
+    found = list(tubes)
+    stack = [block]
+    while stack:
+        b = stack.pop()
+        if isinstance(b, NFurcationBlock):
+            found.extend(getattr(b.first, "tubes", []))
+            stack.extend(c for c in b.children if c is not None)
+        else:
+            found.extend(getattr(b, "tubes", []))
+    return found
 
 
 class _LocalStore:
