@@ -93,16 +93,67 @@ def test_vmtk_covered(case):
     assert np.percentile(d[away] / ref_r[away], 95) <= 2 * bound, (name, np.percentile(d[away] / ref_r[away], 95))
 
 
+def _open_loops(path, scale=1.0):
+    """Centre (mean vertex, mm) and mean radius of each open boundary loop, found by VTK, not vascmesh."""
+    import pyvista as pv
+
+    mesh = pv.read(path).clean()
+    rims = mesh.extract_feature_edges(boundary_edges=True, feature_edges=False, manifold_edges=False,
+                                      non_manifold_edges=False).connectivity()
+    region = np.asarray(rims.point_data["RegionId"])
+    points = np.asarray(rims.points, float) * scale
+    centres = np.array([points[region == k].mean(axis=0) for k in np.unique(region)])
+    radii = np.array([np.linalg.norm(points[region == k] - c, axis=1).mean() for k, c in zip(np.unique(region), centres)])
+    return centres, radii
+
+
+def _assert_one_end_per_open_loop(net, centres, radii, name):
+    topo = net.topology()
+    ends = np.concatenate([topo.inlets, topo.outlets])
+    assert ends.size == centres.shape[0], (name, ends.size, centres.shape[0])
+    d = np.linalg.norm(net.positions[ends][:, None] - centres[None], axis=2) / radii[None]
+    # each end sits at the centre of one rim, each rim has one end (a bijection)
+    assert (d.min(axis=1) < 0.25).all(), (name, d.min(axis=1))
+    assert np.array_equal(np.sort(d.argmin(axis=1)), np.arange(centres.shape[0])), (name, d.argmin(axis=1))
+
+
+@pytest.fixture(scope="module")
+def cerebral(shared_data):
+    surface = data_file(shared_data, "surfaces/gmsh/cerebral.stl")
+    return (rosa(surface), _vmtk_reference(data_file(shared_data, "centerlines/gmsh/centerlinesCEREBRAL.vtk")),
+            _open_loops(surface))
+
+
 @pytest.mark.slow
-def test_cerebral(shared_data):
-    net = rosa(data_file(shared_data, "surfaces/gmsh/cerebral.stl"))
-    reference = _vmtk_reference(data_file(shared_data, "centerlines/gmsh/centerlinesCEREBRAL.vtk"))
+def test_cerebral(cerebral):
+    """9 open ends, 7 bifurcations (VMTK's: 1 inlet, 8 outlets); short end branches are kept."""
+    net, reference, _ = cerebral
     topo = net.topology()
     assert topo.n_trees == 1
+    assert len(topo.inlets) == 1 and len(topo.outlets) == 8
+    assert topo.furcation_degrees() == {"2": 7}
+    ref_p, ref_r, segments, ends = reference
+    widest = ends[np.argmax(ref_r[ends])]
+    assert np.linalg.norm(net.positions[topo.inlets[0]] - ref_p[widest]) < ref_r[widest]
     error, compared = _distances_to_reference(net, reference)
-    p95 = float(np.percentile(error[compared], 95))
-    n_ends = len(topo.inlets) + len(topo.outlets)
-    if n_ends != 9 or len(topo.furcations) != 7 or p95 > 0.25:
-        pytest.xfail(f"cerebral: {n_ends} ends of 9, {len(topo.furcations)} furcations of 7, p95 {p95:.2f} r "
-                     "(known gap: short end branches lost in the skeleton)")
-    assert p95 <= 0.25
+    assert compared.mean() > 0.6
+    assert np.percentile(error[compared], 95) <= 0.25, np.percentile(error[compared], 95)
+    # VMTK's curve is followed by ours too, the short end branches (3.7 to 6 mm, r ~0.5 mm) included
+    ours, _ = densify(net.positions, net.radii, net.edges, step=0.1)
+    d, _ = cKDTree(ours).query(ref_p)
+    away = np.linalg.norm(ref_p[:, None] - ref_p[ends][None], axis=2).min(axis=1) > 2.0 * ref_r
+    assert np.percentile(d[away] / ref_r[away], 95) <= 0.5, np.percentile(d[away] / ref_r[away], 95)
+
+
+@pytest.mark.slow
+def test_cerebral_one_end_per_open_loop(cerebral):
+    net, _, (centres, radii) = cerebral
+    _assert_one_end_per_open_loop(net, centres, radii, "cerebral")
+
+
+@pytest.mark.parametrize("name", ["carotid", "aorta open"])
+def test_one_end_per_open_loop(name, shared_data):
+    surf, _, units, scale, _, _ = CASES[name]
+    path = data_file(shared_data, surf)
+    centres, radii = _open_loops(path, scale)
+    _assert_one_end_per_open_loop(rosa(path, units=units), centres, radii, name)

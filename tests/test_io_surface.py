@@ -65,3 +65,20 @@ def test_bad_files(tmp_path):
         read_surface(tmp_path / "j.vtp")
     with pytest.raises(ReadError, match="does not exist"):
         read_surface(tmp_path / "none.ply")
+
+
+def test_vtk_global_state_untouched(tmp_path):
+    """Reading a bad surface neither turns VTK's warning display off nor hides the next reader's errors."""
+    from vtkmodules.vtkCommonCore import vtkObject
+
+    from vascmesh.io import read
+
+    before = vtkObject.GetGlobalWarningDisplay()
+    (tmp_path / "bad.vtp").write_text("<VTKFile type='PolyData'> junk")
+    with pytest.raises(ReadError, match="not a readable VTP"):
+        read_surface(tmp_path / "bad.vtp")
+    assert vtkObject.GetGlobalWarningDisplay() == before == 1
+    # the centerline reader still sees VTK's complaint about its own bad file
+    (tmp_path / "line.vtp").write_text("<VTKFile type='PolyData'> more junk")
+    with pytest.raises(ReadError, match="line.vtp"):
+        read(tmp_path / "line.vtp")

@@ -181,21 +181,15 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     radii = sk.radii.copy()
     adj = _undirected_paths(n_nodes, edges)
     keep = ~is_pass & (np.array([len(a) for a in adj]) > 0)
-    # open ends: the end node sits at the centre of its boundary loop
-    ends = np.flatnonzero(keep & (np.array([len(a) for a in adj]) == 1))
-    open_end = np.zeros(n_nodes, dtype=bool)
-    if loops:
-        for e in ends.tolist():
-            k = int(np.argmin(np.linalg.norm(loop_centre - positions[e], axis=1)))
-            if np.linalg.norm(loop_centre[k] - positions[e]) < 2.0 * loop_radius[k] + h:
-                positions[e] = loop_centre[k]
-                radii[e] = loop_radius[k]
-                open_end[e] = True
+    adj, positions, radii, keep, open_end, extra_end = _attach_open_ends(
+        adj, positions, radii, keep, sk.vertex_node, is_pass, _undirected_paths(n_nodes, sk.edges),
+        loops, loop_centre, loop_radius)
+    n_nodes = len(adj)
     # radius of bands (ends, junctions): that of the nearest loop
     for b in np.flatnonzero(keep & (radii == 0)).tolist():
         radii[b] = max((radii[x] for x in adj[b]), default=h)
 
-    adj = _prune_spurs(adj, positions, radii, keep, spur_radii)
+    adj = _prune_spurs(adj, positions, radii, keep, spur_radii, protected=open_end, forced=extra_end)
     chains = _chains(adj, keep)
     if not chains:
         raise ExtractionError(f"{where}: no centerline found")
@@ -452,13 +446,98 @@ def _loop_area(ring):
     return 0.5 * float(np.linalg.norm(cr.sum(axis=0)))
 
 
-def _prune_spurs(adj, positions, radii, keep, spur_radii):
-    """Remove terminal chains shorter than ``spur_radii`` radii of the node they hang from (repeat)."""
+def _attach_open_ends(adj, positions, radii, keep, vertex_node, is_pass, band_adj, loops, loop_centre, loop_radius):
+    """Give every open boundary loop exactly one end node of the skeleton.
+
+    An open end is ground truth that a vessel ends there, so its end is never a
+    spur, however short the branch.  The Reeb bands a loop's vertices lie in say
+    which skeleton end is its own:
+
+    - an end band touched by this loop only is a candidate; the one holding most
+      of the loop's vertices is its end, the others are pieces of the same end
+      (an oblique cut crosses several levels, and the geodesic distance along
+      the rim can have several maxima) and are pruned whatever their length;
+    - a loop left without an end (a branch shorter than one level, ending in a
+      junction band, or two ends sharing one band) gets a new end node at its
+      centroid, hanging from the band that holds most of its vertices.
+
+    End nodes of open loops are moved to the loop's area centroid with its
+    area-equivalent radius.  Returns the updated ``adj, positions, radii, keep``
+    and two masks: ``open_end`` (protected ends) and ``extra_end`` (forced spurs).
+    """
     adj = [list(a) for a in adj]
-    for _ in range(20):
+    positions = [p for p in positions]
+    radii = list(radii)
+    keep = list(keep)
+    deg = np.array([len(a) for a in adj])
+    is_end = np.asarray(keep) & (deg == 1)
+    touching = [np.unique(vertex_node[lp], return_counts=True) for lp in loops]
+    loops_of_band: dict[int, list[int]] = {}
+    for k, (nodes, _) in enumerate(touching):
+        for b in nodes[is_end[nodes]].tolist():
+            loops_of_band.setdefault(b, []).append(k)
+    end_of_loop = [-1] * len(loops)
+    owner = {}
+    # pass 1: end bands that only this loop touches; pass 2: shared ones, once the others are resolved
+    for shared in (False, True):
+        for k, (nodes, counts) in enumerate(touching):
+            if end_of_loop[k] >= 0:
+                continue
+            best = -1
+            for b, cnt in sorted(zip(nodes.tolist(), counts.tolist()), key=lambda x: -x[1]):
+                others = [j for j in loops_of_band.get(b, []) if j != k]
+                if b in loops_of_band and b not in owner and (
+                        not others or (shared and all(end_of_loop[j] >= 0 for j in others))):
+                    best = b
+                    break
+            if best >= 0:
+                end_of_loop[k] = best
+                owner[best] = k
+    extra = set(b for b in loops_of_band if b not in owner)
+    for k, (nodes, counts) in enumerate(touching):
+        if end_of_loop[k] >= 0:
+            continue
+        host = int(nodes[np.argmax(counts)])
+        if is_pass[host]:
+            # a contracted pass-through band: hang the end from the nearer of its two loops
+            ring = band_adj[host]
+            host = min(ring, key=lambda x: np.linalg.norm(positions[x] - loop_centre[k]))
+        extra.discard(host)
+        node = len(adj)
+        adj.append([host])
+        adj[host].append(node)
+        positions.append(loop_centre[k].copy())
+        radii.append(0.0)
+        keep.append(True)
+        end_of_loop[k] = node
+    n = len(adj)
+    positions = np.array(positions)
+    radii = np.array(radii, dtype=float)
+    keep = np.array(keep, dtype=bool)
+    open_end = np.zeros(n, dtype=bool)
+    extra_end = np.zeros(n, dtype=bool)
+    for k, node in enumerate(end_of_loop):
+        positions[node] = loop_centre[k]
+        radii[node] = loop_radius[k]
+        open_end[node] = True
+    extra_end[list(extra)] = True
+    return adj, positions, radii, keep, open_end, extra_end
+
+
+def _prune_spurs(adj, positions, radii, keep, spur_radii, protected=None, forced=None):
+    """Remove terminal chains shorter than ``spur_radii`` radii of the node they hang from (repeat).
+
+    Leaves in ``protected`` (the ends of open boundary loops) are never removed;
+    leaves in ``forced`` (extra pieces of an open end) are removed whatever their length.
+    """
+    adj = [list(a) for a in adj]
+    n = len(adj)
+    protected = np.zeros(n, dtype=bool) if protected is None else protected
+    forced = np.zeros(n, dtype=bool) if forced is None else forced
+    for _ in range(50):
         deg = np.array([len(a) for a in adj])
         removed = False
-        for leaf in np.flatnonzero(keep & (deg == 1)).tolist():
+        for leaf in np.flatnonzero(keep & (deg == 1) & ~protected).tolist():
             if len(adj[leaf]) != 1:
                 continue
             path = [leaf]
@@ -471,7 +550,7 @@ def _prune_spurs(adj, positions, radii, keep, spur_radii):
             if len(adj[hub]) < 3:
                 continue
             length = float(np.linalg.norm(np.diff(positions[path], axis=0), axis=1).sum())
-            if length < spur_radii * radii[hub]:
+            if forced[leaf] or length < spur_radii * radii[hub]:
                 for a, b in zip(path[:-1], path[1:]):
                     adj[a].remove(b)
                     adj[b].remove(a)

@@ -31,7 +31,8 @@ class ReebSkeleton:
     radii : (K,) radius estimate (loop perimeter / 2 pi; 0 for bands), mm.
     kind : (K,) 0 loop, 1 end band, 2 junction band, 3 pass-through band.
     edges : (J, 2) undirected node pairs.
-    band_vertices : for end bands, list of the surface vertices in the band.
+    n_loops : number of loop nodes (nodes ``0 .. n_loops - 1``; bands follow).
+    vertex_node : (V,) the band node each surface vertex lies in.
     """
 
     positions: np.ndarray
@@ -39,6 +40,7 @@ class ReebSkeleton:
     kind: np.ndarray
     edges: np.ndarray
     n_loops: int
+    vertex_node: np.ndarray
     loops_removed_for_cycles: int = 0
 
 
@@ -178,7 +180,7 @@ def reeb_skeleton(points, faces, edges, g, h) -> ReebSkeleton:
         tree = tree.tocoo()
         removed = pairs.shape[0] - tree.nnz
         pairs = np.stack([tree.row, tree.col], 1)
-    return ReebSkeleton(positions, radii, kind, pairs.astype(np.int64), n_loops, removed)
+    return ReebSkeleton(positions, radii, kind, pairs.astype(np.int64), n_loops, n_loops + band_vertex, removed)
 
 
 def _triangle_edges(faces, edges, n):

@@ -14,7 +14,8 @@ def captured_vtk_errors():
     forced on meanwhile (another caller may have turned it off, which would hide
     errors from the sink) and restored afterwards.
     """
-    import vtk
+    # only vtkCommonCore: ``import vtk`` loads every VTK module (0.5 s)
+    from vtkmodules import vtkCommonCore as vtk
 
     sink = vtk.vtkStringOutputWindow()
     previous = vtk.vtkOutputWindow.GetInstance()

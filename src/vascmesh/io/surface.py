@@ -120,11 +120,11 @@ def _read_vtk_family(path: Path, suffix: str):
     # Only the VTK modules needed: ``import vtk`` loads every module (1.5 s, most of the
     # run time on a 10 k-vertex VTP).
     from vtkmodules.util.numpy_support import vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkObject
     from vtkmodules.vtkCommonDataModel import vtkPolyData
     from vtkmodules.vtkFiltersGeometry import vtkGeometryFilter
 
-    vtkObject.GlobalWarningDisplayOff()
+    from vascmesh.io._vtk import captured_vtk_errors
+
     if suffix == ".vtp":
         from vtkmodules.vtkIOXML import vtkXMLPolyDataReader as reader_type
     elif suffix == ".vtk":
@@ -138,10 +138,15 @@ def _read_vtk_family(path: Path, suffix: str):
         raise ReadError(path, "empty file")
     errors = _VtkErrors(reader)
     reader.SetFileName(str(path))
-    reader.Update()
+    # VTK reports bad files as messages, not exceptions: collect them without touching
+    # the global warning display (turning it off hid other readers' errors)
+    with captured_vtk_errors() as (_, sink):
+        reader.Update()
+        window_text = sink.GetOutput()
     output = reader.GetOutput() if suffix != ".vtk" else reader.GetOutputDataObject(0)
-    if errors.messages or output is None:
-        first = errors.messages[0].strip().splitlines()[-1] if errors.messages else "no data"
+    messages = errors.messages + ([window_text] if window_text and "ERROR" in window_text.upper() else [])
+    if messages or output is None:
+        first = messages[0].strip().splitlines()[-1] if messages else "no data"
         raise ReadError(path, f"not a readable {suffix[1:].upper()} surface: {first}")
     if not isinstance(output, vtkPolyData):
         geometry = vtkGeometryFilter()
