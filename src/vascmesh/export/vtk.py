@@ -87,12 +87,17 @@ def _index_field(names: list[str]) -> str:
 def _write_xml_grid(path: Path, points, cells, cell_type: int, cell_data: dict, point_data: dict,
                     field_names: list[str] | None = None) -> None:
     points = np.ascontiguousarray(points, dtype=np.float64)
-    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    # int32 connectivity (what vascmesh.mesh.build makes below 2**31 nodes) is written as
+    # Int32, with Int32 offsets when they fit: no int64 copy of the cells, half the bytes.
+    cells = np.ascontiguousarray(cells)
+    if cells.dtype not in (np.dtype(np.int32), np.dtype(np.int64)):
+        cells = cells.astype(np.int64)
     n_cells, per_cell = cells.shape
+    index = np.int32 if cells.dtype == np.int32 and n_cells * per_cell < 2**31 - 1 else np.int64
     appended = _Appended()
     o_points = appended.add(points, points.nbytes)
     o_conn = appended.add(cells, cells.nbytes)
-    o_offsets = appended.add(("offsets", n_cells, per_cell), 8 * n_cells)
+    o_offsets = appended.add(("offsets", n_cells, (per_cell, index)), np.dtype(index).itemsize * n_cells)
     o_types = appended.add(("types", n_cells, cell_type), n_cells)
     cell_tags = [_tag(name, a.dtype, appended.add(np.ascontiguousarray(a), a.nbytes))
                  for name, a in cell_data.items()]
@@ -108,7 +113,7 @@ def _write_xml_grid(path: Path, points, cells, cell_type: int, cell_data: dict, 
         f"<UnstructuredGrid>{field}\n"
         f'<Piece NumberOfPoints="{len(points)}" NumberOfCells="{n_cells}">\n'
         f"<Points>{_tag('', points.dtype, o_points, 3)}</Points>\n"
-        f"<Cells>{_tag('connectivity', np.int64, o_conn)}{_tag('offsets', np.int64, o_offsets)}"
+        f"<Cells>{_tag('connectivity', cells.dtype, o_conn)}{_tag('offsets', index, o_offsets)}"
         f"{_tag('types', np.uint8, o_types)}</Cells>\n"
         f"<CellData{scalars}>{''.join(cell_tags)}</CellData>\n"
         f"<PointData>{''.join(point_tags)}</PointData>\n"
@@ -124,7 +129,7 @@ def _write_xml_grid(path: Path, points, cells, cell_type: int, cell_data: dict, 
                 for start in range(0, n, _CHUNK_ROWS):
                     stop = min(start + _CHUNK_ROWS, n)
                     if kind == "offsets":
-                        chunk = np.arange(start + 1, stop + 1, dtype=np.int64) * value
+                        chunk = np.arange(start + 1, stop + 1, dtype=value[1]) * value[0]
                     else:
                         chunk = np.full(stop - start, value, dtype=np.uint8)
                     handle.write(chunk.tobytes())

@@ -280,3 +280,114 @@ def report(mesh, scaled_jacobian_values: np.ndarray | None = None, threshold: fl
         invalid_sections=sections,
         threshold=threshold,
     )
+
+
+def swept_scaled_jacobian(sections: np.ndarray, quads: np.ndarray, chunk_cells: int = 1 << 13,
+                          degenerate_value: float = 0.0) -> np.ndarray:
+    """Scaled Jacobian (Verdict) of the hexahedra between consecutive sections of a sweep.
+
+    The cells of a sweep are ``[row_k[quads], row_{k+1}[quads]]`` (VTK order: the
+    quad on section k, then the same quad on section k+1). Their corner frames share
+    work that the generic :func:`scaled_jacobian` redoes per cell: at a bottom corner
+    the xi / eta edges lie in section k and zeta is the longitudinal edge of that
+    node; at the top corner above it the in-section edges are those of section k+1
+    (order reversed) and zeta is the same longitudinal edge reversed, so both corner
+    determinants are ``(next x prev) / (|next| |prev|)`` of a section's quad corner
+    dotted with the node's unit longitudinal edge. Each section's normalised corner
+    cross products are computed once and used by the two cell layers on either side;
+    the centre frame (Verdict's principal axes) is the sum of the two sections' quad
+    axes and of the four longitudinal edges. Same values as :func:`scaled_jacobian` on
+    the assembled cells to round-off (tests/test_mesh_build.py), about 2.4x faster.
+
+    Parameters
+    ----------
+    sections : (S, n_nodes, 3) node coordinates of S consecutive sections (any length
+        unit), template order.
+    quads : (Q, 4) template quads, counter-clockwise about the downstream normal.
+    chunk_cells : cells processed at once (bounds the working memory).
+    degenerate_value : value of a cell with a collapsed edge (see :func:`scaled_jacobian`).
+
+    Returns
+    -------
+    (S - 1, Q) float64: the scaled Jacobian of the cell of quad q between sections k
+    and k + 1, i.e. the cells in the order the mesh assembly makes them.
+    """
+    sections = np.asarray(sections, dtype=np.float64)
+    quads = np.asarray(quads)
+    n_sections, n_quads = sections.shape[0], quads.shape[0]
+    out = np.empty((max(n_sections - 1, 0), n_quads))
+    if n_sections < 2 or n_quads == 0:
+        return out
+    # Corner-major layout (K, 4, Q): reductions over the 4 corners run along a
+    # non-contiguous axis, which numpy vectorises over the contiguous quads.
+    q_corner = np.ascontiguousarray(quads.T)  # (4, Q)
+    q_next = q_corner[[1, 2, 3, 0]]
+    q_prev = q_corner[[3, 0, 1, 2]]
+    step = max(1, chunk_cells // n_quads)
+    for k0 in range(0, n_sections - 1, step):
+        k1 = min(k0 + step, n_sections - 1)
+        rows = sections[k0:k1 + 1]
+        xyz = [np.ascontiguousarray(rows[..., i]) for i in range(3)]  # (K+1, n) each
+        corner = [c[:, q_corner] for c in xyz]  # (K+1, 4, Q)
+        # In-section corner frames: xi to the next quad corner, eta to the previous one.
+        ax, ay, az = (c[:, q_next] - cc for c, cc in zip(xyz, corner))
+        bx, by, bz = (c[:, q_prev] - cc for c, cc in zip(xyz, corner))
+        la = ax * ax
+        la += ay * ay
+        la += az * az
+        lb = bx * bx
+        lb += by * by
+        lb += bz * bz
+        flat = np.minimum(la, lb) <= VERDICT_DBL_MIN
+        la *= lb
+        np.sqrt(la, out=la)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            np.divide(1.0, la, out=la)
+        nx = ay * bz
+        nx -= az * by
+        nx *= la
+        ny = az * bx
+        ny -= ax * bz
+        ny *= la
+        nz = ax * by
+        nz -= ay * bx
+        nz *= la
+        # Longitudinal edges, per node, between sections k and k+1.
+        u = [c[1:] - c[:-1] for c in xyz]  # (K, n)
+        lu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
+        short = lu <= VERDICT_DBL_MIN
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / np.sqrt(lu)
+        gx, gy, gz = ((c * inv)[:, q_corner] for c in u)  # (K, 4, Q)
+        bottom = nx[:-1] * gx
+        bottom += ny[:-1] * gy
+        bottom += nz[:-1] * gz
+        top = nx[1:] * gx
+        top += ny[1:] * gy
+        top += nz[1:] * gz
+        result = np.minimum(bottom.min(axis=1), top.min(axis=1))  # (K, Q)
+        # Centre frame: Verdict's principal axes of the cell.
+        p1, p2 = [], []
+        for cc in corner:
+            a1 = cc[:, 1] + cc[:, 2] - cc[:, 0] - cc[:, 3]  # (K+1, Q)
+            a2 = cc[:, 2] + cc[:, 3] - cc[:, 0] - cc[:, 1]
+            p1.append(a1[:-1] + a1[1:])
+            p2.append(a2[:-1] + a2[1:])
+        p3 = [c[:, q_corner].sum(axis=1) for c in u]
+        det = p1[0] * (p2[1] * p3[2] - p2[2] * p3[1])
+        det += p1[1] * (p2[2] * p3[0] - p2[0] * p3[2])
+        det += p1[2] * (p2[0] * p3[1] - p2[1] * p3[0])
+        l1 = p1[0] ** 2 + p1[1] ** 2 + p1[2] ** 2
+        l2 = p2[0] ** 2 + p2[1] ** 2 + p2[2] ** 2
+        l3 = p3[0] ** 2 + p3[1] ** 2 + p3[2] ** 2
+        collapsed = (flat[:-1].any(axis=1) | flat[1:].any(axis=1) | short[:, q_corner].any(axis=1)
+                     | (np.minimum(np.minimum(l1, l2), l3) <= VERDICT_DBL_MIN))
+        l1 *= l2
+        l1 *= l3
+        np.sqrt(l1, out=l1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            det /= l1
+        np.minimum(result, det, out=result)
+        result[collapsed] = degenerate_value
+        out[k0:k1] = np.clip(result, -VERDICT_DBL_MAX, VERDICT_DBL_MAX, out=result)
+    return out

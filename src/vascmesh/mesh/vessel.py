@@ -115,13 +115,17 @@ def vessel_frames(centers: list[np.ndarray], tangents: list[np.ndarray],
 
 
 def section_points(template_xy: np.ndarray, centers: np.ndarray, radii: np.ndarray,
-                   e1: np.ndarray, normals: np.ndarray) -> np.ndarray:
+                   e1: np.ndarray, normals: np.ndarray, tangents: np.ndarray | None = None) -> np.ndarray:
     """3-D nodes of sections: ``center + radius * (x e1 + y (normal x e1))``.
 
     Parameters
     ----------
     template_xy : (n_nodes, 2) unit-disk template. centers : (S, 3) mm. radii : (S,) mm.
     e1 : (S, 3) unit reference vectors. normals : (S, 3) unit downstream normals.
+    tangents : optional (S, 3) unit centreline tangents. Where a section is tilted from
+        its tangent (a repaired vessel, see :func:`smooth_section_normals`) the disk is
+        stretched into the tube's oblique cut, an ellipse of semi-axes r and
+        r / cos(tilt) along the tilt direction, so the wall nodes stay on the lumen.
 
     Returns
     -------
@@ -130,5 +134,132 @@ def section_points(template_xy: np.ndarray, centers: np.ndarray, radii: np.ndarr
     e2 = np.cross(normals, e1)
     x = template_xy[:, 0]
     y = template_xy[:, 1]
-    return (centers[:, None, :]
-            + radii[:, None, None] * (x[None, :, None] * e1[:, None, :] + y[None, :, None] * e2[:, None, :]))
+    # One broadcast per vessel, accumulated in place: (S, n_nodes, 3) is the only
+    # array of the vessel's size that is allocated.
+    re1 = radii[:, None] * e1
+    re2 = radii[:, None] * e2
+    out = np.multiply(x[None, :, None], re1[:, None, :])
+    out += y[None, :, None] * re2[:, None, :]
+    if tangents is not None:
+        cos_tilt = np.clip(np.einsum("si,si->s", tangents, normals), 1e-3, 1.0)
+        tilted = np.flatnonzero(cos_tilt < 1.0 - 1e-12)
+        if tilted.size:
+            t = tangents[tilted]
+            d = t - cos_tilt[tilted, None] * normals[tilted]
+            d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+            w = out[tilted]  # (T, n_nodes, 3) offsets in the section plane
+            along = np.einsum("tki,ti->tk", w, d)
+            w += ((1.0 / cos_tilt[tilted] - 1.0)[:, None] * along)[..., None] * d[:, None, :]
+            out[tilted] = w
+    out += centers[:, None, :]
+    return out
+
+
+#: a vessel's consecutive sections must clear each other by this fraction of their
+#: spacing (see :func:`section_clearance`); below it the section normals are smoothed.
+MIN_CLEARANCE = 0.2
+#: largest tilt of a repaired section from its tangent: beyond it the oblique cut is
+#: too elongated for the O-grid.
+MAX_TILT_DEG = 60.0
+
+
+def section_clearance(centers: np.ndarray, normals: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """How far consecutive section disks are from crossing, relative to their spacing.
+
+    Disk k (centre c_k, unit normal n_k, radius r_k) lies entirely upstream of the plane
+    of section k+1 iff ``(c_{k+1} - c_k) . n_{k+1} > r_k sin(theta)``, theta the angle
+    between the normals (the farthest point of disk k from that plane is at r_k sin theta);
+    symmetrically for disk k+1 and plane k. On a smooth centreline sampled every h
+    with sections normal to the tangent, theta ~ kappa h and the clearance is
+    ~ 1 - kappa r: the sections cross inside the lumen, and the inner-wall cells invert,
+    exactly where the curvature radius falls below the lumen radius, whatever the spacing.
+
+    Parameters
+    ----------
+    centers : (S, 3) mm. normals : (S, 3) unit. radii : (S,) mm.
+
+    Returns
+    -------
+    (S - 1,) ``min(chord . n_{k+1} - r_k sin theta, chord . n_k - r_{k+1} sin theta) / |chord|``:
+    1 for parallel sections, <= 0 where consecutive disks intersect.
+    """
+    chord = np.diff(centers, axis=0)
+    length = np.maximum(np.linalg.norm(chord, axis=1), 1e-300)
+    cos = np.clip(np.einsum("si,si->s", normals[:-1], normals[1:]), -1.0, 1.0)
+    sin = np.sqrt(1.0 - cos * cos)
+    ahead = np.einsum("si,si->s", chord, normals[1:]) - radii[:-1] * sin
+    behind = np.einsum("si,si->s", chord, normals[:-1]) - radii[1:] * sin
+    return np.minimum(ahead, behind) / length
+
+
+def smooth_section_normals(centers: np.ndarray, normals: np.ndarray, radii: np.ndarray,
+                           min_clearance: float = MIN_CLEARANCE, max_tilt_deg: float = MAX_TILT_DEG,
+                           rounds: int = 8):
+    """Repair a sweep whose consecutive sections cross inside the lumen (sharp turns).
+
+    Where :func:`section_clearance` falls below ``min_clearance`` the section normals are
+    smoothed (repeated averaging with their neighbours, the two end sections pinned:
+    they are shared with furcation blocks or are the caps) over a window that starts at
+    the offending sections and doubles each round, so that the turn of the normals is
+    spread over the straighter centreline on either side of the bend; the centres stay
+    on the centreline. It fails when the bend turns by more than its length allows
+    (a hairpin tighter than its radius): then the normals are returned unchanged and
+    the quality check reports the inverted cells.
+
+    Parameters
+    ----------
+    centers : (S, 3) section centres, mm. normals : (S, 3) unit section normals (the
+        tangents). radii : (S,) mm.
+    min_clearance : required clearance between consecutive sections (fraction of spacing).
+    max_tilt_deg : largest allowed angle between a smoothed normal and its tangent.
+    rounds : number of window doublings tried.
+
+    Returns
+    -------
+    normals : (S, 3) the repaired (or unchanged) normals.
+    repair : None when nothing needed repair, else a dict with ``sections`` (first, last
+        section index smoothed), ``max_tilt_deg``, ``min_clearance_before`` / ``_after``
+        and ``ok`` (whether every interval now clears ``min_clearance``).
+    """
+    tangents = np.asarray(normals, dtype=np.float64)
+    clearance = section_clearance(centers, tangents, radii)
+    n_sections = tangents.shape[0]
+    if clearance.size == 0 or clearance.min() >= min_clearance:
+        return tangents, None
+    before = float(clearance.min())
+    cos_max = np.cos(np.radians(max_tilt_deg))
+    best = None
+    if n_sections >= 3:
+        n = tangents.copy()
+        width = 2
+        for _ in range(rounds):
+            bad = np.zeros(n_sections, dtype=np.int64)
+            where = np.flatnonzero(clearance < min_clearance)
+            bad[where] = 1
+            bad[where + 1] = 1
+            # dilate the offending sections by ``width`` (running window sum)
+            csum = np.concatenate([[0], np.cumsum(bad)])
+            idx = np.arange(n_sections)
+            window = (csum[np.minimum(idx + width + 1, n_sections)] - csum[np.maximum(idx - width, 0)]) > 0
+            window[0] = window[-1] = False
+            inner = window[1:-1]
+            for _ in range(4 * width):  # diffusion reaches ~sqrt(iterations) sections per pass
+                avg = n[:-2] + n[1:-1] + n[2:]
+                avg /= np.linalg.norm(avg, axis=1, keepdims=True)
+                n[1:-1][inner] = avg[inner]
+            clearance = section_clearance(centers, n, radii)
+            tilt_ok = np.einsum("si,si->s", n, tangents).min() >= cos_max
+            if clearance.min() >= min_clearance and tilt_ok:
+                best = n
+                break
+            width *= 2
+            if width > n_sections:
+                break
+    if best is None:
+        return tangents, {"sections": (0, n_sections - 1), "max_tilt_deg": 0.0,
+                          "min_clearance_before": before, "min_clearance_after": before, "ok": False}
+    moved = np.flatnonzero(np.abs(best - tangents).max(axis=1) > 1e-12)
+    tilt = np.degrees(np.arccos(np.clip(np.einsum("si,si->s", best, tangents), -1, 1))).max()
+    return best, {"sections": (int(moved.min()), int(moved.max())) if moved.size else (0, 0),
+                  "max_tilt_deg": float(tilt), "min_clearance_before": before,
+                  "min_clearance_after": float(clearance.min()), "ok": True}
