@@ -157,8 +157,7 @@ def test_polymesh_order_orientation_and_patches(tmp_path):
     # Orientation: the face normal points from owner centre to neighbour centre,
     # and outward (away from the owner centre) on the boundary.
     centres = _cell_centres(mesh.points, mesh.hexahedra) * 1e-3
-    s = openfoam.PolyMesh.face_area_vectors(
-        openfoam.PolyMesh(points, faces, owner, neighbour, [], [], np.zeros(0), np.zeros(0), 0))
+    s = openfoam.quad_area_vectors(points, faces)
     fc = points[faces].mean(axis=1)
     assert np.all(np.einsum("ij,ij->i", s[:n_int], centres[neighbour] - centres[owner[:n_int]]) > 0)
     assert np.all(np.einsum("ij,ij->i", s[n_int:], fc[n_int:] - centres[owner[n_int:]]) > 0)
@@ -211,17 +210,29 @@ def test_ascii_rendering_matches_python_formatting():
     rng = np.random.default_rng(3)
     labels = rng.integers(0, 10**7, size=(500, 4))
     labels[0] = [0, 9, 10, 99]
+    labels[1] = [10**4 - 1, 10**4, 10**6, 10**7 - 1]  # across the 4-digit table groups
     text = openfoam._label_rows(labels, "4(", ")\n").decode()
-    assert text == "".join(f"4({a} {b} {c} {d})\n" for a, b, c, d in labels)
+    # Right-aligned in the widest label's width (OpenFOAM reads any whitespace).
+    assert text == "".join(f"4({a:7d} {b:7d} {c:7d} {d:7d})\n" for a, b, c, d in labels)
+    big = np.array([[0], [123456789], [2**31 - 1]])
+    assert openfoam._label_rows(big).decode() == "".join(f"{v:10d}\n" for v in big.ravel())
     values = rng.normal(scale=0.05, size=(500, 3))
     values[0] = [0.0, -0.0, 1e-3]
     values[1] = [-0.1, 0.25, 0.123456789012]
+    values[2] = [-1.5, -12.25, 3e-13]  # whole digits and a sign before a shorter number
     decimals = openfoam._decimals_for(values, 12)
+    assert decimals == 10  # 12 significant digits on |-12.25|
     text = openfoam._vector_rows(values, decimals).decode()
     back = np.array(re.sub(r"[()]", " ", text).split(), float).reshape(-1, 3)
     assert np.abs(back - values).max() <= 0.5 * 10.0**-decimals * (1 + 1e-9)
-    assert text.splitlines()[0] == "(0 0 0.001)"
-    assert text.splitlines()[1] == "(-0.1 0.25 0.123456789012)"
+    lines = text.splitlines()
+    # Each field: a sign slot, 2 whole digits (for 12.25), '.', 10 decimals.
+    assert lines[0] == "(  0.0000000000   0.0000000000   0.0010000000)"
+    assert lines[1] == "( -0.1000000000   0.2500000000   0.1234567890)"
+    assert lines[2] == "( -1.5000000000 -12.2500000000   0.0000000000)"
+    assert len({len(line) for line in lines}) == 1  # fixed width rows
+    # Python's own fixed-point formatting agrees digit for digit (away from ties).
+    assert lines[3] == "(" + " ".join(f"{v:{4 + decimals}.{decimals}f}" for v in values[3]) + ")"
 
 
 def test_bad_meshes_raise_clear_errors(tmp_path):

@@ -12,10 +12,19 @@ meshes on purpose with v1912) and how this writer meets it:
 3. points in metres (``scale``) at full precision;
 4. walls ``type wall``, caps ``type patch``.
 
-Face extraction is vectorised: the 6 faces of every hexahedron are keyed by
-their sorted vertices and sorted once; a key seen twice is an internal face, a
-key seen once a boundary face, matched against the mesh's boundary quads.
-ASCII text is rendered with numpy (digits of whole arrays at once), not with a
+Face matching is one sort: every hexahedron face and every boundary quad of the
+mesh gets a key (its smallest vertex and the vertex diagonally opposite, exact
+when it fits beside the face's index in 64 bits, else a hash checked exactly
+afterwards) packed with its index into one uint64, and ``np.sort`` (SIMD, about
+5x faster than ``argsort``) brings the copies of each face together: two cell
+faces are an internal face, a cell face and a listed quad a boundary face.  The
+face lists are then a second sort of (owner, neighbour, local face) words.  A
+face is stored as (owner cell, local face) and its vertices are read from the
+cell when written, so a 24 M-cell mesh is written in chunks without ever
+holding its (F, 4) face array.
+
+ASCII lists are rendered by numpy into fixed-width, right-aligned rows (4-digit
+lookup tables, whole chunks at once; OpenFOAM reads any whitespace), not by a
 Python loop over rows.
 """
 
@@ -47,29 +56,37 @@ HEX_FACES = np.array([
 ])
 
 _LABEL_MAX = 2**31 - 1  # Debian's OpenFOAM uses 32-bit labels
-_ROWS_PER_CHUNK = 1 << 19  # rows rendered to text at once (bounded memory)
+_CHUNK = 1 << 20  # cells, faces or rows handled at once (bounded working memory)
+_BUCKET_ENTRIES = 1 << 25  # face keys sorted at once (256 MB of uint64)
 _DEFAULT_DIGITS = 12  # significant digits of the largest coordinate
 
 
 @dataclass(eq=False)
 class PolyMesh:
-    """An OpenFOAM polyMesh as arrays (what ``constant/polyMesh`` holds).
+    """An OpenFOAM polyMesh (what ``constant/polyMesh`` holds), faces kept by reference.
+
+    A face is the outward face ``HEX_FACES[face_local[f]]`` of its owner cell
+    ``owner[f]`` (for an internal face that normal points to the neighbour), so
+    its vertices are read from ``cells`` on demand: :attr:`faces` builds the
+    whole (F, 4) array, :meth:`face_vertices` any part of it.
 
     Attributes
     ----------
     points : (P, 3) float64, in the mesh's units (mm; scaled only when written).
-    faces : (F, 4) int64 quads: internal faces first (owner -> neighbour), then the
-        boundary faces of each patch in turn (outward).
-    owner : (F,) int64 cell that owns each face.
-    neighbour : (n_internal,) int64 cell on the other side of each internal face.
+    cells : (H, 8) hexahedra (VTK order) indexing ``points``.
+    owner : (F,) int32 cell that owns each face: internal faces first (upper-triangular
+        order), then the boundary faces of each patch in turn (by owner).
+    face_local : (F,) int8 row of :data:`HEX_FACES` giving each face in its owner.
+    neighbour : (n_internal,) int32 cell on the other side of each internal face.
     patch_names, patch_types : one per patch, in ``boundary`` order.
     patch_start, patch_size : (n_patches,) first face and number of faces of each patch.
     n_cells : number of cells (hexahedra).
     """
 
     points: np.ndarray
-    faces: np.ndarray
+    cells: np.ndarray
     owner: np.ndarray
+    face_local: np.ndarray
     neighbour: np.ndarray
     patch_names: list[str]
     patch_types: list[str]
@@ -83,7 +100,16 @@ class PolyMesh:
 
     @property
     def n_faces(self) -> int:
-        return int(self.faces.shape[0])
+        return int(self.owner.shape[0])
+
+    @property
+    def faces(self) -> np.ndarray:
+        """(F, 4) int32 vertex labels of every face (built on each access)."""
+        return self.face_vertices(slice(None))
+
+    def face_vertices(self, which) -> np.ndarray:
+        """(n, 4) int32 vertex labels of the faces ``which`` (a slice or face indices)."""
+        return _cell_faces(self.cells, self.owner[which], self.face_local[which])
 
     def patch_slice(self, name: str) -> slice:
         """Face range of one patch."""
@@ -91,14 +117,23 @@ class PolyMesh:
         start = int(self.patch_start[k])
         return slice(start, start + int(self.patch_size[k]))
 
+    def patch_faces(self, name: str) -> np.ndarray:
+        """(n, 4) vertex labels of the faces of one patch (outward)."""
+        return self.face_vertices(self.patch_slice(name))
+
     def face_area_vectors(self, faces: np.ndarray | None = None) -> np.ndarray:
         """Area vectors (n, 3) of quads (mm^2), as OpenFOAM computes them for a
         non-planar face: the sum of the triangles from the vertex average."""
-        faces = self.faces if faces is None else faces
-        corners = self.points[faces]
-        centre = corners.mean(axis=1, keepdims=True)
-        nxt = np.roll(corners, -1, axis=1)
-        return 0.5 * np.cross(corners - centre, nxt - centre).sum(axis=1)
+        return quad_area_vectors(self.points, self.faces if faces is None else faces)
+
+
+def quad_area_vectors(points: np.ndarray, quads: np.ndarray) -> np.ndarray:
+    """Area vectors (n, 3) of quads ``points[quads]`` (units of points squared): the sum of
+    the four triangles from the vertex average, as OpenFOAM does for a non-planar face."""
+    corners = points[quads]
+    centre = corners.mean(axis=1, keepdims=True)
+    nxt = np.roll(corners, -1, axis=1)
+    return 0.5 * np.cross(corners - centre, nxt - centre).sum(axis=1)
 
 
 def patch_type(name: str) -> str:
@@ -110,48 +145,226 @@ def patch_type(name: str) -> str:
 # HexMesh -> PolyMesh
 # ----------------------------------------------------------------------------
 
-def _sorted_columns(quads: np.ndarray):
-    """The four vertex columns of each quad in increasing order (a 5-comparator sorting
-    network: much faster than ``np.sort(axis=1)`` on rows of 4)."""
-    a, b, c, d = (quads[:, j] for j in range(4))
-    a, b = np.minimum(a, b), np.maximum(a, b)
-    c, d = np.minimum(c, d), np.maximum(c, d)
-    a, c = np.minimum(a, c), np.maximum(a, c)
-    b, d = np.minimum(b, d), np.maximum(b, d)
-    b, c = np.minimum(b, c), np.maximum(b, c)
-    return a, b, c, d
+def _cell_faces(cells: np.ndarray, cell: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """(n, 4) int32 vertices of the outward faces ``HEX_FACES[local]`` of ``cells[cell]``."""
+    flat = cells.reshape(-1)  # one gather from the flat connectivity
+    index = (np.asarray(cell, dtype=np.int64) * 8)[:, None] + HEX_FACES[local]
+    return flat[index].astype(np.int32, copy=False)
 
 
-def _face_keys(quads: np.ndarray, n_points: int) -> tuple[np.ndarray, np.ndarray]:
-    """Two uint64 words that identify a quad whatever its vertex order or start."""
-    a, b, c, d = _sorted_columns(np.asarray(quads, dtype=np.int64))
-    # Labels are < 2^31, so both words are non-negative int64 viewed as uint64.
-    return ((a << 32) | b).view(np.uint64), ((c << 32) | d).view(np.uint64)
+def _quad_keys(quads, n_points: int, primary_only: bool = False):
+    """Exact keys of quads, whatever their starting vertex or turning sense.
 
+    A quad is known by its two diagonals: ``k1 = lo * P + hi`` for the diagonal
+    holding its smallest vertex ``lo`` (``hi`` the vertex opposite), ``k2`` the same
+    for the other diagonal. ``turn`` is True when the vertex after ``lo`` is the
+    smaller end of the other diagonal: a face seen from its two cells turns both
+    ways, a boundary quad listed outward turns like its cell's face.
 
-def _void_keys(k1: np.ndarray, k2: np.ndarray) -> np.ndarray:
-    """Both key words as one 16-byte value per face (for set operations)."""
-    return np.ascontiguousarray(np.stack([k1, k2], axis=1)).view("V16").ravel()
-
-
-def _sort_keys(k1: np.ndarray, k2: np.ndarray):
-    """An order that puts equal (k1, k2) keys next to each other, and the sorted keys.
-
-    One argsort of a 64-bit mix of both words (about 5x faster than a two-key
-    lexsort); a collision of the mix between different faces that end up
-    adjacent is detected and answered with the exact lexsort.
+    ``quads`` is an (n, 4) array or its four columns; with ``primary_only`` True only
+    ``k1`` is computed (``k2``, ``turn`` are None), with None ``k1`` and ``turn``.
     """
-    with np.errstate(over="ignore"):
-        mixed = k1 * np.uint64(0x9E3779B97F4A7C15) + (k2 ^ (k2 >> np.uint64(29)))
-    order = np.argsort(mixed)
-    m = mixed[order]
-    k1s, k2s = k1[order], k2[order]
-    same_key = (k1s[1:] == k1s[:-1]) & (k2s[1:] == k2s[:-1])
-    if np.any((m[1:] == m[:-1]) & ~same_key):
-        order = np.lexsort((k2, k1))
-        k1s, k2s = k1[order], k2[order]
-        same_key = (k1s[1:] == k1s[:-1]) & (k2s[1:] == k2s[:-1])
-    return order, same_key
+    a, b, c, d = (quads[:, j] for j in range(4)) if isinstance(quads, np.ndarray) else quads
+    lo0, hi0 = np.minimum(a, c), np.maximum(a, c)
+    lo1, hi1 = np.minimum(b, d), np.maximum(b, d)
+    first = lo0 < lo1
+    lo = np.where(first, lo0, lo1)
+    p = np.int64(n_points)
+    k1 = lo.astype(np.int64) * p + np.where(first, hi0, hi1)
+    if primary_only:
+        return k1, None, None
+    other_lo = np.where(first, lo1, lo0)
+    k2 = None if primary_only is None else other_lo.astype(np.int64) * p + np.where(first, hi1, hi0)
+    # vertex after lo: a->b, c->d, b->c, d->a
+    after = np.where(first, np.where(lo == a, b, d), np.where(lo == b, c, a))
+    return k1, k2, after == other_lo
+
+
+class _FaceSource:
+    """Face ``f`` < 6H is face ``f % 6`` of cell ``f // 6``; ``f`` >= 6H is boundary quad ``f - 6H``.
+
+    Sort words are ``key << (index_bits + 1) | turn << index_bits | f``: equal keys
+    come together, the two turning senses of one face apart by their turn bit.
+    """
+
+    def __init__(self, cells, boundary_quads, n_points):
+        self.cells = cells
+        self.quads = boundary_quads
+        self.n_points = n_points
+        self.n_cell_faces = 6 * cells.shape[0]
+        self.n_total = self.n_cell_faces + boundary_quads.shape[0]
+        self.index_bits = max(1, int(self.n_total - 1).bit_length())
+        self.key_bits = 63 - self.index_bits
+        # The exact primary key lo * P + hi when it fits, else a hash of both diagonals.
+        self.exact = n_points * n_points <= (1 << self.key_bits)
+
+    def vertices(self, ids: np.ndarray) -> np.ndarray:
+        """(n, 4) vertices of faces ``ids``."""
+        is_cell = ids < self.n_cell_faces
+        if is_cell.all():
+            cell, local = np.divmod(ids, 6)
+            return _cell_faces(self.cells, cell, local)
+        out = np.empty((ids.shape[0], 4), dtype=np.int32)
+        cell, local = np.divmod(ids[is_cell], 6)
+        out[is_cell] = _cell_faces(self.cells, cell, local)
+        out[~is_cell] = self.quads[ids[~is_cell] - self.n_cell_faces]
+        return out
+
+    def chunks(self):
+        """(ids, columns a, b, c, d) of every face: each local face of a block of
+        cells, then blocks of boundary quads."""
+        n_cells = self.cells.shape[0]
+        step = max(1, _CHUNK // 6)
+        for start in range(0, n_cells, step):
+            rows = self.cells[start:start + step]
+            base = 6 * np.arange(start, start + rows.shape[0], dtype=np.uint64)
+            for local, corners in enumerate(HEX_FACES):
+                yield base + np.uint64(local), [rows[:, k] for k in corners]
+        for start in range(0, self.quads.shape[0], _CHUNK):
+            quads = self.quads[start:start + _CHUNK]
+            ids = np.arange(self.n_cell_faces + start, self.n_cell_faces + start + quads.shape[0],
+                            dtype=np.uint64)
+            yield ids, [quads[:, k] for k in range(4)]
+
+    def words(self, ids, columns) -> np.ndarray:
+        # The exact key needs no second diagonal key (primary_only=None: k1 and turn).
+        k1, k2, turn = _quad_keys(columns, self.n_points, primary_only=None if self.exact else False)
+        if self.exact:
+            key = k1.view(np.uint64)
+        else:
+            with np.errstate(over="ignore"):
+                key = (k1.view(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+                       ^ k2.view(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F))
+                key ^= key >> np.uint64(31)
+                key *= np.uint64(0xD6E8FEB86659FD93)
+            key >>= np.uint64(self.index_bits + 1)
+        return (key << np.uint64(self.index_bits + 1)) | (turn.astype(np.uint64) << np.uint64(self.index_bits)) | ids
+
+
+def _match_faces(source: _FaceSource) -> "_Pairs":
+    """Pair the copies of each face: one in-place ``np.sort`` of the packed words of all
+    cell faces and listed quads.
+
+    In a consistent mesh every face occurs exactly twice (two cells, or a cell and its
+    listed quad), so a run of two equal keys is a face; runs of one are faces that
+    lack their other copy; longer runs (a face in three cells, or different faces
+    whose hashed keys collide) are resolved with exact keys. Boundary pairs are also
+    compared exactly (cheap: the boundary is a small part of the faces).
+
+    Raises MeshError for a face shared by more than two cells.
+    """
+    packed = np.empty(source.n_total, dtype=np.uint64)
+    filled = 0
+    for ids, columns in source.chunks():  # filled in place: no second copy of the words
+        packed[filled:filled + ids.shape[0]] = source.words(ids, columns)
+        filled += ids.shape[0]
+    packed.sort()
+    out = _Pairs()
+    start = 0
+    key_shift = np.uint64(source.index_bits + 1)
+    while start < packed.shape[0]:
+        stop = min(packed.shape[0], start + _CHUNK)
+        if stop < packed.shape[0]:  # end the slice on a change of key: runs stay whole
+            key_stop = packed[stop] >> key_shift
+            back = int(np.searchsorted(packed[start:stop] >> key_shift, key_stop))
+            if back > 0:
+                stop = start + back
+            else:  # one run longer than a slice: take all of it
+                stop = start + int(np.searchsorted(packed[start:] >> key_shift, key_stop, side="right"))
+        _pair_sorted(source, packed[start:stop], out)
+        start = stop
+    del packed
+    if out.suspects:
+        _pair_exact(source, np.concatenate(out.suspects), out)
+    return out
+
+
+def _pair_sorted(source, words, out) -> None:
+    """Pairs in one slice of the sorted words."""
+    key = words >> np.uint64(source.index_bits + 1)
+    ids = (words & np.uint64((1 << source.index_bits) - 1)).astype(np.int64)
+    turn = ((words >> np.uint64(source.index_bits)) & np.uint64(1)).astype(bool)
+    n = key.shape[0]
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(key[1:], key[:-1], out=new[1:])
+    run_start = np.flatnonzero(new)
+    run_length = np.diff(np.append(run_start, n))
+    out.singles.append(ids[run_start[run_length == 1]].astype(np.int32))
+    two = run_start[run_length == 2]
+    # Within a run the order is by turn, then id: put the lower id first.
+    a, b = ids[two], ids[two + 1]
+    ta, tb = turn[two], turn[two + 1]
+    swap = a > b
+    i, j = np.where(swap, b, a), np.where(swap, a, b)
+    boundary = (i < source.n_cell_faces) & (j >= source.n_cell_faces)
+    if not source.exact or boundary.any():
+        # Exact check of what the key alone does not prove: hashed keys, and every
+        # boundary pair (a listed quad must be exactly its cell's face).
+        check = boundary if source.exact else np.ones(i.shape[0], dtype=bool)
+        k1i, k2i, _ = _quad_keys(source.vertices(i[check]), source.n_points)
+        k1j, k2j, _ = _quad_keys(source.vertices(j[check]), source.n_points)
+        differ = np.zeros(i.shape[0], dtype=bool)
+        differ[check] = (k1i != k1j) | (k2i != k2j)
+        if differ.any():
+            out.suspects.append(np.concatenate([i[differ], j[differ]]))
+            keep = ~differ
+            i, j, ta, tb, boundary = i[keep], j[keep], ta[keep], tb[keep], boundary[keep]
+    out.add_pairs(source, i, j, ta == tb, boundary)
+    long_runs = run_length > 2
+    if long_runs.any():
+        starts, lengths = run_start[long_runs], run_length[long_runs]
+        members = np.repeat(starts, lengths) + (np.arange(lengths.sum())
+                                                - np.repeat(np.cumsum(lengths) - lengths, lengths))
+        out.suspects.append(ids[members])
+
+
+class _Pairs:
+    """What face matching found: (i, j) pairs of face ids (i < j, int32), single ids, and
+    the counts of faces turning the wrong way."""
+
+    def __init__(self):
+        self.i, self.j, self.singles, self.suspects = [], [], [], []
+        self.bad_internal = 0
+        self.bad_boundary = 0
+
+    def add_pairs(self, source, i, j, same_turn, boundary) -> None:
+        # The two cells of an internal face see it turning opposite ways (else they
+        # disagree on their orientation); a listed boundary quad turns like its cell's
+        # outward face.
+        internal = j < source.n_cell_faces
+        self.bad_internal += int((internal & same_turn).sum())
+        self.bad_boundary += int((boundary & ~same_turn).sum())
+        self.i.append(i.astype(np.int32))
+        self.j.append(j.astype(np.int32))
+
+    @staticmethod
+    def _cat(parts):
+        return np.concatenate(parts) if parts else np.empty(0, dtype=np.int32)
+
+
+def _pair_exact(source, ids, out) -> None:
+    """Pair the faces ``ids`` by their exact keys (long runs and collided hashes)."""
+    ids = np.unique(ids)
+    k1, k2, turn = _quad_keys(source.vertices(ids), source.n_points)
+    order = np.lexsort((ids, k2, k1))
+    ids, k1, k2, turn = ids[order], k1[order], k2[order], turn[order]
+    new = np.concatenate([[True], (k1[1:] != k1[:-1]) | (k2[1:] != k2[:-1])])
+    run_start = np.flatnonzero(new)
+    run_length = np.diff(np.append(run_start, ids.shape[0]))
+    if np.any(run_length > 2):
+        first = run_start[run_length > 2][0]
+        _raise_shared(source, ids[first:first + 3])
+    out.singles.append(ids[run_start[run_length == 1]].astype(np.int32))
+    two = run_start[run_length == 2]
+    i, j = ids[two], ids[two + 1]
+    boundary = (i < source.n_cell_faces) & (j >= source.n_cell_faces)
+    out.add_pairs(source, i, j, turn[two] == turn[two + 1], boundary)
+
+
+def _raise_shared(source, ids) -> None:
+    cells = sorted({int(f // 6) for f in ids if f < source.n_cell_faces})
+    raise MeshError(f"a face is shared by more than two cells (cells {cells}): the mesh is not conforming")
 
 
 # Signs of the 8 corners in the centre Jacobian (sums of +side minus -side nodes
@@ -163,15 +376,18 @@ _CENTRE_AXES = np.array([
 ], dtype=np.float64)
 
 
-def _check_right_handed(mesh) -> None:
+def _check_right_handed(points, hexes, mesh) -> None:
     """Refuse left-handed or flat cells: their faces would all point inward."""
-    points = np.asarray(mesh.points, dtype=np.float64)
-    hexes = np.asarray(mesh.hexahedra)
+    coords = [np.ascontiguousarray(points[:, k]) for k in range(3)]
+    signs = _CENTRE_AXES.T.copy()  # (8, 3)
     bad = []
-    for start in range(0, hexes.shape[0], 1 << 18):
-        corners = points[hexes[start:start + (1 << 18)]]
-        axes = np.einsum("ak,nkj->naj", _CENTRE_AXES, corners)
-        det = np.einsum("nj,nj->n", axes[:, 0], np.cross(axes[:, 1], axes[:, 2]))
+    for start in range(0, hexes.shape[0], 1 << 17):
+        rows = hexes[start:start + (1 << 17)]
+        # Centre Jacobian: row k holds d(x_k)/d(xi, eta, zeta), one (n, 8) x (8, 3) product each.
+        jx, jy, jz = (c[rows] @ signs for c in coords)
+        det = (jx[:, 0] * (jy[:, 1] * jz[:, 2] - jy[:, 2] * jz[:, 1])
+               - jx[:, 1] * (jy[:, 0] * jz[:, 2] - jy[:, 2] * jz[:, 0])
+               + jx[:, 2] * (jy[:, 0] * jz[:, 1] - jy[:, 1] * jz[:, 0]))
         bad.append(start + np.flatnonzero(~(det > 0)))
     bad = np.concatenate(bad) if bad else np.empty(0, dtype=np.int64)
     if bad.size:
@@ -186,14 +402,15 @@ def to_polymesh(mesh) -> PolyMesh:
 
     Parameters
     ----------
-    mesh : HexMesh (points in mm, right-handed VTK hexahedra, outward boundary quads
-        with patch ids).
+    mesh : HexMesh (points in mm, right-handed VTK hexahedra as int32 or int64,
+        outward boundary quads with patch ids).
 
     Returns
     -------
     PolyMesh with internal faces in upper-triangular order and the boundary faces
-    grouped by patch in ``mesh.patch_names`` order. Points not used by any cell are
-    dropped (checkMesh reports them as errors).
+    grouped by patch in ``mesh.patch_names`` order (by owner within a patch). Points
+    not used by any cell are dropped (checkMesh reports them as errors). The mesh's
+    hexahedra are referenced, not copied (unless points are dropped).
 
     Raises
     ------
@@ -204,218 +421,237 @@ def to_polymesh(mesh) -> PolyMesh:
     WriteError
         More cells, faces or points than 32-bit labels hold.
     """
-    hexes = np.asarray(mesh.hexahedra, dtype=np.int64)
+    hexes = np.asarray(mesh.hexahedra)
     points = np.asarray(mesh.points, dtype=np.float64)
+    if hexes.ndim != 2 or hexes.shape[1] != 8 or not np.issubdtype(hexes.dtype, np.integer):
+        raise MeshError(f"hexahedra must be (H, 8) integers, got {hexes.shape} {hexes.dtype}")
     n_cells = hexes.shape[0]
-    if hexes.ndim != 2 or hexes.shape[1] != 8:
-        raise MeshError(f"hexahedra must be (H, 8), got {hexes.shape}")
     if n_cells == 0:
         raise MeshError("the mesh has no cells")
     if hexes.min() < 0 or hexes.max() >= points.shape[0]:
         raise MeshError("hexahedra refer to points that do not exist")
-    if 6 * n_cells > _LABEL_MAX or points.shape[0] > _LABEL_MAX:
+    boundary_quads = np.asarray(mesh.boundary_faces).reshape(-1, 4)
+    boundary_patch = np.asarray(mesh.boundary_patch, dtype=np.int64)
+    if 6 * n_cells + boundary_quads.shape[0] > _LABEL_MAX or points.shape[0] > _LABEL_MAX:
         raise WriteError(f"{n_cells} cells / {points.shape[0]} points exceed OpenFOAM's 32-bit labels")
-    _check_right_handed(mesh)
+    _check_right_handed(points, hexes, mesh)
 
     # Drop unused points, renumbering in their original order.
     used = np.zeros(points.shape[0], dtype=bool)
-    used[hexes.ravel()] = True
-    boundary_quads = np.asarray(mesh.boundary_faces, dtype=np.int64).reshape(-1, 4)
-    boundary_patch = np.asarray(mesh.boundary_patch, dtype=np.int64)
+    for start in range(0, n_cells, _CHUNK):
+        used[hexes[start:start + _CHUNK].ravel()] = True
     if not used.all():
-        new_index = np.cumsum(used) - 1
+        new_index = (np.cumsum(used) - 1).astype(np.int32)
         points = points[used]
         hexes = new_index[hexes]
         if boundary_quads.size and not used[boundary_quads].all():
             raise MeshError("boundary quads use points that belong to no cell")
         boundary_quads = new_index[boundary_quads]
 
-    n_points = points.shape[0]
-    faces = hexes[:, HEX_FACES].reshape(-1, 4)  # (6H, 4), outward from their cell
-    cells = np.repeat(np.arange(n_cells, dtype=np.int64), 6)
-    k1, k2 = _face_keys(faces, n_points)
-    order, same = _sort_keys(k1, k2)
-    if np.any(same[1:] & same[:-1]):
-        i = int(np.flatnonzero(same[1:] & same[:-1])[0]) + 1
-        shared = np.unique(cells[order[i - 1:i + 2]])
-        raise MeshError(f"a face is shared by more than two cells (cells {shared.tolist()}): "
-                        "the mesh is not conforming")
-    first = np.flatnonzero(same)  # sorted position of the first copy of each internal face
-    a, b = order[first], order[first + 1]
-    a_owns = cells[a] < cells[b]
-    if np.any(cells[a] == cells[b]):
-        raise MeshError(f"cell {int(cells[a][cells[a] == cells[b]][0])} has two identical faces")
-    own_face = np.where(a_owns, a, b)  # owner's outward face points to the neighbour
-    int_owner = cells[own_face]
-    int_neighbour = np.where(a_owns, cells[b], cells[a])
-    tri = np.argsort(int_owner * n_cells + int_neighbour)  # upper-triangular order
-    int_faces = faces[own_face[tri]]
-    int_owner = int_owner[tri]
-    int_neighbour = int_neighbour[tri]
-
-    single = np.ones(order.shape[0], dtype=bool)
-    single[first] = False
-    single[first + 1] = False
-    bnd = order[single]  # cell faces on the boundary
-    bk1, bk2 = k1[bnd], k2[bnd]
-
-    # Match the mesh's boundary quads (and their patches) to the boundary cell faces.
     n_patches = len(mesh.patch_names)
     if boundary_quads.shape[0] != boundary_patch.shape[0]:
         raise MeshError("boundary_faces and boundary_patch differ in length")
     if boundary_patch.size and (boundary_patch.min() < 0 or boundary_patch.max() >= n_patches):
         raise MeshError("boundary_patch refers to a patch that patch_names does not list")
-    mk1, mk2 = _face_keys(boundary_quads, n_points)
-    cell_order = np.lexsort((bk2, bk1))
-    mesh_order = np.lexsort((mk2, mk1))
-    if (bnd.shape[0] != boundary_quads.shape[0]
-            or np.any(bk1[cell_order] != mk1[mesh_order]) or np.any(bk2[cell_order] != mk2[mesh_order])):
-        cell_keys = _void_keys(bk1, bk2)
-        mesh_keys = _void_keys(mk1, mk2)
-        unlisted = int((~np.isin(cell_keys, mesh_keys)).sum())
-        not_boundary = int((~np.isin(mesh_keys, cell_keys)).sum())
+    if boundary_quads.size and (boundary_quads.min() < 0 or boundary_quads.max() >= points.shape[0]):
+        raise MeshError("boundary quads refer to points that do not exist")
+
+    source = _FaceSource(hexes, boundary_quads, points.shape[0])
+    found = _match_faces(source)
+    n_cf = source.n_cell_faces
+    pair_i, pair_j, single = found._cat(found.i), found._cat(found.j), found._cat(found.singles)
+    del found.i, found.j
+
+    # Pairs: two cell faces = internal face; a cell face and a listed quad = boundary face.
+    internal = pair_j < n_cf
+    listed_twice = pair_i >= n_cf
+    lonely_cell = int((single < n_cf).sum())
+    not_boundary = int((single >= n_cf).sum()) + 2 * int(listed_twice.sum())
+    if lonely_cell or not_boundary:
+        n_boundary = lonely_cell + int((~internal & ~listed_twice).sum())
         raise MeshError(f"the mesh lists {boundary_quads.shape[0]} boundary quads but its cells have "
-                        f"{bnd.shape[0]} boundary faces: {unlisted} cell faces on the boundary are in "
+                        f"{n_boundary} boundary faces: {lonely_cell} cell faces on the boundary are in "
                         f"no patch, {not_boundary} listed quads are not on the boundary (or are listed "
                         "twice)")
-    # Positions aligned: bnd[cell_order[i]] is the same face as boundary_quads[mesh_order[i]].
-    face_cell = faces[bnd[cell_order]]
-    quad_mesh = boundary_quads[mesh_order]
-    # Same orientation iff the mesh quad's second vertex follows its first in the cell face.
-    pos = np.argmax(face_cell == quad_mesh[:, :1], axis=1)
-    follows = face_cell[np.arange(pos.shape[0]), (pos + 1) % 4] == quad_mesh[:, 1]
-    if not follows.all():
-        raise MeshError(f"{int((~follows).sum())} boundary quads are not oriented outward "
+    if found.bad_boundary:
+        raise MeshError(f"{found.bad_boundary} boundary quads are not oriented outward "
                         "(their right-hand normal points into the cell)")
-    b_faces = face_cell
-    b_owner = cells[bnd[cell_order]]
-    b_patch = boundary_patch[mesh_order]
-    group = np.lexsort((b_owner, b_patch))
-    b_faces, b_owner, b_patch = b_faces[group], b_owner[group], b_patch[group]
+    if found.bad_internal:
+        raise MeshError(f"{found.bad_internal} internal faces are ordered the same way by both their "
+                        "cells (the cells are not consistently oriented)")
+    n_internal = int(internal.sum())
+    n_faces = pair_i.shape[0]
+    owner = np.empty(n_faces, dtype=np.int32)
+    face_local = np.empty(n_faces, dtype=np.int8)
+    neighbour = np.empty(n_internal, dtype=np.int32)
+    cell_bits = max(1, int(n_cells - 1).bit_length())
+    # a = pair_i < b = pair_j, so cell(a) <= cell(b): a is the owner's copy. One sort of
+    # (owner, neighbour, local face) words gives upper-triangular order.
+    a, b = pair_i[internal], pair_j[internal]
+    if np.any(a // 6 == b // 6):
+        raise MeshError(f"cell {int(a[a // 6 == b // 6][0] // 6)} has two identical faces")
+    _sorted_faces(a, b // 6, cell_bits, owner[:n_internal], face_local[:n_internal], neighbour)
+    del a, b
+    # Boundary: (patch, owner, local face) words; q - 6H is the listed quad.
+    f, q = pair_i[~internal], pair_j[~internal]
+    b_patch = boundary_patch[q - n_cf]
+    _sorted_faces(f, b_patch, cell_bits, owner[n_internal:], face_local[n_internal:], None, major=True)
     patch_size = np.bincount(b_patch, minlength=n_patches).astype(np.int64)
-    n_internal = int_faces.shape[0]
     patch_start = n_internal + np.concatenate([[0], np.cumsum(patch_size)[:-1]]).astype(np.int64)
-
-    return PolyMesh(points=points,
-                    faces=np.concatenate([int_faces, b_faces]),
-                    owner=np.concatenate([int_owner, b_owner]),
-                    neighbour=int_neighbour,
-                    patch_names=list(mesh.patch_names),
+    return PolyMesh(points=points, cells=hexes, owner=owner, face_local=face_local,
+                    neighbour=neighbour, patch_names=list(mesh.patch_names),
                     patch_types=[patch_type(n) for n in mesh.patch_names],
-                    patch_start=patch_start,
-                    patch_size=patch_size,
-                    n_cells=n_cells)
+                    patch_start=patch_start, patch_size=patch_size, n_cells=n_cells)
+
+
+def _sorted_faces(face_id, other, cell_bits, owner_out, local_out, other_out, major=False) -> None:
+    """Sort faces by (owner, other) -- or (other, owner) with ``major`` -- through one
+    ``np.sort`` of packed uint64 words, and write owner, local face and other in that order.
+
+    ``face_id`` = 6 x owner + local face; ``other`` is the neighbour cell (< 2^cell_bits)
+    or the patch."""
+    n = face_id.shape[0]
+    words = np.empty(n, dtype=np.uint64)
+    hi_shift, mid_shift = np.uint64(cell_bits + 3), np.uint64(3)
+    for s in range(0, n, _CHUNK):
+        cell = (face_id[s:s + _CHUNK] // 6).astype(np.uint64)
+        local = (face_id[s:s + _CHUNK] % 6).astype(np.uint64)
+        o = other[s:s + _CHUNK].astype(np.uint64)
+        first, second = (o, cell) if major else (cell, o)
+        words[s:s + _CHUNK] = (first << hi_shift) | (second << mid_shift) | local
+    words.sort()
+    low_mask = np.uint64((1 << cell_bits) - 1)
+    for s in range(0, n, _CHUNK):
+        w = words[s:s + _CHUNK]
+        first = (w >> hi_shift).astype(np.int32)
+        second = ((w >> mid_shift) & low_mask).astype(np.int32)
+        owner_out[s:s + _CHUNK] = second if major else first
+        local_out[s:s + _CHUNK] = (w & np.uint64(7)).astype(np.int8)
+        if other_out is not None:
+            other_out[s:s + _CHUNK] = first if major else second
 
 
 # ----------------------------------------------------------------------------
-# Vectorised text rendering
+# Vectorised text rendering: fixed-width rows built in uint8 buffers
 # ----------------------------------------------------------------------------
 
-_POW10 = 10 ** np.arange(19, dtype=np.uint64)
+def _digit_words(pad: str) -> np.ndarray:
+    """(10000,) uint32 whose bytes are the 4 characters of 0..9999, zero- or space-padded."""
+    text = "".join(f"{v:04d}" if pad == "0" else f"{v:4d}" for v in range(10000))
+    return np.frombuffer(text.encode(), dtype=np.uint8).view(np.uint32).copy()
 
 
-def _uint_columns(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Digits of non-negative integers, right-aligned: chars (n, W) uint8 and a keep mask."""
-    top = int(values.max()) if values.size else 0
-    # 32-bit division is several times faster than 64-bit; labels always fit.
-    work = values.astype(np.uint32 if top < 2**32 else np.uint64)
-    width = max(1, len(str(top)))
-    chars = np.empty((values.shape[0], width), dtype=np.uint8)
-    keep = np.empty((values.shape[0], width), dtype=bool)
-    ten = work.dtype.type(10)
-    for j in range(width):  # one pass per digit position, whole arrays at once
-        col = width - 1 - j
-        keep[:, col] = (work > 0) if j else True
-        quotient = work // ten
-        chars[:, col] = (work - quotient * ten).astype(np.uint8) + ord("0")
-        work = quotient
-    return chars, keep
+_ZERO4 = _digit_words("0")
+_LEAD4 = _digit_words(" ")
+# One look-up per group of 4 digits: entry g + 10000 * (more digits to the left) of
+# _LOW_GROUP is the lowest group ("   0" for zero); of _HIGH_GROUP a higher group,
+# all spaces when the number has no digits there.
+_LOW_GROUP = np.concatenate([_LEAD4, _ZERO4])
+_HIGH_GROUP = np.concatenate([_LEAD4, _ZERO4])
+_HIGH_GROUP[0] = np.frombuffer(b"    ", dtype=np.uint8).view(np.uint32)[0]
+_POW10 = 10 ** np.arange(20, dtype=np.uint64)
 
 
-def _fraction_columns(values: np.ndarray, decimals: int) -> tuple[np.ndarray, np.ndarray]:
-    """Fractional digits (n, decimals) of integers in [0, 10^decimals), trailing zeros masked."""
-    values = values.astype(np.uint64)
-    chars = np.empty((values.shape[0], decimals), dtype=np.uint8)
-    keep = np.empty((values.shape[0], decimals), dtype=bool)
-    for j in range(decimals):
-        below = _POW10[decimals - 1 - j]
-        chars[:, j] = (values // below % np.uint64(10)).astype(np.uint8) + ord("0")
-        keep[:, j] = values % (below * np.uint64(10)) != 0
-    return chars, keep
+def _uint_chars(values: np.ndarray, width: int) -> np.ndarray:
+    """(n, width) uint8: integers 0 <= v < 2^32 right-aligned in ``width`` characters
+    (space-padded), four digits per table look-up."""
+    v = np.asarray(values).astype(np.uint32, copy=False)
+    n_groups = max(1, -(-width // 4))
+    words = np.empty((v.shape[0], n_groups), dtype=np.uint32)
+    ten_thousand = np.uint32(10000)
+    for k in range(n_groups):  # group k: digits 4k .. 4k+3 from the right
+        quotient = v // ten_thousand
+        index = (v - quotient * ten_thousand) + (quotient > 0) * ten_thousand
+        words[:, -1 - k] = (_LOW_GROUP if k == 0 else _HIGH_GROUP)[index]
+        v = quotient
+    return words.view(np.uint8).reshape(words.shape[0], 4 * n_groups)[:, 4 * n_groups - width:]
 
 
-def _literal(text: str, n: int) -> tuple[np.ndarray, np.ndarray]:
-    raw = np.frombuffer(text.encode(), dtype=np.uint8)
-    return np.broadcast_to(raw, (n, raw.size)), np.ones((n, raw.size), dtype=bool)
+def _fraction_chars(values: np.ndarray, decimals: int) -> np.ndarray:
+    """(n, decimals) uint8: zero-padded digits of integers 0 <= v < 10^decimals (<= 16)."""
+    n_groups = -(-decimals // 4)
+    v = values * _POW10[4 * n_groups - decimals]  # left-aligned in whole groups of 4
+    # Two 32-bit halves of 8 digits: 32-bit division is several times faster.
+    high = v // np.uint64(10**8)
+    halves = [(v - high * np.uint64(10**8)).astype(np.uint32), high.astype(np.uint32)]
+    words = np.empty((values.shape[0], n_groups), dtype=np.uint32)
+    ten_thousand = np.uint32(10000)
+    for k in range(n_groups):
+        half = halves[k // 2]
+        if k % 2 == 0:
+            quotient = half // ten_thousand
+            words[:, -1 - k] = _ZERO4[half - quotient * ten_thousand]
+        else:
+            words[:, -1 - k] = _ZERO4[quotient]
+    return words.view(np.uint8).reshape(values.shape[0], 4 * n_groups)[:, :decimals]
 
 
-def _join(pieces) -> bytes:
-    width = sum(c.shape[1] for c, _ in pieces)
-    n = pieces[0][0].shape[0]
-    chars = np.empty((n, width), dtype=np.uint8)
-    keep = np.empty((n, width), dtype=bool)
-    col = 0
-    for c, k in pieces:
-        chars[:, col:col + c.shape[1]] = c
-        keep[:, col:col + c.shape[1]] = k
-        col += c.shape[1]
-    return chars[keep].tobytes()
+def _label_width(values: np.ndarray) -> int:
+    return len(str(int(values.max()))) if values.size else 1
 
 
-def _label_rows(rows: np.ndarray, prefix: str = "", suffix: str = "\n") -> bytes:
-    """Rows of labels as text: ``prefix a b c suffix`` per row."""
+def _label_rows(rows: np.ndarray, prefix: str = "", suffix: str = "\n", width: int | None = None) -> bytes:
+    """Rows of labels as text, ``prefix a b c suffix`` per row, each label right-aligned in
+    ``width`` characters (default: the widest)."""
     rows = rows.reshape(rows.shape[0], -1)
-    pieces = [_literal(prefix, rows.shape[0])] if prefix else []
-    for j in range(rows.shape[1]):
-        if j:
-            pieces.append(_literal(" ", rows.shape[0]))
-        pieces.append(_uint_columns(rows[:, j]))
-    pieces.append(_literal(suffix, rows.shape[0]))
-    return _join(pieces)
+    n, m = rows.shape
+    width = _label_width(rows) if width is None else width
+    pre, suf = prefix.encode(), suffix.encode()
+    # Row: prefix, then m blocks of (label, one separator) whose last separator is the
+    # suffix's first character, then the rest of the suffix.
+    row_len = len(pre) + m * (width + 1) + len(suf) - 1
+    out = np.empty((n, row_len), dtype=np.uint8)
+    if pre:
+        out[:, :len(pre)] = np.frombuffer(pre, dtype=np.uint8)
+    blocks = out[:, len(pre):len(pre) + m * (width + 1)].reshape(n, m, width + 1)
+    blocks[:, :, :width] = _uint_chars(rows.reshape(-1), width).reshape(n, m, width)
+    separators = np.full(m, ord(" "), dtype=np.uint8)
+    separators[-1] = suf[0]
+    blocks[:, :, width] = separators
+    out[:, len(pre) + m * (width + 1):] = np.frombuffer(suf[1:], dtype=np.uint8)
+    return out.tobytes()
 
 
-def _vector_rows(rows: np.ndarray, decimals: int) -> bytes:
-    """Rows ``(x y z)`` in fixed point with ``decimals`` digits, trailing zeros dropped."""
-    n = rows.shape[0]
-    scale = 10.0 ** decimals
-    pieces = [_literal("(", n)]
-    for j in range(rows.shape[1]):
-        if j:
-            pieces.append(_literal(" ", n))
-        q = np.rint(np.abs(rows[:, j]) * scale).astype(np.uint64)
-        whole = q // np.uint64(10 ** decimals)
-        frac = q % np.uint64(10 ** decimals)
-        minus = np.full((n, 1), ord("-"), dtype=np.uint8)
-        pieces.append((minus, ((rows[:, j] < 0) & (q > 0))[:, None]))
-        pieces.append(_uint_columns(whole))
-        pieces.append((np.full((n, 1), ord("."), dtype=np.uint8), (frac > 0)[:, None]))
-        pieces.append(_fraction_columns(frac, decimals))
-    pieces.append(_literal(")\n", n))
-    return _join(pieces)
+def _vector_rows(rows: np.ndarray, decimals: int, whole_width: int | None = None) -> bytes:
+    """Rows ``(x y z)`` in fixed point with ``decimals`` digits (1..16), right-aligned."""
+    n, m = rows.shape
+    values = rows.reshape(-1)
+    q = np.rint(np.abs(values) * 10.0 ** decimals).astype(np.uint64)
+    whole = q // _POW10[decimals]
+    frac = q - whole * _POW10[decimals]
+    if whole_width is None:
+        whole_width = _label_width(whole)
+    field = 1 + whole_width + 1 + decimals  # sign slot, whole digits, '.', decimals
+    out = np.empty((n, 1 + m * (field + 1) + 1), dtype=np.uint8)
+    out[:, 0] = ord("(")
+    blocks = out[:, 1:1 + m * (field + 1)].reshape(n, m, field + 1)  # a view
+    blocks[:, :, 0] = ord(" ")
+    blocks[:, :, 1:1 + whole_width] = _uint_chars(whole, whole_width).reshape(n, m, whole_width)
+    blocks[:, :, 1 + whole_width] = ord(".")
+    blocks[:, :, 2 + whole_width:field] = _fraction_chars(frac, decimals).reshape(n, m, decimals)
+    separators = np.full(m, ord(" "), dtype=np.uint8)
+    separators[-1] = ord(")")
+    blocks[:, :, field] = separators
+    out[:, -1] = ord("\n")
+    neg = np.flatnonzero((values < 0) & (q > 0))
+    if neg.size:  # the sign goes just before the first digit
+        n_digits = 1 + (whole[neg][:, None] >= _POW10[1:whole_width][None, :]).sum(axis=1)
+        blocks[neg // m, neg % m, whole_width - n_digits] = ord("-")
+    return out.tobytes()
 
 
 def _decimals_for(values: np.ndarray, digits: int) -> int:
-    """Decimals giving ``digits`` significant digits on the largest |value|."""
+    """Decimals giving ``digits`` significant digits on the largest |value| (1..16)."""
     top = float(np.abs(values).max()) if values.size else 1.0
     if top == 0.0:
-        return digits
-    decimals = digits - 1 - int(np.floor(np.log10(top)))
+        return min(digits, 16)
+    magnitude = int(np.floor(np.log10(top)))
     # Keep |value| * 10^decimals well inside uint64.
-    return int(np.clip(decimals, 0, 17 - max(0, int(np.floor(np.log10(top))) + 1)))
+    return int(np.clip(digits - 1 - magnitude, 1, min(16, 17 - max(0, magnitude + 1))))
 
 
-def _write_list(handle, count: int, render, rows: np.ndarray) -> None:
-    handle.write(f"{count}\n(\n".encode())
-    for start in range(0, rows.shape[0], _ROWS_PER_CHUNK):
-        handle.write(render(rows[start:start + _ROWS_PER_CHUNK]))
-    handle.write(b")\n")
-
-
-def _write_binary_list(handle, array: np.ndarray, count: int | None = None) -> None:
-    count = array.shape[0] if count is None else count
-    handle.write(f"{count}\n(".encode())
-    handle.write(np.ascontiguousarray(array).tobytes())
-    handle.write(b")\n")
+def _write_binary(handle, array: np.ndarray) -> None:
+    handle.write(memoryview(np.ascontiguousarray(array)).cast("B"))
 
 
 def _version() -> str:
@@ -430,6 +666,9 @@ def _version() -> str:
 def write_polymesh(mesh, directory, scale: float = 1e-3, binary: bool = False,
                    digits: int = _DEFAULT_DIGITS) -> PolyMesh:
     """Write ``constant/polyMesh`` (points, faces, owner, neighbour, boundary) of a case.
+
+    The lists are written in chunks (bounded working memory whatever the mesh size),
+    each file through a temporary file renamed into place.
 
     Parameters
     ----------
@@ -460,35 +699,55 @@ def write_polymesh(mesh, directory, scale: float = 1e-3, binary: bool = False,
 
     version = _version()
     where = "constant/polyMesh"
-    points_m = poly.points * scale
-    note = (f"nPoints:{poly.points.shape[0]}  nCells:{poly.n_cells}  nFaces:{poly.n_faces}  "
+    n_points, n_faces = poly.points.shape[0], poly.n_faces
+    note = (f"nPoints:{n_points}  nCells:{poly.n_cells}  nFaces:{n_faces}  "
             f"nInternalFaces:{poly.n_internal_faces}")
-    decimals = _decimals_for(points_m, digits)
+    top_m = float(np.abs(poly.points).max()) * scale
+    decimals = _decimals_for(np.array([top_m]), digits)
+    whole_width = len(str(int(np.rint(top_m * 10.0 ** decimals)) // 10 ** decimals))
+    label_width = len(str(max(n_points - 1, 0)))
+    cell_width = len(str(max(poly.n_cells - 1, 0)))
+
+    def chunks(n):
+        return ((s, min(n, s + _CHUNK)) for s in range(0, n, _CHUNK))
+
+    def open_list(f, count):
+        f.write(f"{count}\n(".encode() if binary else f"{count}\n(\n".encode())
+
     try:
         with atomic_open(folder / "points", "wb") as f:
             f.write(templates.header("points", "vectorField", where, version, binary).encode())
-            if binary:
-                _write_binary_list(f, points_m.astype("<f8"))
-            else:
-                _write_list(f, points_m.shape[0], lambda r: _vector_rows(r, decimals), points_m)
+            open_list(f, n_points)
+            for s, e in chunks(n_points):
+                rows = poly.points[s:e] * scale
+                f.write(memoryview(rows.astype("<f8", copy=False)).cast("B") if binary
+                        else _vector_rows(rows, decimals, whole_width))
+            f.write(b")\n")
         with atomic_open(folder / "faces", "wb") as f:
             if binary:
                 # Binary faces are a faceCompactList: offsets, then the vertex labels.
                 f.write(templates.header("faces", "faceCompactList", where, version, True).encode())
-                offsets = (4 * np.arange(poly.n_faces + 1)).astype("<i4")
-                _write_binary_list(f, offsets)
-                f.write(b"\n")
-                _write_binary_list(f, poly.faces.astype("<i4").ravel())
+                open_list(f, n_faces + 1)
+                for s, e in chunks(n_faces + 1):
+                    _write_binary(f, (4 * np.arange(s, e, dtype=np.int64)).astype("<i4"))
+                f.write(b")\n\n")
+                open_list(f, 4 * n_faces)
+                for s, e in chunks(n_faces):
+                    _write_binary(f, poly.face_vertices(slice(s, e)).astype("<i4", copy=False))
             else:
                 f.write(templates.header("faces", "faceList", where, version).encode())
-                _write_list(f, poly.n_faces, lambda r: _label_rows(r, "4(", ")\n"), poly.faces)
+                open_list(f, n_faces)
+                for s, e in chunks(n_faces):
+                    f.write(_label_rows(poly.face_vertices(slice(s, e)), "4(", ")\n", label_width))
+            f.write(b")\n")
         for name, array in (("owner", poly.owner), ("neighbour", poly.neighbour)):
             with atomic_open(folder / name, "wb") as f:
                 f.write(templates.header(name, "labelList", where, version, binary, note).encode())
-                if binary:
-                    _write_binary_list(f, array.astype("<i4"))
-                else:
-                    _write_list(f, array.shape[0], _label_rows, array)
+                open_list(f, array.shape[0])
+                for s, e in chunks(array.shape[0]):
+                    f.write(memoryview(array[s:e].astype("<i4", copy=False)).cast("B") if binary
+                            else _label_rows(array[s:e], width=cell_width))
+                f.write(b")\n")
         with atomic_open(folder / "boundary", "w") as f:
             f.write(templates.header("boundary", "polyBoundaryMesh", where, version))
             f.write(f"{len(poly.patch_names)}\n(\n")
@@ -537,7 +796,7 @@ def inlet_velocities(poly: PolyMesh, name: str, flow_rate_m3s: float, profile: s
     face centre from the area-weighted cap centre in the cap plane and R the
     largest rim distance, rescaled so the discrete flux sum(u . S) is exactly Q.
     """
-    faces = poly.faces[poly.patch_slice(name)]
+    faces = poly.patch_faces(name)
     if faces.shape[0] == 0:
         raise WriteError(f"inlet patch {name} has no faces")
     area_vectors = poly.face_area_vectors(faces) * scale**2  # m^2, outward
@@ -654,7 +913,7 @@ def write_case(mesh, directory, inlet_velocity=0.2, flow_rate=None, profile: str
         speeds = _per_patch(inlet_velocity, inlets, "inlet_velocity")
         rates = {}
         for name in inlets:
-            area_m2 = np.linalg.norm(poly.face_area_vectors(poly.faces[poly.patch_slice(name)]),
+            area_m2 = np.linalg.norm(poly.face_area_vectors(poly.patch_faces(name)),
                                      axis=1).sum() * scale**2
             rates[name] = speeds[name] * area_m2
     version = _version()
