@@ -21,9 +21,23 @@ Construction of a bifurcation (after Decroocq et al., MedIA 2023, section 3.2)
    the tube radius) at both ends and interpolated linearly in between, so wall nodes
    stay on the tube (the furcation surface), and the fold opens gradually.
 
-n-furcations (degree >= 3) are not meshed yet: the plan is to decompose them into
-successive bifurcations (the first daughter against a virtual vessel carrying the
-others), with a short virtual sweep between the blocks to absorb the twist.
+4. The block is then optimised (:func:`optimise_block`, :mod:`vascmesh.mesh.smoothing`):
+   a max-min ascent of the corner scaled Jacobians over the block's free nodes (not the
+   inlet / outlet sections, shared with the vessels; wall nodes slide on the tubes). The
+   fold makes the daughters' first cells sheared; on ICA this raises the blocks' minimum
+   from 0.34 / 0.41 to 0.54 / 0.53 (and OpenFOAM's max skewness from 5.4 to 3.2).
+
+n-furcations (degree >= 3) are decomposed into successive bifurcation blocks rather
+than meshed by a dedicated n-sector block: the bifurcation block is the one piece whose
+fold, separation surface and optimisation are tested, and a decomposition reuses it
+for any degree, planar or not. The daughters are split into two groups at the widest
+angular gap (:func:`daughter_groups`); a group of several daughters continues along a
+virtual tube (the mean of its tubes) to a section where a second block (recursively)
+separates them, its tubes being cubic Hermite curves from that section to the members'
+outlets. The virtual section's frame is the second block's inlet frame up to a quarter
+turn, the rest of the twist is spread along the virtual sweep. KNOWN LIMIT: on the stress
+networks the members' outlets lie so close to where the groups separate that the second
+block has no room, and cells invert there (build then raises MeshError).
 
 All the blocks' sections are template-ordered node arrays, so a block conforms with
 the vessel sweeps by sharing their inlet / outlet sections (no node merging needed).
