@@ -21,8 +21,9 @@ Pipeline (``rosa``):
    section it rarely fires: the shape tests do most of the work); a walk from
    each branch's middle drops samples that slid into a neighbouring daughter;
 6. each furcation is placed where the upstream branch's last trusted section
-   is (the ridge split), else at the least-squares point of the branches' axis
-   lines; closed ends where the last section's axis leaves the cap;
+   is (the ridge split), then moved to the least-squares point of the incident
+   branches' axis lines when that lies within 1 r of it (without a ridge split:
+   within 3 r); closed ends where the last section's axis leaves the cap;
 7. the trusted centres of each branch are smoothed by 1-D quadratic MLS
    (width 1 r; a quadratic does not pull bends inwards as Laplacian smoothing does).
 """
@@ -268,9 +269,9 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
                 chain_trusted[c].remove(j)
                 placed = True
             break
-        if placed:
-            continue
-        # no usable upstream section: closest point to the incident branches' axis lines
+        # closest point to the incident branches' axis lines (their last three trusted
+        # sections): where straight vessels meet.  With the ridge split found, it refines
+        # the point only when the two agree (within _LINE_AGREE r).
         p_list, d_list = [], []
         for c, path in enumerate(chains):
             ids = chain_trusted[c]
@@ -283,7 +284,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
             d = np.array(d_list)
             d /= np.linalg.norm(d, axis=1, keepdims=True)
             guess = _closest_point_to_lines(np.array(p_list), d, positions[node], 1.0 / radii[node] ** 2)
-            if np.linalg.norm(guess - positions[node]) < 3 * radii[node]:
+            if np.linalg.norm(guess - positions[node]) < (_LINE_AGREE if placed else 3.0) * radii[node]:
                 positions[node] = guess
     for node in np.flatnonzero(keep & (deg == 1) & ~open_end).tolist():
         # Closed end: the band centroid lies on the cap but off the axis; the end point is
@@ -353,6 +354,9 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         report["sections_in_joints_or_ends"] = int(all_xyz.shape[0] - sum(len(x) for x in chain_trusted))
         report["sections_psi_below_threshold"] = int((valid & (psi < linearity_threshold)).sum())
     return net.with_warnings(*prep.warnings) if prep.warnings else net
+
+
+_LINE_AGREE = 1.0  # radii; measured: Y bifurcation furcation 0.17 r -> 0.04 r from the true one
 
 
 def _continuous(ids, trusted, centre, normal, radius, max_turn_deg=30.0, max_radius_jump=0.15, max_side_step=0.35):

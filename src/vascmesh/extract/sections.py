@@ -51,23 +51,51 @@ class SectionCutter:
         self.points = prepared.points
         self.faces = prepared.faces
         self.face_normals = prepared.face_normals
-        tri = self.points[self.faces]
-        self.tri_centre = tri.mean(axis=1)
-        self.tri_reach = np.linalg.norm(tri - self.tri_centre[:, None, :], axis=2).max(axis=1)
-        # Long slivers (decimated meshes have triangles spanning a whole vessel) would make
-        # every query search a huge ball: the few largest triangles are tested against every query.
-        limit = float(np.percentile(self.tri_reach, 99.5)) * 1.5
-        self.big = np.flatnonzero(self.tri_reach > limit)
-        small = np.flatnonzero(self.tri_reach <= limit)
-        self.small = small
-        self.max_reach = float(self.tri_reach[small].max())
-        self.tree = cKDTree(self.tri_centre[small])
+        self._index_triangles()
         n = self.points.shape[0]
         a, b = self.faces, self.faces[:, [1, 2, 0]]
         key = np.minimum(a, b) * n + np.maximum(a, b)
         uniq, inv = np.unique(key.ravel(), return_inverse=True)
         self.tri_edge = inv.reshape(-1, 3)
         self.n_edges = uniq.shape[0]
+
+    def _index_triangles(self):
+        """Search points along every triangle, so that a plane-cut search stays local.
+
+        A triangle's points all lie within ``|AB| / 2`` of its spine, the segment from
+        the midpoint of its shortest edge AB to the opposite corner (each point is
+        ``(1 - t) Q + t C`` with Q on AB).  Samples every ``spacing`` along the spine
+        therefore cover the triangle within ``|AB| / 2 + spacing / 2``.  Decimated and
+        synthetic meshes have slivers spanning a whole vessel: indexed by their
+        centroid alone they would make every query search a ball as long as the sliver.
+        """
+        tri = self.points[self.faces]
+        edge_len = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2)  # edge k: corner k -> k+1
+        shortest = np.argmin(edge_len, axis=1)
+        rows = np.arange(tri.shape[0])
+        a, b = tri[rows, shortest], tri[rows, (shortest + 1) % 3]
+        c = tri[rows, (shortest + 2) % 3]
+        m = 0.5 * (a + b)
+        spine = np.linalg.norm(c - m, axis=1)
+        # spacing: twice the median edge, coarser if the slivers would need > ~4 samples per face
+        spacing = max(2.0 * float(np.median(edge_len)), spine.sum() / (4.0 * tri.shape[0]), 1e-12)
+        # one sample at the middle of each of n_s equal pieces of the spine
+        n_s = np.maximum(np.ceil(spine / spacing).astype(np.int64), 1)
+        tri_id = np.repeat(rows, n_s)
+        first = np.repeat(np.cumsum(n_s) - n_s, n_s)
+        t = (np.arange(tri_id.shape[0]) - first + 0.5) / n_s[tri_id]
+        self.sample_xyz = m[tri_id] + t[:, None] * (c - m)[tri_id]
+        self.sample_tri = tri_id
+        self.sample_single = (n_s == 1)[tri_id]
+        self.sample_cover = (0.5 * edge_len[rows, shortest] + 0.5 * spine / n_s)[tri_id] * (1 + 1e-9) + 1e-12
+        # the few samples of large well-shaped triangles (long shortest edge) are tested against every query
+        # (at most ~1000 of them: each costs a test per query)
+        limit = max(3.0 * float(np.percentile(self.sample_cover, 90)), spacing,
+                    float(np.sort(self.sample_cover)[max(self.sample_cover.shape[0] - 1000, 0)]))
+        self.big = np.flatnonzero(self.sample_cover > limit)
+        self.small = np.flatnonzero(self.sample_cover <= limit)
+        self.max_cover = float(self.sample_cover[self.small].max())
+        self.tree = cKDTree(self.sample_xyz[self.small])
 
     def cut(self, centres, normals, reach) -> Sections:
         """Cross-sections at ``centres`` (Q, 3) with plane ``normals`` (Q, 3), contours within ``reach`` (Q,) mm."""
@@ -76,19 +104,28 @@ class SectionCutter:
         normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
         n_q = centres.shape[0]
         reach = np.broadcast_to(np.asarray(reach, float), (n_q,))
-        lists = self.tree.query_ball_point(centres, reach + self.max_reach)
+        lists = self.tree.query_ball_point(centres, reach + self.max_cover)
         counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=n_q)
         out = Sections(np.full((n_q, 3), np.nan), np.zeros(n_q), np.zeros(n_q), normals.copy(),
                        np.full((n_q, 3), np.nan), np.zeros(n_q, dtype=bool), np.zeros(n_q), np.zeros(n_q))
         if counts.sum() == 0 and self.big.size == 0:
             return out
-        tri = self.small[np.concatenate([np.asarray(x, dtype=np.int64) for x in lists] + [np.zeros(0, np.int64)])]
+        sample = self.small[np.concatenate([np.asarray(x, dtype=np.int64) for x in lists] + [np.zeros(0, np.int64)])]
         qid = np.repeat(np.arange(n_q), counts)
         if self.big.size:
-            tri = np.concatenate([tri, np.tile(self.big, n_q)])
+            sample = np.concatenate([sample, np.tile(self.big, n_q)])
             qid = np.concatenate([qid, np.repeat(np.arange(n_q), self.big.size)])
-        close = np.linalg.norm(self.tri_centre[tri] - centres[qid], axis=1) <= reach[qid] + self.tri_reach[tri]
-        tri, qid = tri[close], qid[close]
+        # the triangle may cross the plane within reach only if the sample is that close to both
+        rel = self.sample_xyz[sample] - centres[qid]
+        cover = self.sample_cover[sample]
+        close = ((np.abs(np.einsum("ij,ij->i", rel, normals[qid])) <= cover)
+                 & (np.einsum("ij,ij->i", rel, rel) <= (reach[qid] + cover) ** 2))
+        sample, qid = sample[close], qid[close]
+        # a long triangle has several samples near a query: keep each (query, triangle) pair once
+        single = self.sample_single[sample]
+        pair = np.unique(qid[~single] * self.faces.shape[0] + self.sample_tri[sample[~single]])
+        tri = np.concatenate([self.sample_tri[sample[single]], pair % self.faces.shape[0]])
+        qid = np.concatenate([qid[single], pair // self.faces.shape[0]])
         corners = self.points[self.faces[tri]]  # (M, 3, 3)
         d = np.einsum("mkj,mj->mk", corners - centres[qid][:, None, :], normals[qid])
         d = np.where(d == 0, 1e-12, d)

@@ -1,0 +1,75 @@
+"""Round trip: network -> model -> hexahedral mesh -> wall surface -> ROSA -> centerline.
+
+The extracted centerline is compared with the model's own centerline
+(``model.sample``), the exact axis of the tube the mesh was swept along, with
+the bounds of the synthetic surfaces (issue 6): both ways mean <= 0.05 r,
+p95 <= 0.15 r, max <= 0.5 r, coverage >= 0.98 away from the last radius at
+each end, and the same topology.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from _extract_helpers import compare
+from vascmesh.extract import rosa
+from vascmesh.io import read
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "ideal_bifurcation.txt"
+
+
+@pytest.fixture(scope="module")
+def meshed(tmp_path_factory):
+    from vascmesh import mesh, model
+    from vascmesh.export import write_mesh
+
+    fitted = model.fit(read(EXAMPLE))
+    hexes = mesh.build(fitted, nodes=24)
+    folder = tmp_path_factory.mktemp("roundtrip")
+    write_mesh(hexes, folder / "wall.stl")
+    write_mesh(hexes, folder / "closed.stl", caps=True)
+    return fitted, hexes, folder
+
+
+@pytest.mark.parametrize("surface", ["wall.stl", "closed.stl"])
+def test_round_trip_through_the_mesh_wall(meshed, surface):
+    fitted, _, folder = meshed
+    report = {}
+    net = rosa(folder / surface, report=report)
+    truth = fitted.sample(0.1)
+    m = compare(net, truth.positions, truth.radii, truth.edges)
+    for way in ("ext", "truth"):
+        assert m[f"{way}_mean"] <= 0.05, (surface, way, m[f"{way}_mean"])
+        assert m[f"{way}_p95"] <= 0.15, (surface, way, m[f"{way}_p95"])
+        assert m[f"{way}_max"] <= 0.5, (surface, way, m[f"{way}_max"])
+    assert m["coverage"] >= 0.98, (surface, m["coverage"])
+    assert m["radius_mean_abs"] <= 0.05 and abs(m["radius_bias"]) <= 0.03, (surface, m["radius_bias"])
+    got, want = net.topology(), truth.topology()
+    assert got.n_trees == 1
+    assert (len(got.inlets), len(got.outlets)) == (len(want.inlets), len(want.outlets)) == (1, 2)
+    assert got.furcation_degrees() == want.furcation_degrees() == {"2": 1}
+    f = want.furcations[0]
+    assert np.linalg.norm(net.positions[got.furcations[0]] - truth.positions[f]) <= truth.radii[f]
+    # the inlet is the model's inlet (the largest open end / widest end)
+    i = want.inlets[0]
+    assert np.linalg.norm(net.positions[got.inlets[0]] - truth.positions[i]) <= truth.radii[i]
+
+
+def test_round_trip_wall_faces_in_memory(meshed):
+    """The HexMesh wall quads themselves (no file): quads are split, shared nodes merged."""
+    from vascmesh.io.surface import Surface
+
+    fitted, hexes, _ = meshed
+    quads = hexes.patch_faces("wall")
+    surface = Surface(hexes.points, np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]))
+    report = {}
+    net = rosa(surface, report=report)
+    # unused volume nodes are dropped: only the wall's vertices remain
+    assert report["vertices_after_preprocessing"] == np.unique(quads).size
+    assert report["open_ends"] == 3
+    truth = fitted.sample(0.1)
+    m = compare(net, truth.positions, truth.radii, truth.edges)
+    assert m["truth_p95"] <= 0.15 and m["ext_p95"] <= 0.15 and m["coverage"] >= 0.98, m["truth_p95"]
