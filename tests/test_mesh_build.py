@@ -235,3 +235,137 @@ def test_loops_are_refused():
     model = NetworkModel(network=net, vessels=[], furcations=[])
     with pytest.raises(TopologyError):
         build(model)
+
+
+def bend_tube(radius_mm=1.0, bend_radius=0.8, angle_deg=90.0, leg_mm=6.0):
+    """Straight leg, circular arc of ``bend_radius`` (curvature radius below the lumen
+    radius when < radius_mm), straight leg; parameterised by arc length."""
+    phi = np.radians(angle_deg)
+    arc = bend_radius * phi
+    total = 2 * leg_mm + arc
+
+    def pos(s):
+        s = np.atleast_1d(s)
+        out = np.empty((s.size, 3))
+        a = s < leg_mm
+        b = (s >= leg_mm) & (s <= leg_mm + arc)
+        c = s > leg_mm + arc
+        out[a] = np.c_[np.zeros(a.sum()), s[a] - leg_mm, np.zeros(a.sum())]
+        th = (s[b] - leg_mm) / bend_radius
+        out[b] = np.c_[bend_radius * (1 - np.cos(th)), bend_radius * np.sin(th), np.zeros(b.sum())]
+        end = np.array([bend_radius * (1 - np.cos(phi)), bend_radius * np.sin(phi), 0.0])
+        direction = np.array([np.sin(phi), np.cos(phi), 0.0])
+        out[c] = end + (s[c] - leg_mm - arc)[:, None] * direction
+        return out
+
+    def tan(s):
+        s = np.atleast_1d(s)
+        th = np.clip((s - leg_mm) / bend_radius, 0, phi)
+        return np.c_[np.sin(th), np.cos(th), np.zeros_like(th)]
+
+    f = lambda t: np.c_[pos(total * t), np.full(np.size(t), radius_mm)]
+    df = lambda t: np.c_[total * tan(total * t), np.zeros(np.size(t))]
+    v = PolyVessel(id=0, branch=0, start_point=0, end_point=1, length_mm=total, func=f, dfunc=df)
+    return NetworkModel(network=None, vessels=[v], furcations=[])
+
+
+def test_swept_scaled_jacobian_equals_generic_on_perturbed_sections():
+    from vascmesh.mesh.quality import swept_scaled_jacobian
+    t = ogrid_template(16, counts=(2, 2))
+    rng = np.random.default_rng(4)
+    s = np.linspace(0.0, 3.0, 13)
+    sections = np.empty((s.size, t.n_nodes, 3))
+    sections[..., :2] = t.xy[None] + 0.08 * rng.standard_normal((s.size, t.n_nodes, 2))
+    sections[..., 2] = s[:, None] + 0.08 * rng.standard_normal((s.size, t.n_nodes))
+    sections[5, 3] = sections[6, 3]  # a collapsed longitudinal edge: degenerate cells
+    ids = np.arange(sections.shape[0] * t.n_nodes).reshape(s.size, t.n_nodes)
+    hexes = np.concatenate([ids[:-1][:, t.quads], ids[1:][:, t.quads]], axis=2).reshape(-1, 8)
+    generic = scaled_jacobian(sections.reshape(-1, 3), hexes)
+    swept = swept_scaled_jacobian(sections, t.quads, chunk_cells=50)
+    assert swept.shape == (s.size - 1, t.n_quads)
+    np.testing.assert_allclose(swept.ravel(), generic, atol=1e-12)
+    assert (generic <= 0).any() and (generic > 0.5).any()  # the case exercises both signs
+    assert (swept[5][(t.quads == 3).any(axis=1)] == 0).all()
+
+
+def test_int32_connectivity_and_quality_of_the_assembled_cells():
+    mesh = build(helix_tube(), nodes=16, density=0.5, counts=(2, 2))
+    assert mesh.hexahedra.dtype == np.int32 and mesh.boundary_faces.dtype == np.int32
+    np.testing.assert_allclose(mesh.cell_quality, scaled_jacobian(mesh.points, mesh.hexahedra), atol=1e-12)
+    assert set(mesh.timings) >= {"furcation blocks", "vessel sections", "vessel sweeps", "quality", "assembly"}
+
+
+def test_sharp_bend_is_repaired_by_smoothing_the_section_normals():
+    from vascmesh.mesh.vessel import section_clearance, smooth_section_normals
+    model = bend_tube(radius_mm=1.0, bend_radius=0.8)
+    v = model.vessels[0]
+    # sections normal to the tangent cross inside the lumen: clearance ~ 1 - r / R_bend < 0
+    t = np.linspace(0, 1, 400)
+    xyzr, tan = v.evaluate(t), v.evaluate(t, 1)[:, :3]
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    raw = section_clearance(xyzr[:, :3], tan, xyzr[:, 3])
+    assert raw.min() < -0.2
+    with pytest.raises(MeshError):  # proof that the raw sweep inverts: repair disabled
+        import importlib
+        build_module = importlib.import_module("vascmesh.mesh.build")
+        original = build_module.smooth_section_normals
+        build_module.smooth_section_normals = lambda c, n, r: (n, None)
+        try:
+            build(model, nodes=16, density=0.25, counts=(2, 2))
+        finally:
+            build_module.smooth_section_normals = original
+    mesh = build(model, nodes=16, density=0.25, counts=(2, 2))
+    assert (mesh.cell_quality > 0).all()
+    assert any(r.startswith("vessel 0: section normals smoothed") for r in mesh.repaired)
+    check_conforming(mesh)
+    # caps stay normal to the centreline (pinned end sections)
+    for name, end in (("inlet_0", 0.0), ("outlet_0", 1.0)):
+        q = mesh.points[mesh.patch_faces(name)]
+        normal = np.cross(q[:, 1] - q[:, 0], q[:, 3] - q[:, 0])
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        assert np.abs(np.abs(normal @ v.tangent(end)[0]) - 1).max() < 1e-9
+    # a straight tube needs no repair
+    n = np.tile([0, 0, 1.0], (5, 1))
+    assert smooth_section_normals(np.c_[np.zeros((5, 2)), np.arange(5.0)], n, np.ones(5))[1] is None
+
+
+@pytest.fixture(scope="module")
+def brava_mesh(shared_data):
+    import vascmesh.io as vio
+    from conftest import data_file
+    from vascmesh import model as vmodel
+    net = vio.read(data_file(shared_data, "centerlines/vascularmd/P1_whole_brain_BraVa.swc"))
+    assert net.topology().furcation_degrees().get("2") == 78
+    model = vmodel.fit(net)
+    return model, build(model, nodes=48, density=0.25, counts=(4, 4), allow_invalid=True)
+
+
+@pytest.mark.slow
+def test_brava_assembly_int32_quality_of_the_written_arrays(brava_mesh):
+    model, mesh = brava_mesh
+    assert mesh.hexahedra.dtype == np.int32
+    assert mesh.n_cells > 20_000_000
+    furcation_regions = {i for i, (kind, _) in enumerate(mesh.regions) if kind == "furcation"}
+    assert len(furcation_regions) == len(model.furcations) == 78
+    counts = np.bincount(mesh.cell_region, minlength=len(mesh.regions))
+    assert all(counts[i] > 0 for i in furcation_regions)  # every bifurcation has its block
+    # the per-sweep quality of the build is the quality of the assembled connectivity
+    sj = scaled_jacobian(mesh.points, mesh.hexahedra)
+    np.testing.assert_allclose(sj, mesh.cell_quality, atol=1e-9)
+    # vessel sweeps (repaired where sections crossed) have no inverted cell
+    vessel = np.array([kind == "vessel" for kind, _ in mesh.regions])[mesh.cell_region]
+    assert sj[vessel].min() > 0.25
+    # each boundary face once, wall + 1 inlet + 79 outlets
+    assert mesh.patch_face_counts()["inlet_0"] == 528
+    assert len(mesh.patch_names) == 1 + 1 + 79
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="some BraVa furcation blocks still invert (folding model tubes, "
+                   "block construction: the furcation and model engineers' work in progress)")
+def test_brava_written_mesh_valid(brava_mesh, tmp_path):
+    from vascmesh.export import write_mesh
+    model, mesh = brava_mesh
+    write_mesh(mesh, tmp_path / "brava.vtu", scaled_jacobian=mesh.cell_quality)  # refuses invalid cells
+    assert int((mesh.cell_quality <= 0).sum()) == 0
+    assert mesh.cell_quality.min() >= 0.25

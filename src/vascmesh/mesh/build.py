@@ -227,38 +227,58 @@ class _BlockPiece:
         self.min_quality = min((float(q.min()) for q in self.quality if q.size), default=1.0)
 
 
+#: blocks whose unoptimised construction already reaches this minimum scaled Jacobian
+#: skip the (costly) node optimisation of the furcation module.
+OPTIMISE_BELOW = 0.5
+
+
 def _repaired_block(fid, furcation, template, density, timings, repaired) -> _BlockPiece:
     """Build furcation ``fid``'s block; if cells invert, try :data:`FURCATION_REPAIRS` on
     this block alone and keep the best.
 
-    The block's node optimisation (``optimise`` in :func:`furcation_block`) costs 5-20x
-    the construction, so the repair variants are first compared unoptimised (their
-    inverted-cell counts rank them as the optimised blocks do) and only the best is
-    optimised.
+    The furcation module's node optimisation (``optimise`` in ``furcation_block``) costs
+    5-20x the construction, so the variants (the plain block, then the repairs when it
+    has inverted cells) are built and ranked unoptimised -- (inverted cells, -min scaled
+    Jacobian) ranks them as the optimised blocks rank -- and only the best one or two
+    are optimised.
     """
     t0 = time.process_time()
-    piece = _BlockPiece(_furcation_block(furcation, template, density, {}), template)
-    if piece.n_bad:
-        variants, kept = [], None
+
+    def make(params, optimise):
+        options = dict(params) if optimise else {**params, "optimise": False}
+        return _BlockPiece(_furcation_block(furcation, template, density, options), template)
+
+    def rank(piece):
+        return (piece.n_bad, -piece.min_quality)
+
+    try:
+        variants = [(make({}, False), None, {})]
+    except TypeError:  # a furcation module without the ``optimise`` option
+        variants = [(make({}, True), None, {})]
+        optimised = True
+    else:
+        optimised = False
+    if variants[0][0].n_bad:
         for name, params in FURCATION_REPAIRS:
             try:
-                trial = _BlockPiece(_furcation_block(furcation, template, density,
-                                                     {**params, "optimise": False}), template)
-            except (MeshError, TypeError):  # TypeError: a furcation module without ``optimise``
-                continue
-            variants.append(((trial.n_bad, -trial.min_quality), name, params))
-        for _, name, params in sorted(variants, key=lambda item: item[0])[:2]:
-            try:
-                candidate = _BlockPiece(_furcation_block(furcation, template, density, params), template)
+                variants.append((make(params, optimised), name, params))
             except MeshError:
                 continue
-            if (candidate.n_bad, -candidate.min_quality) < (piece.n_bad, -piece.min_quality):
+    variants.sort(key=lambda item: rank(item[0]))
+    piece, kept = variants[0][0], variants[0][1]
+    if not optimised and piece.min_quality < OPTIMISE_BELOW:
+        for trial, name, params in variants[:2]:
+            try:
+                candidate = make(params, True)
+            except MeshError:
+                continue
+            if rank(candidate) < rank(piece) or (trial is variants[0][0] and rank(candidate) <= rank(trial)):
                 piece, kept = candidate, name
             if piece.n_bad == 0:
                 break
-        if kept is not None:
-            repaired.append(f"furcation {fid}: {kept}"
-                            + ("" if piece.n_bad == 0 else f" ({piece.n_bad} cells still inverted)"))
+    if kept is not None:
+        repaired.append(f"furcation {fid}: {kept}"
+                        + ("" if piece.n_bad == 0 else f" ({piece.n_bad} cells still inverted)"))
     timings["furcation blocks"] += time.process_time() - t0
     return piece
 

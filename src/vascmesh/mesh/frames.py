@@ -51,6 +51,11 @@ def rotation_minimizing_frames(centers: np.ndarray, tangents: np.ndarray, counts
     tangents = np.asarray(tangents, dtype=np.float64)
     n_vessels, n_steps = centers.shape[:2]
     counts = np.asarray(counts)
+    if n_vessels <= 2:
+        # A few curves (the furcation tubes): numpy's per-call overhead on (V, 3) arrays
+        # dominates, plain floats are ~10x faster for the same recurrence.
+        return np.stack([_rmf_single(centers[v], tangents[v], int(counts[v]), first[v])
+                         for v in range(n_vessels)])
     out = np.empty_like(centers)
     r = unit(first - np.einsum("vi,vi->v", first, tangents[:, 0])[:, None] * tangents[:, 0])
     out[:, 0] = r
@@ -70,6 +75,46 @@ def rotation_minimizing_frames(centers: np.ndarray, tangents: np.ndarray, counts
         r_next = unit(r_next - np.einsum("vi,vi->v", r_next, t)[:, None] * t)
         r = np.where(active[:, None], r_next, r)
         out[:, i + 1] = r
+    return out
+
+
+def _rmf_single(centers: np.ndarray, tangents: np.ndarray, count: int, first: np.ndarray) -> np.ndarray:
+    """:func:`rotation_minimizing_frames` of one curve, the same double reflection on floats."""
+    from math import sqrt
+
+    c = centers.tolist()
+    t = tangents.tolist()
+    out = np.empty_like(centers)
+    tx, ty, tz = t[0]
+    fx, fy, fz = (float(v) for v in first)
+    d = fx * tx + fy * ty + fz * tz
+    rx, ry, rz = fx - d * tx, fy - d * ty, fz - d * tz
+    n = sqrt(rx * rx + ry * ry + rz * rz)
+    rx, ry, rz = rx / n, ry / n, rz / n
+    rows = [(rx, ry, rz)]
+    for i in range(min(count, len(c)) - 1):
+        (ax, ay, az), (bx, by, bz) = c[i], c[i + 1]
+        v1x, v1y, v1z = bx - ax, by - ay, bz - az
+        c1 = v1x * v1x + v1y * v1y + v1z * v1z
+        if c1 <= 0:
+            c1 = 1.0
+        (t0x, t0y, t0z), (t1x, t1y, t1z) = t[i], t[i + 1]
+        k = 2 / c1 * (v1x * rx + v1y * ry + v1z * rz)
+        lx, ly, lz = rx - k * v1x, ry - k * v1y, rz - k * v1z
+        k = 2 / c1 * (v1x * t0x + v1y * t0y + v1z * t0z)
+        v2x, v2y, v2z = t1x - (t0x - k * v1x), t1y - (t0y - k * v1y), t1z - (t0z - k * v1z)
+        c2 = v2x * v2x + v2y * v2y + v2z * v2z
+        if c2 <= 1e-30:
+            c2 = 1.0
+        k = 2 / c2 * (v2x * lx + v2y * ly + v2z * lz)
+        rx, ry, rz = lx - k * v2x, ly - k * v2y, lz - k * v2z
+        d = rx * t1x + ry * t1y + rz * t1z
+        rx, ry, rz = rx - d * t1x, ry - d * t1y, rz - d * t1z
+        n = sqrt(rx * rx + ry * ry + rz * rz)
+        rx, ry, rz = rx / n, ry / n, rz / n
+        rows.append((rx, ry, rz))
+    out[:len(rows)] = rows
+    out[len(rows):] = rows[-1]
     return out
 
 

@@ -358,7 +358,7 @@ def swept_scaled_jacobian(sections: np.ndarray, quads: np.ndarray, chunk_cells: 
         short = lu <= VERDICT_DBL_MIN
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / np.sqrt(lu)
-        gx, gy, gz = ((c * inv)[:, q_corner] for c in u)  # (K, 4, Q)
+            gx, gy, gz = ((c * inv)[:, q_corner] for c in u)  # (K, 4, Q)
         bottom = nx[:-1] * gx
         bottom += ny[:-1] * gy
         bottom += nz[:-1] * gz
