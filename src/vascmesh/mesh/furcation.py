@@ -48,6 +48,9 @@ TUBE_SAMPLES = 129
 # optimisation (optimise_block), 1.2 gave the best minimum scaled Jacobian on the ICA
 # furcations among 0.6, 0.9, 1.2, 1.5 (0.17, 0.44, 0.46-0.52, 0.48).
 SPLIT_FRACTION = 1.2
+# The separation surface stops at this fraction of the way to the outlet planes
+# (:func:`_separation_limit`).
+SEPARATION_REACH = 0.6
 
 
 @dataclass(eq=False)
@@ -153,20 +156,41 @@ class _Tube:
                 u.reshape(shape + (3,)), w.reshape(shape + (3,)))
 
     def coordinates(self, points: np.ndarray) -> np.ndarray:
-        """Tube coordinates (tau, X, Y) of points (K, 3): tau where the point's plane normal
-        to the tube crosses the centreline, X, Y in the tube frame in units of its radius."""
+        """Tube coordinates (tau, X, Y, Z) of points (K, 3): tau of the nearest centreline
+        point, X, Y in the tube frame and Z along the tangent there, in units of the tube
+        radius, so that ``c + r (X u + Y w + Z t)`` gives the point back exactly.
+
+        Why the nearest point and not the first normal plane through the point: on a
+        sharply bent daughter (wide bifurcations of the whole-brain networks turn 60-70
+        degrees in 3 radii) points of the separation surface lie ahead of every normal
+        plane of the tube, and were sent to the outlet (tau = 1), inverting the whole
+        sweep. The nearest point always exists; Z is 0 except before the tube's start
+        (points behind its first normal plane) and is taken back to 0 along the sweep.
+        """
         rel = points[:, None, :] - self.centers[None]  # (K, M, 3)
-        g = np.einsum("kmi,mi->km", rel, self.tangents)
-        below = g[:, 1:] < 0
-        has = below.any(axis=1)
-        m = np.where(has, np.argmax(below, axis=1), self.tau.size - 2)
-        g0 = g[np.arange(len(points)), m]
-        g1 = g[np.arange(len(points)), m + 1]
-        frac = np.where(has, np.clip(g0 / np.where(g0 - g1 != 0, g0 - g1, 1.0), 0, 1), 1.0)
-        tau = np.where(g[:, 0] <= 0, 0.0, self.tau[m] + frac * (self.tau[m + 1] - self.tau[m]))
+        dist2 = np.einsum("kmi,kmi->km", rel, rel)
+        m = np.argmin(dist2, axis=1)
+        # Refine on the segment pair around the sampled nearest point: the foot of the
+        # perpendicular on each chord, clipped to it.
+        rows = np.arange(points.shape[0])
+        lo = np.clip(m - 1, 0, self.tau.size - 2)
+        best_tau = self.tau[m].copy()
+        best_d2 = dist2[rows, m]
+        for seg in (lo, np.minimum(lo + 1, self.tau.size - 2)):
+            a, b = self.centers[seg], self.centers[seg + 1]
+            ab = b - a
+            f = np.clip(np.einsum("ki,ki->k", points - a, ab) / np.maximum(np.einsum("ki,ki->k", ab, ab), 1e-300),
+                        0.0, 1.0)
+            d2 = np.einsum("ki,ki->k", points - a - f[:, None] * ab, points - a - f[:, None] * ab)
+            better = d2 < best_d2
+            best_tau = np.where(better, self.tau[seg] + f * (self.tau[seg + 1] - self.tau[seg]), best_tau)
+            best_d2 = np.where(better, d2, best_d2)
+        tau = best_tau
         c, r, u, w = self.frame(tau)
+        t = np.cross(u, w)
         d = points - c
-        return np.stack([tau, np.einsum("ki,ki->k", d, u) / r, np.einsum("ki,ki->k", d, w) / r], axis=1)
+        return np.stack([tau, np.einsum("ki,ki->k", d, u) / r, np.einsum("ki,ki->k", d, w) / r,
+                         np.einsum("ki,ki->k", d, t) / r], axis=1)
 
 
 def ray_exit(origin: np.ndarray, directions: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -204,21 +228,24 @@ def ray_exit(origin: np.ndarray, directions: np.ndarray, centers: np.ndarray, ra
 
 
 def _tube_path(tube, start, xy, rho, s):
-    """Nodes at schedule values ``s`` (L, K) along the linear tube-coordinate paths from
-    ``start`` (K, 3: tau, X, Y) to (1, template xy)."""
+    """Nodes at schedule values ``s`` (L, K) along the tube-coordinate paths from
+    ``start`` (K, 4: tau, X, Y, Z) to (1, template xy, 0): tau, X, Y linear, the
+    tangential offset Z taken back to 0 quadratically (it only exists near the fold)."""
     tau = (1 - s) * start[None, :, 0] + s
-    xy_mid = (1 - s)[..., None] * start[None, :, 1:] + s[..., None] * xy[None]
+    xy_mid = (1 - s)[..., None] * start[None, :, 1:3] + s[..., None] * xy[None]
     # Polar blend of the radius so that wall nodes sweep round the tube instead of
     # cutting chords; weight by the template radius (1 at the wall, 0 at the centre).
-    rho0 = np.linalg.norm(start[:, 1:], axis=1)
+    rho0 = np.linalg.norm(start[:, 1:3], axis=1)
     rho_polar = (1 - s) * rho0[None] + s * rho[None]
     rho_cart = np.linalg.norm(xy_mid, axis=2)
     safe = np.where(rho_cart > 1e-12, rho_cart, 1.0)
     factor = np.where(rho_cart > 1e-12, rho_polar / safe, 1.0)
     factor = 1 + (factor - 1) * np.clip(rho, 0, 1)[None]
     xy_mid = xy_mid * factor[..., None]
+    z = (1 - s) ** 2 * start[None, :, 3]
     c, r, u, w = tube.frame(tau)
-    return c + r[..., None] * (xy_mid[..., :1] * u + xy_mid[..., 1:] * w)
+    t = np.cross(u, w)
+    return c + r[..., None] * (xy_mid[..., :1] * u + xy_mid[..., 1:] * w + z[..., None] * t)
 
 
 def _sphere_samples(curves, samples: int = 257):
@@ -251,22 +278,62 @@ def _radial_section(center, e1, e2, template, directions_dist):
     return center + (rho * dist)[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
 
 
-def _split_parameter(tubes, fraction: float) -> float:
-    """Tube parameter where the two daughter centrelines are ``fraction`` x their mean
-    radius apart: there the trunk of the block ends and the daughters fold apart."""
-    tau = np.linspace(0.0, 1.0, 257)
-    a, b = tubes[0].evaluate(tau), tubes[1].evaluate(tau)
+def _separation_limit(split_c, directions, outlets, reach: float) -> np.ndarray:
+    """Longest allowed separation ray (K,) mm: ``reach`` x the distance along each ray to
+    the nearest outlet plane it crosses.
+
+    Where the daughters leave the union of tubes slowly (nearly parallel daughters, or
+    short daughters cut close to the apex by the model), the crease over the apex runs
+    past an outlet section: the daughter's sweep then has nodes ahead of its own outlet
+    and inverts whole (BraVa P1: 26 of 78 blocks). Stopping the separation surface short
+    of the outlets rounds the crease off inside the lumen (an apex smoothing: the
+    daughters' first wall rows cut the corner there and reach the tubes again along the
+    sweep), and leaves every daughter room to open.
+    """
+    limit = np.full(directions.shape[0], np.inf)
+    for outlet in outlets:
+        n_out = unit(np.asarray(outlet.normal, dtype=float))
+        ahead = float(np.dot(np.asarray(outlet.center, dtype=float) - split_c, n_out))
+        along = directions @ n_out
+        crossing = along > 1e-9
+        limit[crossing] = np.minimum(limit[crossing], reach * max(ahead, 0.0) / along[crossing])
+    return limit
+
+
+def _arc_parameters(tube, samples: int = 257):
+    """Sampled (tau, cumulative arc length mm) of a tube's centreline."""
+    tau = np.linspace(0.0, 1.0, samples)
+    xyz = tube.evaluate(tau)[:, :3]
+    return tau, np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))]
+
+
+def _split_parameters(tubes, fraction: float):
+    """Tube parameters (one per tube) and arc length mm where the two daughter
+    centrelines, compared at equal arc length from the inlet, are ``fraction`` x their
+    mean radius apart: there the trunk of the block ends and the daughters fold apart.
+
+    Equal arc length, not equal tube parameter: a daughter cut 11 radii downstream and
+    one cut 4 radii downstream have very different parameters at the same place, and a
+    common parameter put the long daughter's sweep start several radii past the split
+    section (its first cells folded back over it: BraVa P1 furcations 13, 31, 63).
+    """
+    (ta, la), (tb, lb) = _arc_parameters(tubes[0]), _arc_parameters(tubes[1])
+    length = min(la[-1], lb[-1])
+    arc = np.linspace(0.0, length, 257)
+    tau_a, tau_b = np.interp(arc, la, ta), np.interp(arc, lb, tb)
+    a, b = tubes[0].evaluate(tau_a), tubes[1].evaluate(tau_b)
     gap = np.linalg.norm(a[:, :3] - b[:, :3], axis=1) / (0.5 * (a[:, 3] + b[:, 3]))
     reached = np.flatnonzero(gap >= fraction)
-    if reached.size == 0:
-        return 0.5
-    return float(min(max(tau[reached[0]], 0.0), 0.7))
+    split_arc = 0.5 * length if reached.size == 0 else min(arc[reached[0]], 0.7 * length)
+    split_arc = max(split_arc, 1e-6 * length)
+    return (np.array([np.interp(split_arc, la, ta), np.interp(split_arc, lb, tb)]),
+            (la, ta), (lb, tb), float(split_arc))
 
 
 def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
                       layer_factor: float = 1.0, separation_scale: float = 1.0,
                       apex=None, split_fraction: float = SPLIT_FRACTION,
-                      outlet_e1=None) -> BifurcationBlock:
+                      outlet_e1=None, separation_reach: float = SEPARATION_REACH) -> BifurcationBlock:
     """Build the hex block of a bifurcation.
 
     Parameters
@@ -315,13 +382,15 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
     centers, radii = _sphere_samples(tubes)
 
     # Trunk: sections of the union of the tubes along their mean centreline.
-    tau_split = _split_parameter(tubes, split_fraction)
-    a_t, b_t = tubes[0].evaluate(np.array([tau_split])), tubes[1].evaluate(np.array([tau_split]))
+    tau_split, (la, ta), (lb, tb), split_arc = _split_parameters(tubes, split_fraction)
+    a_t, b_t = tubes[0].evaluate(tau_split[:1]), tubes[1].evaluate(tau_split[1:])
     trunk_len = float(np.linalg.norm(0.5 * (a_t[0, :3] + b_t[0, :3]) - c0))
     n_trunk = max(1, int(round(trunk_len / (density * r0))))
-    tau_k = tau_split * np.arange(1, n_trunk + 1) / n_trunk
-    pa, pb = tubes[0].evaluate(tau_k), tubes[1].evaluate(tau_k)
-    da, db = unit(tubes[0].evaluate(tau_k, 1)[:, :3]), unit(tubes[1].evaluate(tau_k, 1)[:, :3])
+    arc_k = split_arc * np.arange(1, n_trunk + 1) / n_trunk
+    tau_ka, tau_kb = np.interp(arc_k, la, ta), np.interp(arc_k, lb, tb)
+    tau_ka[-1], tau_kb[-1] = tau_split
+    pa, pb = tubes[0].evaluate(tau_ka), tubes[1].evaluate(tau_kb)
+    da, db = unit(tubes[0].evaluate(tau_ka, 1)[:, :3]), unit(tubes[1].evaluate(tau_kb, 1)[:, :3])
     trunk_c = 0.5 * (pa[:, :3] + pb[:, :3])
     trunk_n = unit(da + db)
     wall_angle = 2 * np.pi * np.arange(template.nodes) / template.nodes
@@ -357,6 +426,7 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
     if np.any(d_wall < 0.5 * min(r_split0, r_split1)):
         raise MeshError("furcation: the separation surface does not reach out of the split section "
                         "(daughter tubes too thin there)")
+    d_wall = np.minimum(d_wall, _separation_limit(split_c, dirs, outlets, separation_reach))
     phis = np.concatenate([[0.0], wall_phi[wall_up], [np.pi]])
     ds = np.concatenate([[r_split0], d_wall, [r_split1]])
     order = np.argsort(phis)
@@ -369,7 +439,7 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
 
     daughters = []
     for j, sign in enumerate((1.0, -1.0)):
-        tube = _Tube(_SubCurve(tubes[j], tau_split), s1)
+        tube = _Tube(_SubCurve(tubes[j], tau_split[j]), s1)
         first_inlet = sign * xy[:, 1] >= -1e-12
         sep_index = template.mirror if sign > 0 else np.arange(template.n_nodes)
         first = np.where(first_inlet[:, None], split_pts, separation[sep_index])
