@@ -1,22 +1,30 @@
 """HexMesh: the exchange object between meshing and export.
 
+Changes (second mesh-core pass): ``hexahedra`` and ``boundary_faces`` may be int32 --
+``vascmesh.mesh.build`` makes them int32 below 2**31 nodes (half the memory: 0.66 GB
+instead of 1.3 GB of connectivity for the 21 M cells of BraVa P1); consumers must
+accept int32 or int64 (cast at their boundary when they need int64). New optional
+attribute ``timings`` (set by ``build``).
+
 Conventions (every producer and consumer relies on them)
 --------------------------------------------------------
 - ``points`` (P, 3) float64 in millimetres.
-- ``hexahedra`` (H, 8) int64 in VTK order (bottom quad 0-1-2-3, top quad 4-5-6-7,
+- ``hexahedra`` (H, 8) int32 or int64 in VTK order (bottom quad 0-1-2-3, top quad 4-5-6-7,
   node k+4 above node k) and right-handed: the bottom quad 0-1-2-3 seen from the
   top face turns counter-clockwise, so every valid cell has a positive volume.
 - ``cell_region`` (H,) int: index into ``regions``, a list of ``(kind, id)`` with
   kind ``"vessel"`` or ``"furcation"`` and the model's vessel / furcation id.
 - ``cell_section`` (H,) int: the section (slice along the flow) a cell belongs to
   inside its region, so a GUI can colour one whole section.
-- ``boundary_faces`` (F, 4) int: the boundary quads, ordered so that their
+- ``boundary_faces`` (F, 4) int (int32 or int64): the boundary quads, ordered so that their
   right-hand normal points out of the domain.
 - ``boundary_patch`` (F,) int: index into ``patch_names`` (``"wall"``,
   ``"inlet_0"``, ``"outlet_0"``, ``"outlet_1"``, ...).
 - ``cell_quality`` (H,) float64, optional attribute set by ``vascmesh.mesh.build``: the
   scaled Jacobian of every cell computed during the build (pass it to the writers'
   ``scaled_jacobian=`` to avoid recomputing it).
+- ``timings`` dict, optional attribute set by ``vascmesh.mesh.build``: CPU seconds of
+  its stages (furcation blocks, vessel sections, vessel sweeps, quality, assembly).
 """
 
 from __future__ import annotations
