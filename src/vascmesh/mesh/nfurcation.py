@@ -196,6 +196,38 @@ def nfurcation_block(inlet, outlets, tubes, vessels, template, density, **option
     -------
     NFurcationBlock
     """
+    from vascmesh.errors import MeshError
+
+    degree = len(tubes)
+    if degree == 3:
+        # Both constructions, kept by their unoptimised cells: (inverted cells, -min scaled
+        # Jacobian). The sector block fails (MeshError) on planar trifurcations.
+        candidates = []
+        for make in (sector_block, _decomposed_block):
+            try:
+                candidates.append(make(inlet, outlets, tubes, vessels, template, density, **options))
+            except MeshError:
+                continue
+        if not candidates:
+            raise MeshError("trifurcation: neither the sector block nor the decomposition could be built")
+        return min(candidates, key=lambda b: block_rank(b, template))
+    return _decomposed_block(inlet, outlets, tubes, vessels, template, density, **options)
+
+
+def block_rank(block, template) -> tuple[int, float]:
+    """(number of cells with scaled Jacobian <= 0, -min scaled Jacobian) of a block's cells."""
+    from vascmesh.mesh.furcation import _LocalStore
+    from vascmesh.mesh.quality import swept_scaled_jacobian
+
+    store = _LocalStore()
+    ids = block.allocate(store)
+    pts = store.points()
+    quality = np.concatenate([swept_scaled_jacobian(pts[np.stack(rows)], template.quads) for rows in ids["sweeps"]])
+    return int((quality <= 0).sum()), -float(quality.min())
+
+
+def _decomposed_block(inlet, outlets, tubes, vessels, template, density, **options):
+    """An n-furcation as successive bifurcation blocks (see the module docstring)."""
     from vascmesh.mesh.furcation import _nfurcation
     from vascmesh.model.base import Section
 
@@ -232,3 +264,295 @@ def nfurcation_block(inlet, outlets, tubes, vessels, template, density, **option
                               outlet_e1=outlet_e1, **options)
     first.quarter_turn = template.quarter_turn
     return NFurcationBlock(first=first, children=children_specs, members=groups, degree=degree)
+
+
+# ---------------------------------------------------------------------------------------
+# The sector block of a trifurcation (three daughters around the trunk).
+
+#: the sector block's trunk ends where every pair of daughter centrelines is this many
+#: mean radii apart (cf. SPLIT_FRACTION of the bifurcation block).
+SECTOR_SPLIT_FRACTION = 1.0
+
+
+def _circular_mid(a: float, b: float) -> float:
+    """The azimuth halfway from ``a`` counter-clockwise to ``b`` (radians)."""
+    return a + 0.5 * ((b - a) % (2 * np.pi))
+
+
+def _warp(phi: np.ndarray, knots_phi: np.ndarray, knots_psi: np.ndarray, blend: float) -> np.ndarray:
+    """Template angle -> physical angle: the piecewise-linear map through the knots, blended
+    with the identity (``blend`` 0 at the regular inlet, 1 at the split section)."""
+    p = np.mod(phi, 2 * np.pi)
+    return (1 - blend) * p + blend * np.interp(p, knots_phi, knots_psi)
+
+
+@dataclass(eq=False)
+class SectorBlock:
+    """A trifurcation block with the inlet split into three sectors (see :func:`sector_block`).
+
+    Attributes
+    ----------
+    inlet_e1, inlet_normal, inlet_center : the inlet section's frame (shared with the parent).
+    inlet : (n_nodes, 3) inlet section, template order, mm.
+    trunk : (T, n_nodes, 3) trunk sections, the last one is the split section.
+    separation1 : (n_nodes, 3) the first separation surface (own nodes where y > 0).
+    separation2 : (n_nodes, 3) the second separation surface (own nodes where x > 0).
+    daughters : one DaughterSweep per daughter, in the model's order.
+    folded : per daughter, how its first section is taken (see :meth:`allocate`).
+    """
+
+    inlet_e1: np.ndarray
+    inlet_normal: np.ndarray
+    inlet_center: np.ndarray
+    inlet: np.ndarray
+    trunk: np.ndarray
+    separation1: np.ndarray
+    separation2: np.ndarray
+    daughters: list
+    folded: list
+    upper: np.ndarray
+    right: np.ndarray
+    mirror_y: np.ndarray
+    mirror_x: np.ndarray
+    tubes: list = None
+
+    @property
+    def top_daughters(self) -> list[DaughterSweep]:
+        return self.daughters
+
+    def first_sections(self, split, sep1, sep2):
+        """Each daughter's folded first section, from split section, separations (template order)."""
+        out = []
+        for kind in self.folded:
+            if kind == "half":  # its half y >= 0 of the split section, separation 1 folded
+                out.append(np.where(self.first_y[:, None] if split.ndim == 2 else self.first_y, split,
+                                    sep1[self.mirror_y]))
+            elif kind == "right":  # group section x >= 0, separation 2 folded
+                out.append(np.where(self.first_x[:, None] if split.ndim == 2 else self.first_x, sep1,
+                                    sep2[self.mirror_x]))
+            else:  # "left": group section x <= 0, separation 2 as it is
+                out.append(np.where(self.last_x[:, None] if split.ndim == 2 else self.last_x, sep1, sep2))
+        return out
+
+    def allocate(self, store, inlet_ids=None) -> dict:
+        """As :meth:`vascmesh.mesh.furcation.BifurcationBlock.allocate`."""
+        inlet = store.add(self.inlet) if inlet_ids is None else inlet_ids
+        trunk = store.add(self.trunk)
+        split = trunk[-1]
+        sep1 = split.copy()
+        sep1[self.upper] = store.add(self.separation1[self.upper])
+        sep2 = sep1.copy()
+        sep2[self.right] = store.add(self.separation2[self.right])
+        sweeps, outlets = [[inlet] + list(trunk)], {}
+        for j, (d, first) in enumerate(zip(self.daughters, self.first_sections(split, sep1, sep2))):
+            mid = store.add(d.layers)
+            out = store.add(d.outlet)
+            sweeps.append([first] + list(mid) + [out])
+            outlets[j] = out
+        return {"inlet": inlet, "sweeps": sweeps, "outlets": outlets}
+
+
+def _sector_split_parameter(tubes, fraction: float) -> float:
+    tau = np.linspace(0.0, 1.0, 257)
+    xyzr = [t.evaluate(tau) for t in tubes]
+    gap = np.full(tau.size, np.inf)
+    for i in range(len(tubes)):
+        for j in range(i + 1, len(tubes)):
+            a, b = xyzr[i], xyzr[j]
+            gap = np.minimum(gap, np.linalg.norm(a[:, :3] - b[:, :3], axis=1) / (0.5 * (a[:, 3] + b[:, 3])))
+    reached = np.flatnonzero(gap >= fraction)
+    if reached.size == 0:
+        return 0.5
+    return float(min(max(tau[reached[0]], 0.05), 0.7))
+
+
+def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer_factor: float = 1.0,
+                 split_fraction: float = SECTOR_SPLIT_FRACTION, half: int | None = None, **_ignored) -> SectorBlock:
+    """Build the sector block of a trifurcation.
+
+    Parameters
+    ----------
+    inlet : Section shared with the parent (centre mm, downstream normal, radius mm).
+    outlets, tubes, vessels : three of each, one per daughter (model order).
+    template : the SectionTemplate; density : a section every density x radius.
+    layer_factor : multiplies the layers of the daughters' sweeps (repair).
+    split_fraction : the trunk ends where every pair of daughter centrelines is this many
+        mean radii apart.
+    half : the daughter that gets half of the split section (default: the one standing
+        apart, :func:`daughter_groups`).
+
+    Returns
+    -------
+    SectorBlock
+
+    Raises
+    ------
+    MeshError : degenerate geometry (daughters not around the trunk).
+    """
+    from scipy.spatial import cKDTree
+
+    from vascmesh.errors import MeshError
+    from vascmesh.mesh.frames import rotate_about
+    from vascmesh.mesh.furcation import _SubCurve, _Tube, _tube_path, ray_exit
+
+    if len(tubes) != 3:
+        raise MeshError(f"sector block: a trifurcation has 3 daughters, got {len(tubes)}")
+    xy = template.xy
+    n_nodes, n_wall = xy.shape[0], template.nodes
+    c0 = np.asarray(inlet.center, dtype=float)
+    n0 = unit(np.asarray(inlet.normal, dtype=float))
+    r0 = float(inlet.radius)
+    centers, radii = _sphere_samples(tubes)
+    if half is None:
+        groups = daughter_groups(inlet, tubes)
+        half = groups[0][0] if len(groups[0]) == 1 else groups[1][0]
+
+    # Split section: centre the mean of the daughter centres, normal their mean tangent.
+    tau_split = _sector_split_parameter(tubes, split_fraction)
+    ev = np.stack([t.evaluate(np.array([tau_split]))[0] for t in tubes])
+    split_c = ev[:, :3].mean(axis=0)
+    split_n = unit(sum(unit(t.evaluate(np.array([tau_split]), 1)[0, :3]) for t in tubes))
+    # Daughter azimuths around the split normal, seen from the split centre, by each tube's
+    # point halfway from the split to its outlet.
+    u0 = perpendicular(split_n)
+    w0 = np.cross(split_n, u0)
+    far = np.stack([t.evaluate(np.array([0.5 * (1 + tau_split)]))[0, :3] for t in tubes]) - split_c
+    far = far - np.outer(far @ split_n, split_n)
+    if np.min(np.linalg.norm(far, axis=1)) < 0.2 * r0:
+        raise MeshError("sector block: a daughter runs along the trunk axis (planar trifurcation)")
+    alpha = np.arctan2(far @ w0, far @ u0)
+    ccw = [half] + [k for k in np.argsort((alpha - alpha[half]) % (2 * np.pi)) if k != half]
+    h, p, q = ccw  # counter-clockwise: h, then p, then q
+    th_qh = _circular_mid(alpha[q], alpha[h])
+    th_hp = _circular_mid(alpha[h], alpha[p])
+    th_pq = _circular_mid(alpha[p], alpha[q])
+    # Template sectors: y >= 0 (phi in [0, pi]) -> h; phi in [pi, 3pi/2] -> p; [3pi/2, 2pi] -> q.
+    psi = np.array([th_qh, th_hp, th_pq, th_qh + 2 * np.pi])
+    psi = th_qh + np.concatenate([[0.0], np.cumsum(np.diff(psi) % (2 * np.pi))])
+    knots_phi = np.array([0.0, np.pi, 1.5 * np.pi, 2 * np.pi])
+    # Frame offset: the template angle nearest the physical one on average.
+    offset = float(np.angle(np.exp(1j * (psi[:3] - knots_phi[:3])).mean()))
+    knots_psi = psi - offset
+    e1s = np.cos(offset) * u0 + np.sin(offset) * w0  # template x at the split section
+    # The inlet frame: the split frame carried back onto the inlet plane.
+    e1 = unit(e1s - np.dot(e1s, n0) * n0)
+    e2 = np.cross(n0, e1)
+    inlet_pts = c0 + r0 * (xy[:, :1] * e1 + xy[:, 1:] * e2)
+
+    rho = np.linalg.norm(xy, axis=1)
+    phi = np.arctan2(xy[:, 1], xy[:, 0]) % (2 * np.pi)
+    wall_phi = 2 * np.pi * np.arange(n_wall) / n_wall
+    # Trunk: sections of the union of tubes from the inlet to the split section, their
+    # angles warped gradually from the template's (inlet) to the sectors' (split).
+    trunk_len = float(np.linalg.norm(split_c - c0))
+    n_trunk = max(2, int(round(trunk_len / (density * r0))))
+    tau_k = tau_split * np.arange(1, n_trunk + 1) / n_trunk
+    evk = np.stack([t.evaluate(tau_k) for t in tubes])  # (3, T, 4)
+    trunk_c = evk[:, :, :3].mean(axis=0)
+    trunk_n = unit(sum(unit(t.evaluate(tau_k, 1)[:, :3]) for t in tubes))
+    trunk_c[-1], trunk_n[-1] = split_c, split_n
+    trunk = []
+    for k in range(n_trunk):
+        blend = 0.5 - 0.5 * np.cos(np.pi * (k + 1) / n_trunk)  # smooth start, full warp at the split
+        ek1 = unit(e1s - np.dot(e1s, trunk_n[k]) * trunk_n[k])
+        ek2 = np.cross(trunk_n[k], ek1)
+        wall_psi = _warp(wall_phi, knots_phi, knots_psi, blend)
+        dirs = np.cos(wall_psi)[:, None] * ek1 + np.sin(wall_psi)[:, None] * ek2
+        dist = ray_exit(trunk_c[k], dirs, centers, radii)
+        if np.any(dist <= 0):
+            raise MeshError("sector block: the trunk leaves the union of the daughter tubes")
+        d_node = np.interp(phi, np.r_[wall_phi, 2 * np.pi], np.r_[dist, dist[:1]])
+        node_psi = _warp(phi, knots_phi, knots_psi, blend)
+        trunk.append(trunk_c[k] + (rho * d_node)[:, None] * (np.cos(node_psi)[:, None] * ek1
+                                                            + np.sin(node_psi)[:, None] * ek2))
+    split_pts = trunk[-1]
+    s1 = unit(e1s - np.dot(e1s, split_n) * split_n)
+    s2 = np.cross(split_n, s1)
+
+    def azimuth_dir(a):
+        return np.cos(a) * s1 + np.sin(a) * s2
+
+    def split_radius(node_phi):
+        k = template.wall[int(round(node_phi / (2 * np.pi) * n_wall)) % n_wall]
+        return float(np.linalg.norm(split_pts[k] - split_c))
+
+    m = split_n
+    a_qh, a_hp, a_pq = azimuth_dir(knots_psi[0]), azimuth_dir(knots_psi[1]), azimuth_dir(knots_psi[2])
+
+    def stand(angles, base_dir_lo, base_dir_hi, d_lo, d_hi, node_angles, node_rho, a_hi=np.pi):
+        """Nodes of a separation surface made of two quarter planes: angle in [0, pi/2] in
+        span(base_dir_lo, m), angle in [pi/2, pi] in span(base_dir_hi, m); wall by ray exit."""
+        def direction(a):
+            a = np.atleast_1d(a)
+            lo = a <= 0.5 * np.pi
+            return np.where(lo[:, None], np.cos(a)[:, None] * base_dir_lo[None],
+                            -np.cos(a)[:, None] * base_dir_hi[None]) + np.sin(a)[:, None] * m[None]
+        d_wall = ray_exit(split_c, unit(direction(angles)), centers, radii)
+        if np.any(d_wall < 0.3 * min(d_lo, d_hi)):
+            raise MeshError("sector block: a separation surface does not reach out of the split section")
+        a_all = np.r_[0.0, angles, a_hi]
+        d_all = np.r_[d_lo, d_wall, d_hi]
+        order = np.argsort(a_all)
+        dist = np.interp(node_angles, a_all[order], d_all[order])
+        return split_c + (node_rho * dist)[:, None] * unit(direction(node_angles))
+
+    # Separation 1 (between h and the group p, q): the template half y > 0, phi in (0, pi).
+    upper = xy[:, 1] > 1e-12
+    wall_up = np.flatnonzero(upper[template.wall])
+    sep1 = split_pts.copy()
+    sep1[upper] = stand(wall_phi[wall_up], a_qh, a_hp, split_radius(0.0), split_radius(np.pi),
+                        phi[upper], rho[upper])
+    # Separation 2 (between p and q): the template half x > 0, standing on the group
+    # section's line x = 0 (split radius toward th_pq, then separation 1's mid line).
+    right = xy[:, 0] > 1e-12
+    phi_r = np.arctan2(xy[:, 1], xy[:, 0])  # (-pi, pi]; (-pi/2, pi/2) where x > 0
+    wall_right = np.flatnonzero(right[template.wall])
+    top = sep1[template.wall[n_wall // 4]]
+    d_top = float(np.linalg.norm(top - split_c))
+    sep2 = sep1.copy()
+    wall_angles = 0.5 * (phi_r[template.wall][wall_right] + 0.5 * np.pi)  # (0, pi/2)
+    sep2[right] = stand(wall_angles, a_pq, a_pq, split_radius(1.5 * np.pi), d_top,
+                        0.5 * (phi_r[right] + 0.5 * np.pi), rho[right], a_hi=0.5 * np.pi)
+
+    mirror_y = template.mirror
+    dist_x, mirror_x = cKDTree(xy).query(xy * np.array([-1.0, 1.0]))
+    if dist_x.max() > 1e-9:
+        raise MeshError("section template is not symmetric in x (internal error)")
+    folded = ["half" if j == h else ("left" if j == p else "right") for j in range(3)]
+    block = SectorBlock(inlet_e1=e1, inlet_normal=n0, inlet_center=c0, inlet=inlet_pts, trunk=np.stack(trunk),
+                        separation1=sep1, separation2=sep2, daughters=[], folded=folded, upper=upper, right=right,
+                        mirror_y=mirror_y, mirror_x=mirror_x, tubes=list(tubes))
+    block.first_y = xy[:, 1] >= -1e-12
+    block.first_x = xy[:, 0] >= -1e-12
+    block.last_x = xy[:, 0] <= 1e-12
+    block.quarter_turn = template.quarter_turn
+    block.mirror = template.mirror
+    firsts = block.first_sections(split_pts, sep1, sep2)
+    for j in range(3):
+        first = firsts[j]
+        sub = _SubCurve(tubes[j], tau_split)
+        t0 = unit(sub.evaluate(np.array([0.0]), 1)[0, :3])
+        # The daughter's frame: the rotation about its tangent that best lines its folded
+        # section's tube coordinates up with the template (least squares angle).
+        e_start = unit(s1 - np.dot(s1, t0) * t0)
+        for _ in range(2):
+            tube = _Tube(sub, e_start)
+            start = tube.coordinates(first)
+            X, Y = start[:, 1], start[:, 2]
+            beta = np.arctan2(np.sum(xy[:, 0] * Y - xy[:, 1] * X), np.sum(xy[:, 0] * X + xy[:, 1] * Y))
+            e_start = rotate_about(e_start, t0, beta)
+        tube = _Tube(sub, e_start)
+        start = tube.coordinates(first)
+        n_out = unit(np.asarray(outlets[j].normal, dtype=float))
+        e1_out = unit(tube.u[-1] - np.dot(tube.u[-1], n_out) * n_out)
+        outlet_pts = (np.asarray(outlets[j].center, dtype=float)
+                      + float(outlets[j].radius) * (xy[:, :1] * e1_out + xy[:, 1:] * np.cross(n_out, e1_out)))
+        r_mean = float(np.mean(tube.radii))
+        n_layers = max(3, int(np.ceil(layer_factor * tube.length_mm / (density * r_mean))))
+        s = np.linspace(0.0, 1.0, n_layers + 1)[1:-1][:, None]
+        layers = _tube_path(tube, start, xy, rho, np.broadcast_to(s, (s.shape[0], n_nodes)))
+        block.daughters.append(DaughterSweep(vessel=int(vessels[j]), outlet_e1=e1_out, outlet=outlet_pts,
+                                             layers=layers, first_inlet=None, first_mirror=False,
+                                             outlet_center=np.asarray(outlets[j].center, dtype=float),
+                                             outlet_normal=n_out, outlet_radius=float(outlets[j].radius)))
+    return block
