@@ -366,6 +366,29 @@ def _sector_split_parameter(tubes, fraction: float) -> float:
     return float(min(max(tau[reached[0]], 0.05), 0.7))
 
 
+def _onto_surface(layers: np.ndarray, template, project) -> np.ndarray:
+    """Move the wall nodes of swept sections (L, n_nodes, 3) onto the furcation surface and
+    carry each wall node's displacement inward, weighted by the template radius squared.
+
+    A crease node of the folded first section lies on its daughter's tube but, in that
+    tube's coordinates, off its unit circle: the interpolated sweep would then leave the
+    surface by up to 0.3 radius halfway to the outlet."""
+    if layers.shape[0] == 0:
+        return layers
+    xy = template.xy
+    n_wall = template.nodes
+    wall = template.wall
+    flat = layers[:, wall].reshape(-1, 3)
+    disp = (project(flat) - flat).reshape(layers.shape[0], n_wall, 3)
+    phi = np.arctan2(xy[:, 1], xy[:, 0]) % (2 * np.pi)
+    pos = phi / (2 * np.pi) * n_wall
+    lo = np.floor(pos).astype(int) % n_wall
+    hi = (lo + 1) % n_wall
+    w = (pos - np.floor(pos))[None, :, None]
+    weight = (np.einsum("ij,ij->i", xy, xy))[None, :, None]
+    return layers + weight * ((1 - w) * disp[:, lo] + w * disp[:, hi])
+
+
 def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer_factor: float = 1.0,
                  split_fraction: float = SECTOR_SPLIT_FRACTION, half: int | None = None, **_ignored) -> SectorBlock:
     """Build the sector block of a trifurcation.
@@ -394,6 +417,7 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     from vascmesh.errors import MeshError
     from vascmesh.mesh.frames import rotate_about
     from vascmesh.mesh.furcation import _SubCurve, _Tube, _tube_path, ray_exit
+    from vascmesh.mesh.smoothing import sphere_projector
 
     if len(tubes) != 3:
         raise MeshError(f"sector block: a trifurcation has 3 daughters, got {len(tubes)}")
@@ -423,9 +447,20 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     alpha = np.arctan2(far @ w0, far @ u0)
     ccw = [half] + [k for k in np.argsort((alpha - alpha[half]) % (2 * np.pi)) if k != half]
     h, p, q = ccw  # counter-clockwise: h, then p, then q
-    th_qh = _circular_mid(alpha[q], alpha[h])
-    th_hp = _circular_mid(alpha[h], alpha[p])
-    th_pq = _circular_mid(alpha[p], alpha[q])
+
+    def crease(a, b):
+        # The crease between two neighbouring daughters at the split section: the notch
+        # (least exit distance) of the union of tubes between their azimuths; with equal
+        # radii it is the bisector, with unequal ones it leans toward the thinner daughter.
+        span = (b - a) % (2 * np.pi)
+        az = a + span * np.linspace(0.05, 0.95, 73)
+        dist = ray_exit(split_c, np.cos(az)[:, None] * u0 + np.sin(az)[:, None] * w0, centers, radii)
+        k = int(np.argmin(dist))
+        return float(az[k]) if 0 < k < az.size - 1 else _circular_mid(a, b)
+
+    th_qh = crease(alpha[q], alpha[h])
+    th_hp = crease(alpha[h], alpha[p])
+    th_pq = crease(alpha[p], alpha[q])
     # Template sectors: y >= 0 (phi in [0, pi]) -> h; phi in [pi, 3pi/2] -> p; [3pi/2, 2pi] -> q.
     psi = np.array([th_qh, th_hp, th_pq, th_qh + 2 * np.pi])
     psi = th_qh + np.concatenate([[0.0], np.cumsum(np.diff(psi) % (2 * np.pi))])
@@ -528,6 +563,9 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     block.quarter_turn = template.quarter_turn
     block.mirror = template.mirror
     firsts = block.first_sections(split_pts, sep1, sep2)
+    # each daughter's sweep stays on its own tube (the union's nearest sphere can belong to
+    # a neighbour where the tubes still overlap)
+    own = [sphere_projector(*_sphere_samples([_SubCurve(t, tau_split)])) for t in tubes]
     for j in range(3):
         first = firsts[j]
         sub = _SubCurve(tubes[j], tau_split)
@@ -551,6 +589,7 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
         n_layers = max(3, int(np.ceil(layer_factor * tube.length_mm / (density * r_mean))))
         s = np.linspace(0.0, 1.0, n_layers + 1)[1:-1][:, None]
         layers = _tube_path(tube, start, xy, rho, np.broadcast_to(s, (s.shape[0], n_nodes)))
+        layers = _onto_surface(layers, template, own[j])
         block.daughters.append(DaughterSweep(vessel=int(vessels[j]), outlet_e1=e1_out, outlet=outlet_pts,
                                              layers=layers, first_inlet=None, first_mirror=False,
                                              outlet_center=np.asarray(outlets[j].center, dtype=float),
