@@ -9,6 +9,7 @@ from scipy.spatial import cKDTree
 from _extract_helpers import densify
 from conftest import data_file
 from vascmesh.extract import rosa
+from vascmesh.io import read
 
 
 def _vmtk_reference(path, scale=1.0):
@@ -125,7 +126,7 @@ def cerebral(shared_data):
 
 
 @pytest.mark.slow
-def test_cerebral(cerebral):
+def test_cerebral(cerebral, shared_data):
     """9 open ends, 7 bifurcations (VMTK's: 1 inlet, 8 outlets); short end branches are kept."""
     net, reference, _ = cerebral
     topo = net.topology()
@@ -143,6 +144,12 @@ def test_cerebral(cerebral):
     d, _ = cKDTree(ours).query(ref_p)
     away = np.linalg.norm(ref_p[:, None] - ref_p[ends][None], axis=2).min(axis=1) > 2.0 * ref_r
     assert np.percentile(d[away] / ref_r[away], 95) <= 0.5, np.percentile(d[away] / ref_r[away], 95)
+    # each furcation near one of VMTK's (where its polylines part; measured 0.4 to 1.5 r:
+    # VMTK splits where the inscribed sphere touches the crotch, a little upstream)
+    net_ref = read(data_file(shared_data, "centerlines/gmsh/centerlinesCEREBRAL.vtk"))
+    theirs = net_ref.topology().furcations
+    gap = np.linalg.norm(net.positions[topo.furcations][:, None] - net_ref.positions[theirs][None], axis=2)
+    assert (gap.min(axis=1) <= 2.0 * net_ref.radii[theirs][gap.argmin(axis=1)]).all(), gap.min(axis=1)
 
 
 @pytest.mark.slow

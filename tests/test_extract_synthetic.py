@@ -65,7 +65,8 @@ def test_points_spaced_about_half_radius(synthetic):
 
 
 def test_deterministic_per_seed(shared_data):
-    path = data_file(shared_data, "surfaces/synthetic/cylinder.vtp")
+    # a closed surface: the seed picks the start vertex that finds an end
+    path = data_file(shared_data, "surfaces/synthetic/curved_tube.vtp")
     assert rosa(path, seed=3).identical(rosa(path, seed=3))
 
 

@@ -359,15 +359,18 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
 _LINE_AGREE = 1.0  # radii; measured: Y bifurcation furcation 0.17 r -> 0.04 r from the true one
 
 
-def _continuous(ids, trusted, centre, normal, radius, max_turn_deg=30.0, max_radius_jump=0.15, max_side_step=0.35):
+def _continuous(ids, trusted, centre, normal, radius, max_turn_deg=40.0, max_radius_jump=0.15, max_side_step=0.35):
     """The trustworthy samples of a chain that continue its middle part.
 
     Near a furcation the ROSA iteration can slide a sample into the daughter next
     to it, whose section is also round: such a sample is recognised by a jump
     from the samples before it along the chain: its centre steps sideways (more
     than ``max_side_step`` radii across the previous plane normal), its plane
-    turns (more than ``max_turn_deg`` from the mean normal of the last three
-    samples: mesh noise tilts single normals by ~10 degrees) or its radius jumps.
+    turns (more than ``max_turn_deg`` from the previous sample's: mesh noise
+    tilts single normals by ~10 degrees, while a carotid siphon turns ~33 degrees
+    per 0.5 r step, so the mean of several earlier normals, which lags on a
+    tight bend, is not the reference) or its radius jumps.  The limits grow with
+    the number of sample steps between the two (untrusted samples skipped).
     Starting from the trustworthy sample nearest the chain's middle, the walk
     towards each end stops at the first jump; what lies beyond belongs to
     another branch.
@@ -376,21 +379,20 @@ def _continuous(ids, trusted, centre, normal, radius, max_turn_deg=30.0, max_rad
     if good.size == 0:
         return []
     mid = int(np.argmin(np.abs(good - ids.mean())))
-    cos_max = np.cos(np.radians(max_turn_deg))
+    max_turn = np.radians(max_turn_deg)
     keep = [good[mid]]
     for step in (1, -1):
         accepted = [good[mid]]
         k = mid + step
         while 0 <= k < good.size:
             j, prev = good[k], accepted[-1]
-            recent = normal[accepted[-3:]]
-            recent = recent * np.sign(recent @ normal[prev] + 1e-300)[:, None]
-            mean_n = recent.sum(axis=0)
-            mean_n /= np.linalg.norm(mean_n)
             step_mm = centre[j] - centre[prev]
             side = np.linalg.norm(step_mm - (step_mm @ normal[prev]) * normal[prev]) / radius[prev]
-            if (abs(float(normal[j] @ mean_n)) < cos_max or abs(radius[j] / radius[prev] - 1) > max_radius_jump
-                    or side > max_side_step):
+            # the limits are per sample step: an untrusted sample skipped doubles them
+            gap = abs(int(j) - int(prev))
+            if (abs(float(normal[j] @ normal[prev])) < np.cos(min(max_turn * gap, np.pi / 2))
+                    or abs(radius[j] / radius[prev] - 1) > max_radius_jump
+                    or side > max_side_step * gap):
                 break
             accepted.append(j)
             k += step
