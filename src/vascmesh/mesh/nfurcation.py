@@ -366,13 +366,13 @@ def _sector_split_parameter(tubes, fraction: float) -> float:
     return float(min(max(tau[reached[0]], 0.05), 0.7))
 
 
-def _onto_surface(layers: np.ndarray, template, project) -> np.ndarray:
+def _onto_surface(layers: np.ndarray, template, project, share: float = 1.0) -> np.ndarray:
     """Move the wall nodes of swept sections (L, n_nodes, 3) onto the furcation surface and
     carry each wall node's displacement inward, weighted by the template radius squared.
 
     A crease node of the folded first section lies on its daughter's tube but, in that
     tube's coordinates, off its unit circle: the interpolated sweep would then leave the
-    surface by up to 0.3 radius halfway to the outlet."""
+    surface by up to 0.3 radius halfway to the outlet. ``share`` < 1 moves only part way."""
     if layers.shape[0] == 0:
         return layers
     xy = template.xy
@@ -385,7 +385,7 @@ def _onto_surface(layers: np.ndarray, template, project) -> np.ndarray:
     lo = np.floor(pos).astype(int) % n_wall
     hi = (lo + 1) % n_wall
     w = (pos - np.floor(pos))[None, :, None]
-    weight = (np.einsum("ij,ij->i", xy, xy))[None, :, None]
+    weight = share * (np.einsum("ij,ij->i", xy, xy))[None, :, None]
     return layers + weight * ((1 - w) * disp[:, lo] + w * disp[:, hi])
 
 
@@ -417,6 +417,7 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     from vascmesh.errors import MeshError
     from vascmesh.mesh.frames import rotate_about
     from vascmesh.mesh.furcation import _SubCurve, _Tube, _tube_path, ray_exit
+    from vascmesh.mesh.quality import swept_scaled_jacobian
     from vascmesh.mesh.smoothing import sphere_projector
 
     if len(tubes) != 3:
@@ -589,7 +590,16 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
         n_layers = max(3, int(np.ceil(layer_factor * tube.length_mm / (density * r_mean))))
         s = np.linspace(0.0, 1.0, n_layers + 1)[1:-1][:, None]
         layers = _tube_path(tube, start, xy, rho, np.broadcast_to(s, (s.shape[0], n_nodes)))
-        layers = _onto_surface(layers, template, own[j])
+        # Onto the surface, fully or halfway, unless that costs more than a fifth of the
+        # sweep's worst scaled Jacobian (where the fold is tight the interpolated nodes are
+        # the safer ones).
+        ends = (first[None], outlet_pts[None])
+        raw_min = swept_scaled_jacobian(np.concatenate([ends[0], layers, ends[1]]), template.quads).min()
+        for share in (1.0, 0.5):
+            moved = _onto_surface(layers, template, own[j], share)
+            if swept_scaled_jacobian(np.concatenate([ends[0], moved, ends[1]]), template.quads).min() >= 0.8 * raw_min:
+                layers = moved
+                break
         block.daughters.append(DaughterSweep(vessel=int(vessels[j]), outlet_e1=e1_out, outlet=outlet_pts,
                                              layers=layers, first_inlet=None, first_mirror=False,
                                              outlet_center=np.asarray(outlets[j].center, dtype=float),
