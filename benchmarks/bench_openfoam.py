@@ -1,17 +1,25 @@
-"""polyMesh writing speed: a 400 k-cell O-grid tube (the ICA's size), ASCII and binary.
+"""polyMesh writing speed and memory: an O-grid tube of 400 k cells (the ICA's size), ASCII and binary.
 
-Target (issue 5): under 1 s for 400 k cells. Run by hand: ``.venv/bin/python benchmarks/bench_openfoam.py``
-(``--cells N`` for another size, e.g. 23.6 M for BraVa P1).
+Targets (issue 5): under 1 s for 400 k cells; BraVa P1's 23.6 M cells in under 60 s and within the
+meshing budget (4 GB peak RSS for the whole pipeline). Run by hand:
+
+    .venv/bin/python benchmarks/bench_openfoam.py                     # 400 k cells
+    .venv/bin/python benchmarks/bench_openfoam.py --cells 2.36e7 --int32 --formats binary
+
+Times are CPU seconds (the machine is shared) beside wall seconds, best of ``--repeat``. The peak
+RSS of each write is measured alone (``/proc/self/clear_refs`` resets the high-water mark after the
+mesh is built), so it includes the mesh itself but not the building of this synthetic mesh.
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
@@ -20,28 +28,62 @@ from test_openfoam_polymesh import tube_mesh  # noqa: E402
 from vascmesh.export import openfoam  # noqa: E402
 
 
+def _status_mb(field: str) -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _reset_peak() -> bool:
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _timed(fn):
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    result = fn()
+    return result, time.perf_counter() - t0, time.process_time() - cpu0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--cells", type=float, default=4.0e5)
+    parser.add_argument("--int32", action="store_true", help="int32 connectivity (default int64)")
+    parser.add_argument("--formats", default="ascii,binary")
+    parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    # 48 nodes, 4 + 4 rings: 48 * 8 + 144 = 528 hexes per section.
+    # 48 nodes, 8 rings: 48 * 8 + 144 = 528 hexes per section.
     n_axial = max(1, int(round(args.cells / 528)))
-    mesh = tube_mesh(radius_mm=1.5, length_mm=0.3 * n_axial, n_circ=48, n_rings=8, n_axial=n_axial)
-    print(f"mesh: {mesh.n_cells} hexahedra, {mesh.n_points} points")
-    t0 = time.perf_counter()
-    poly = openfoam.to_polymesh(mesh)
-    t_faces = time.perf_counter() - t0
-    print(f"to_polymesh (face extraction, ordering): {t_faces:.3f} s, {poly.n_faces} faces")
-    for binary in (False, True):
-        with tempfile.TemporaryDirectory() as tmp:
-            cpu0, t0 = time.process_time(), time.perf_counter()
-            openfoam.write_polymesh(mesh, tmp, binary=binary)
-            wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-            size = sum(f.stat().st_size for f in (Path(tmp) / "constant/polyMesh").iterdir()) / 1e6
-            label = "binary" if binary else "ascii "
-            print(f"write_polymesh {label}: {wall:.3f} s wall, {cpu:.3f} s CPU, {size:.1f} MB "
-                  f"(target < 1 s for 400 k cells)")
-    print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    mesh = tube_mesh(radius_mm=1.5, length_mm=0.3 * n_axial, n_circ=48, n_rings=8, n_axial=n_axial,
+                     label_dtype=np.int32 if args.int32 else np.int64)
+    mesh_mb = sum(a.nbytes for a in (mesh.points, mesh.hexahedra, mesh.boundary_faces, mesh.boundary_patch,
+                                     mesh.cell_region, mesh.cell_section)) / 2**20
+    print(f"mesh: {mesh.n_cells} hexahedra ({mesh.hexahedra.dtype}), {mesh.n_points} points, "
+          f"{mesh_mb:.0f} MB of arrays; RSS {_status_mb('VmRSS'):.0f} MB")
+    repeat = args.repeat if mesh.n_cells < 5e6 else 1
+    best = None
+    for _ in range(repeat):
+        poly, wall, cpu = _timed(lambda: openfoam.to_polymesh(mesh))
+        best = (wall, cpu) if best is None or cpu < best[1] else best
+    print(f"to_polymesh (face matching, ordering): {best[0]:.3f} s wall, {best[1]:.3f} s CPU, "
+          f"{poly.n_faces} faces")
+    del poly
+    for fmt in args.formats.split(","):
+        binary = fmt == "binary"
+        best = None
+        for _ in range(repeat):
+            with tempfile.TemporaryDirectory(dir=".") as tmp:
+                reset = _reset_peak()
+                _, wall, cpu = _timed(lambda: openfoam.write_polymesh(mesh, tmp, binary=binary))
+                peak = _status_mb("VmHWM") if reset else float("nan")
+                size = sum(f.stat().st_size for f in (Path(tmp) / "constant/polyMesh").iterdir()) / 1e6
+            best = (wall, cpu, peak) if best is None or cpu < best[1] else best
+        print(f"write_polymesh {fmt:6s} (HexMesh -> files): {best[0]:.3f} s wall, {best[1]:.3f} s CPU, "
+              f"{size:.1f} MB, peak RSS {best[2]:.0f} MB")
 
 
 if __name__ == "__main__":

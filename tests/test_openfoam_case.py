@@ -161,29 +161,20 @@ def test_hagen_poiseuille_pressure_gradient(foam, tmp_path):
 # ---------------------------------------------------------------------------
 
 def built_mesh(path: Path, extensions: float | None = None, **build_options):
-    """read -> fit -> (extensions) -> build; skips (with the reason) while the modeling
-    or meshing stages cannot mesh this input yet."""
-    from vascmesh.errors import VascmeshError
+    """read -> fit -> (extensions) -> build; skips, with build's message, when the mesher
+    refuses this input (a MeshError naming the regions it cannot mesh yet)."""
+    from vascmesh.errors import MeshError
     from vascmesh.io import read
+    from vascmesh.mesh import build
+    from vascmesh.model import add_flow_extensions, fit
 
+    model = fit(read(path))
+    if extensions:
+        model = add_flow_extensions(model, extensions)
     try:
-        from vascmesh.mesh import build
-        from vascmesh.model import fit
-    except ImportError as exc:  # pragma: no cover - stages not merged yet
-        pytest.skip(f"modeling / meshing not available yet: {exc}")
-    network = read(path)
-    from vascmesh.model.extensions import add_flow_extensions
-
-    try:
-        model = fit(network)
-        if extensions:
-            model = add_flow_extensions(model, extensions)
         return build(model, **build_options)
-    except VascmeshError as exc:
-        pytest.skip(f"vascmesh.mesh.build cannot mesh {path.name} yet: {exc}")
-    except Exception as exc:  # noqa: BLE001 - the modeling / meshing stages are still being written
-        pytest.skip(f"modeling / meshing of {path.name} raised {type(exc).__name__} (work in "
-                    f"progress upstream): {exc}")
+    except MeshError as exc:
+        pytest.skip(f"vascmesh.mesh.build refuses {path.name}: {exc}")
 
 
 REAL_INPUTS = {
@@ -192,23 +183,75 @@ REAL_INPUTS = {
 }
 
 
-@pytest.mark.parametrize("name", ["ica", "ideal", "trifurcation"])
-def test_checkmesh_real_networks(foam, shared_data, tmp_path, name):
-    if name == "trifurcation":
-        path = EXAMPLES / "nonplanar_trifurcation.txt"
-        if not path.exists():
-            pytest.skip("examples/nonplanar_trifurcation.txt not written yet")
+@pytest.mark.parametrize("name, options", [
+    ("ica", {}),
+    pytest.param("ideal", {}, marks=pytest.mark.xfail(
+        strict=True, reason="at the defaults (48 nodes) the ideal model's furcation still has 46 faces "
+        "with skewness > 4 (max 4.39; meshing issue 4); passes at 24 nodes")),
+    ("ideal", {"nodes": 24}),
+    ("stress_trifurcation_nonplanar", {}),
+], ids=["ica", "ideal-defaults", "ideal-24-nodes", "stress-trifurcation-nonplanar"])
+def test_checkmesh_real_networks(foam, shared_data, tmp_path, name, options):
+    """checkMesh -allGeometry -allTopology on cases written from vascmesh.mesh.build at the
+    mesher's defaults (48 nodes, density 0.25) unless ``options`` say otherwise. The
+    trifurcation skips (with build's message) while build refuses to mesh it."""
+    if name.startswith("stress"):
+        path = EXAMPLES / f"{name}.txt"
     else:
         path = data_file(shared_data, REAL_INPUTS[name])
-    # nodes=24, density=0.25: the mesher's defaults (48, 0.25) still give a few faces with
-    # skewness > 4 at the furcations (reported to the meshing issue).
-    mesh = built_mesh(path, nodes=24, density=0.25)
+    mesh = built_mesh(path, **options)
     openfoam.write_case(mesh, tmp_path / name)
     log = check_mesh(foam, tmp_path / name, "-allGeometry", "-allTopology")
     assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
     assert f"hexahedra:     {mesh.n_cells}" in log
     boundary = (tmp_path / name / "constant/polyMesh/boundary").read_text()
     assert re.search(r"wall\s*\{\s*type\s+wall;", boundary)
+
+
+def test_mesh_cli_writes_a_case_with_flow_extensions(foam, tmp_path):
+    """``vascmesh mesh IN -o mesh.vtu --openfoam CASE --extensions 5`` end to end (defaults
+    otherwise) on the bundled ideal bifurcation: the case passes checkMesh with
+    -allGeometry -allTopology, its patches are the JSON summary's, and the caps sit 5 end
+    radii beyond the network's ends along the end tangents."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from test_openfoam_polymesh import read_ascii_polymesh
+    from vascmesh.cli import app
+
+    case = tmp_path / "case"
+    result = CliRunner().invoke(app, ["mesh", str(EXAMPLES / "ideal_bifurcation.txt"), "-o",
+                                      str(tmp_path / "mesh.vtu"), "--openfoam", str(case),
+                                      "--extensions", "5", "--json"])
+    assert result.exit_code == 0, result.output[-2000:]
+    summary = json.loads(result.stdout)
+    assert str(case) in summary["output"]
+    log = check_mesh(foam, case, "-allGeometry", "-allTopology")
+    assert checkmesh_patch_counts(log) == summary["boundary_faces"]
+    assert f"hexahedra:     {summary['hexahedra']}" in log
+    points, faces, _, _, patches, order = read_ascii_polymesh(case)
+    assert order == ["wall", "inlet_0", "outlet_0", "outlet_1"]
+    assert [patches[n]["type"] for n in order] == ["wall", "patch", "patch", "patch"]
+
+    def cap(name):
+        p = patches[name]
+        quads = faces[p["startFace"]:p["startFace"] + p["nFaces"]]
+        s = openfoam.quad_area_vectors(points, quads)
+        area = np.linalg.norm(s, axis=1)
+        centre = (points[quads].mean(axis=1) * area[:, None]).sum(axis=0) / area.sum()
+        return centre * 1e3, s.sum(axis=0) / np.linalg.norm(s.sum(axis=0))  # mm, outward normal
+
+    # The trunk (R 2 mm) runs along +x from the origin for 20 mm; the daughters (R 1.5 mm,
+    # 15 mm) leave its end at +-35 degrees about +z.
+    centre, normal = cap("inlet_0")
+    assert np.allclose(centre, [-5 * 2.0, 0.0, 0.0], atol=0.05)
+    assert np.allclose(normal, [-1.0, 0.0, 0.0], atol=1e-6)
+    for name, sign in (("outlet_0", 1.0), ("outlet_1", -1.0)):
+        direction = np.array([np.cos(np.radians(35.0)), sign * np.sin(np.radians(35.0)), 0.0])
+        centre, normal = cap(name)
+        assert np.allclose(centre, np.array([20.0, 0.0, 0.0]) + (15.0 + 5 * 1.5) * direction, atol=0.05)
+        assert np.allclose(normal, direction, atol=1e-6)
 
 
 def test_ica_with_extensions_solved_conserves_mass(foam, shared_data, tmp_path):

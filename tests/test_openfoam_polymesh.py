@@ -55,8 +55,10 @@ def ogrid_section(radius_mm: float, n_circ: int, n_rings: int, core_fraction: fl
 
 
 def tube_mesh(radius_mm: float = 1.25, length_mm: float = 20.0, n_circ: int = 16, n_rings: int = 3,
-              n_axial: int = 10, wall_ratio: float = 1.0, axis=(0.0, 0.0, 1.0)) -> HexMesh:
-    """A straight O-grid tube along ``axis`` from the origin: patches wall, inlet_0, outlet_0."""
+              n_axial: int = 10, wall_ratio: float = 1.0, axis=(0.0, 0.0, 1.0),
+              label_dtype=np.int64) -> HexMesh:
+    """A straight O-grid tube along ``axis`` from the origin: patches wall, inlet_0, outlet_0
+    (connectivity in ``label_dtype``)."""
     xy, quads, wall = ogrid_section(radius_mm, n_circ, n_rings, wall_ratio=wall_ratio)
     n2 = xy.shape[0]
     z = np.linspace(0.0, length_mm, n_axial + 1)
@@ -67,19 +69,24 @@ def tube_mesh(radius_mm: float = 1.25, length_mm: float = 20.0, n_circ: int = 16
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(axis, e1)
     points = local @ np.stack([e1, e2, axis])
-    layer = np.arange(n_axial)[:, None, None] * n2
-    hexes = np.concatenate([quads[None] + layer, quads[None] + layer + n2], axis=2).reshape(-1, 8)
+    quads = quads.astype(label_dtype)
+    wall = wall.astype(label_dtype)
+    layer = (np.arange(n_axial)[:, None, None] * n2).astype(label_dtype)
+    hexes = np.empty((n_axial, quads.shape[0], 8), dtype=label_dtype)
+    hexes[:, :, :4] = quads[None] + layer
+    hexes[:, :, 4:] = hexes[:, :, :4] + label_dtype(n2)
+    hexes = hexes.reshape(-1, 8)
     nxt = np.roll(np.arange(wall.size), -1)
     wall_quads = np.stack([wall, wall[nxt], wall[nxt] + n2, wall + n2], axis=1)
     wall_faces = (wall_quads[None] + layer).reshape(-1, 4)
     inlet = quads[:, ::-1]
     outlet = quads + n_axial * n2
     boundary = np.concatenate([wall_faces, inlet, outlet])
-    patch = np.concatenate([np.zeros(len(wall_faces), int), np.ones(len(quads), int),
-                            np.full(len(quads), 2)])
+    patch = np.concatenate([np.zeros(len(wall_faces), np.int8), np.ones(len(quads), np.int8),
+                            np.full(len(quads), 2, np.int8)])
     n_cells = hexes.shape[0]
-    return HexMesh(points=points, hexahedra=hexes, cell_region=np.zeros(n_cells, int),
-                   cell_section=np.repeat(np.arange(n_axial), quads.shape[0]),
+    return HexMesh(points=points, hexahedra=hexes, cell_region=np.zeros(n_cells, np.int32),
+                   cell_section=np.repeat(np.arange(n_axial, dtype=np.int32), quads.shape[0]),
                    regions=[("vessel", 0)], boundary_faces=boundary, boundary_patch=patch,
                    patch_names=["wall", "inlet_0", "outlet_0"])
 
@@ -268,6 +275,49 @@ def test_bad_meshes_raise_clear_errors(tmp_path):
         openfoam.write_case(mesh, tmp_path / "case", inlet_velocity=[0.1, 0.2])
     assert not (tmp_path / "case").exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+@pytest.mark.parametrize("key_bits", [3, 14])
+def test_hashed_face_keys_give_the_same_polymesh(monkeypatch, key_bits):
+    """Large meshes (lo * P + hi does not fit beside the face index) pack a hash of the
+    face; colliding hashes must be resolved exactly. A tiny hash forces collisions
+    everywhere (3 bits: every run is long) or in places (14 bits)."""
+    mesh = tube_mesh(n_circ=16, n_rings=2, n_axial=5, axis=(0.2, 1.0, 0.3), label_dtype=np.int32)
+    exact = openfoam.to_polymesh(mesh)
+    original = openfoam._FaceSource.__init__
+
+    def hashed(self, *args):
+        original(self, *args)
+        assert self.exact  # small meshes pack the exact key
+        self.exact, self.key_bits = False, key_bits
+
+    monkeypatch.setattr(openfoam._FaceSource, "__init__", hashed)
+    poly = openfoam.to_polymesh(mesh)
+    for name in ("owner", "face_local", "neighbour", "patch_start", "patch_size"):
+        assert np.array_equal(getattr(poly, name), getattr(exact, name)), name
+    # and the checks still fire through the exact path
+    flipped = tube_mesh(n_circ=16, n_rings=2, n_axial=5)
+    flipped.boundary_faces = flipped.boundary_faces.copy()
+    flipped.boundary_faces[:3] = flipped.boundary_faces[:3, ::-1]
+    with pytest.raises(MeshError, match="3 boundary quads are not oriented outward"):
+        openfoam.to_polymesh(flipped)
+    tripled = tube_mesh(n_circ=8, n_rings=1, n_axial=3)
+    tripled.hexahedra = np.concatenate([tripled.hexahedra, tripled.hexahedra[:1]])
+    with pytest.raises(MeshError, match="more than two cells"):
+        openfoam.to_polymesh(tripled)
+
+
+def test_int32_and_int64_connectivity_write_the_same_files(tmp_path):
+    for dtype in (np.int32, np.int64):
+        mesh = tube_mesh(n_circ=8, n_rings=1, n_axial=3, label_dtype=dtype)
+        assert mesh.hexahedra.dtype == dtype
+        for binary in (False, True):
+            openfoam.write_polymesh(mesh, tmp_path / f"{dtype.__name__}_{binary}", binary=binary)
+    for binary in (False, True):
+        for name in ("points", "faces", "owner", "neighbour", "boundary"):
+            a = (tmp_path / f"int32_{binary}/constant/polyMesh" / name).read_bytes()
+            b = (tmp_path / f"int64_{binary}/constant/polyMesh" / name).read_bytes()
+            assert a == b, name
 
 
 def test_unused_points_are_dropped():

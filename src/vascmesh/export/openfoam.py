@@ -237,7 +237,7 @@ class _FaceSource:
                        ^ k2.view(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F))
                 key ^= key >> np.uint64(31)
                 key *= np.uint64(0xD6E8FEB86659FD93)
-            key >>= np.uint64(self.index_bits + 1)
+            key >>= np.uint64(64 - self.key_bits)
         return (key << np.uint64(self.index_bits + 1)) | (turn.astype(np.uint64) << np.uint64(self.index_bits)) | ids
 
 
@@ -259,7 +259,7 @@ def _match_faces(source: _FaceSource) -> "_Pairs":
         packed[filled:filled + ids.shape[0]] = source.words(ids, columns)
         filled += ids.shape[0]
     packed.sort()
-    out = _Pairs()
+    out = _Pairs(source.n_total)
     start = 0
     key_shift = np.uint64(source.index_bits + 1)
     while start < packed.shape[0]:
@@ -298,10 +298,12 @@ def _pair_sorted(source, words, out) -> None:
     swap = a > b
     i, j = np.where(swap, b, a), np.where(swap, a, b)
     boundary = (i < source.n_cell_faces) & (j >= source.n_cell_faces)
-    if not source.exact or boundary.any():
-        # Exact check of what the key alone does not prove: hashed keys, and every
-        # boundary pair (a listed quad must be exactly its cell's face).
-        check = boundary if source.exact else np.ones(i.shape[0], dtype=bool)
+    if boundary.any():
+        # A listed quad must be exactly its cell's face: compared exactly (the boundary is
+        # a small part of the faces). Internal pairs need no check: a face of a consistent
+        # mesh occurs exactly twice, so two different faces whose keys collide make a run
+        # of four (resolved exactly below), never a run of two.
+        check = boundary
         k1i, k2i, _ = _quad_keys(source.vertices(i[check]), source.n_points)
         k1j, k2j, _ = _quad_keys(source.vertices(j[check]), source.n_points)
         differ = np.zeros(i.shape[0], dtype=bool)
@@ -320,13 +322,25 @@ def _pair_sorted(source, words, out) -> None:
 
 
 class _Pairs:
-    """What face matching found: (i, j) pairs of face ids (i < j, int32), single ids, and
-    the counts of faces turning the wrong way."""
+    """What face matching found: (i, j) pairs of face ids (i < j, int32, in preallocated
+    arrays: at most one pair per two faces), single ids, and the counts of faces turning
+    the wrong way."""
 
-    def __init__(self):
-        self.i, self.j, self.singles, self.suspects = [], [], [], []
+    def __init__(self, n_total: int):
+        self._i = np.empty(n_total // 2 + 1, dtype=np.int32)
+        self._j = np.empty(n_total // 2 + 1, dtype=np.int32)
+        self.n = 0
+        self.singles, self.suspects = [], []
         self.bad_internal = 0
         self.bad_boundary = 0
+
+    @property
+    def i(self) -> np.ndarray:
+        return self._i[:self.n]
+
+    @property
+    def j(self) -> np.ndarray:
+        return self._j[:self.n]
 
     def add_pairs(self, source, i, j, same_turn, boundary) -> None:
         # The two cells of an internal face see it turning opposite ways (else they
@@ -335,12 +349,14 @@ class _Pairs:
         internal = j < source.n_cell_faces
         self.bad_internal += int((internal & same_turn).sum())
         self.bad_boundary += int((boundary & ~same_turn).sum())
-        self.i.append(i.astype(np.int32))
-        self.j.append(j.astype(np.int32))
+        if self.n + i.shape[0] > self._i.shape[0]:  # only when faces occur more than twice
+            raise MeshError("more face pairs than faces allow: a face is shared by more than two cells")
+        self._i[self.n:self.n + i.shape[0]] = i
+        self._j[self.n:self.n + i.shape[0]] = j
+        self.n += i.shape[0]
 
-    @staticmethod
-    def _cat(parts):
-        return np.concatenate(parts) if parts else np.empty(0, dtype=np.int32)
+    def singles_array(self) -> np.ndarray:
+        return np.concatenate(self.singles) if self.singles else np.empty(0, dtype=np.int32)
 
 
 def _pair_exact(source, ids, out) -> None:
@@ -376,18 +392,23 @@ _CENTRE_AXES = np.array([
 ], dtype=np.float64)
 
 
+_CENTRE_SIDES = [(np.flatnonzero(row > 0), np.flatnonzero(row < 0)) for row in _CENTRE_AXES]
+
+
 def _check_right_handed(points, hexes, mesh) -> None:
     """Refuse left-handed or flat cells: their faces would all point inward."""
-    coords = [np.ascontiguousarray(points[:, k]) for k in range(3)]
-    signs = _CENTRE_AXES.T.copy()  # (8, 3)
     bad = []
-    for start in range(0, hexes.shape[0], 1 << 17):
-        rows = hexes[start:start + (1 << 17)]
-        # Centre Jacobian: row k holds d(x_k)/d(xi, eta, zeta), one (n, 8) x (8, 3) product each.
-        jx, jy, jz = (c[rows] @ signs for c in coords)
-        det = (jx[:, 0] * (jy[:, 1] * jz[:, 2] - jy[:, 2] * jz[:, 1])
-               - jx[:, 1] * (jy[:, 0] * jz[:, 2] - jy[:, 2] * jz[:, 0])
-               + jx[:, 2] * (jy[:, 0] * jz[:, 1] - jy[:, 1] * jz[:, 0]))
+    for start in range(0, hexes.shape[0], 1 << 16):
+        # Corners as (3, 8, n): every coordinate of every corner a contiguous row.
+        c = np.ascontiguousarray(points[hexes[start:start + (1 << 16)]].transpose(2, 1, 0))
+        # Centre Jacobian columns d x / d(xi, eta, zeta), (3, n) each: +side minus -side
+        # corner sums (plain adds: a threaded BLAS product on tiny matrices spins on a busy
+        # machine).
+        j0, j1, j2 = ((c[:, p0] + c[:, p1]) + (c[:, p2] + c[:, p3])
+                      - ((c[:, m0] + c[:, m1]) + (c[:, m2] + c[:, m3]))
+                      for (p0, p1, p2, p3), (m0, m1, m2, m3) in _CENTRE_SIDES)
+        det = (j0[0] * (j1[1] * j2[2] - j1[2] * j2[1]) - j0[1] * (j1[0] * j2[2] - j1[2] * j2[0])
+               + j0[2] * (j1[0] * j2[1] - j1[1] * j2[0]))
         bad.append(start + np.flatnonzero(~(det > 0)))
     bad = np.concatenate(bad) if bad else np.empty(0, dtype=np.int64)
     if bad.size:
@@ -459,16 +480,16 @@ def to_polymesh(mesh) -> PolyMesh:
     source = _FaceSource(hexes, boundary_quads, points.shape[0])
     found = _match_faces(source)
     n_cf = source.n_cell_faces
-    pair_i, pair_j, single = found._cat(found.i), found._cat(found.j), found._cat(found.singles)
-    del found.i, found.j
+    pair_i, pair_j, single = found.i, found.j, found.singles_array()
 
     # Pairs: two cell faces = internal face; a cell face and a listed quad = boundary face.
-    internal = pair_j < n_cf
-    listed_twice = pair_i >= n_cf
+    n_pairs = pair_i.shape[0]
+    n_internal = int(np.count_nonzero(pair_j < n_cf))
+    n_listed_twice = int(np.count_nonzero(pair_i >= n_cf))
     lonely_cell = int((single < n_cf).sum())
-    not_boundary = int((single >= n_cf).sum()) + 2 * int(listed_twice.sum())
+    not_boundary = int((single >= n_cf).sum()) + 2 * n_listed_twice
     if lonely_cell or not_boundary:
-        n_boundary = lonely_cell + int((~internal & ~listed_twice).sum())
+        n_boundary = lonely_cell + n_pairs - n_internal - n_listed_twice
         raise MeshError(f"the mesh lists {boundary_quads.shape[0]} boundary quads but its cells have "
                         f"{n_boundary} boundary faces: {lonely_cell} cell faces on the boundary are in "
                         f"no patch, {not_boundary} listed quads are not on the boundary (or are listed "
@@ -479,24 +500,38 @@ def to_polymesh(mesh) -> PolyMesh:
     if found.bad_internal:
         raise MeshError(f"{found.bad_internal} internal faces are ordered the same way by both their "
                         "cells (the cells are not consistently oriented)")
-    n_internal = int(internal.sum())
-    n_faces = pair_i.shape[0]
-    owner = np.empty(n_faces, dtype=np.int32)
-    face_local = np.empty(n_faces, dtype=np.int8)
+    owner = np.empty(n_pairs, dtype=np.int32)
+    face_local = np.empty(n_pairs, dtype=np.int8)
     neighbour = np.empty(n_internal, dtype=np.int32)
     cell_bits = max(1, int(n_cells - 1).bit_length())
-    # a = pair_i < b = pair_j, so cell(a) <= cell(b): a is the owner's copy. One sort of
-    # (owner, neighbour, local face) words gives upper-triangular order.
-    a, b = pair_i[internal], pair_j[internal]
-    if np.any(a // 6 == b // 6):
-        raise MeshError(f"cell {int(a[a // 6 == b // 6][0] // 6)} has two identical faces")
-    _sorted_faces(a, b // 6, cell_bits, owner[:n_internal], face_local[:n_internal], neighbour)
-    del a, b
-    # Boundary: (patch, owner, local face) words; q - 6H is the listed quad.
-    f, q = pair_i[~internal], pair_j[~internal]
-    b_patch = boundary_patch[q - n_cf]
-    _sorted_faces(f, b_patch, cell_bits, owner[n_internal:], face_local[n_internal:], None, major=True)
-    patch_size = np.bincount(b_patch, minlength=n_patches).astype(np.int64)
+    # i < j, so cell(i) <= cell(j): i is the owner's copy. One sort of (owner, neighbour,
+    # local face) words gives upper-triangular order; (patch, owner, local face) words
+    # group the boundary.
+    internal_words = np.empty(n_internal, dtype=np.uint64)
+    boundary_words = np.empty(n_pairs - n_internal, dtype=np.uint64)
+    patch_size = np.zeros(n_patches, dtype=np.int64)
+    hi_shift, mid_shift = np.uint64(cell_bits + 3), np.uint64(3)
+    n_int = n_bnd = 0
+    for s in range(0, n_pairs, _CHUNK):
+        i, j = pair_i[s:s + _CHUNK].astype(np.int64), pair_j[s:s + _CHUNK].astype(np.int64)
+        cell, local = np.divmod(i, 6)
+        inner = j < n_cf
+        if np.any(cell[inner] == j[inner] // 6):
+            raise MeshError(f"cell {int(cell[inner][cell[inner] == j[inner] // 6][0])} has two identical faces")
+        w = (cell.astype(np.uint64) << mid_shift) | local.astype(np.uint64)  # (owner, local face)
+        w_int = ((cell[inner].astype(np.uint64) << hi_shift) | ((j[inner] // 6).astype(np.uint64) << mid_shift)
+                 | local[inner].astype(np.uint64))
+        patch = boundary_patch[j[~inner] - n_cf]
+        w_bnd = (patch.astype(np.uint64) << hi_shift) | w[~inner]
+        internal_words[n_int:n_int + w_int.shape[0]] = w_int
+        boundary_words[n_bnd:n_bnd + w_bnd.shape[0]] = w_bnd
+        patch_size += np.bincount(patch, minlength=n_patches)
+        n_int += w_int.shape[0]
+        n_bnd += w_bnd.shape[0]
+    del found, pair_i, pair_j
+    _decode_sorted(internal_words, cell_bits, owner[:n_internal], face_local[:n_internal], neighbour)
+    del internal_words
+    _decode_sorted(boundary_words, cell_bits, None, face_local[n_internal:], owner[n_internal:])
     patch_start = n_internal + np.concatenate([[0], np.cumsum(patch_size)[:-1]]).astype(np.int64)
     return PolyMesh(points=points, cells=hexes, owner=owner, face_local=face_local,
                     neighbour=neighbour, patch_names=list(mesh.patch_names),
@@ -504,31 +539,17 @@ def to_polymesh(mesh) -> PolyMesh:
                     patch_start=patch_start, patch_size=patch_size, n_cells=n_cells)
 
 
-def _sorted_faces(face_id, other, cell_bits, owner_out, local_out, other_out, major=False) -> None:
-    """Sort faces by (owner, other) -- or (other, owner) with ``major`` -- through one
-    ``np.sort`` of packed uint64 words, and write owner, local face and other in that order.
-
-    ``face_id`` = 6 x owner + local face; ``other`` is the neighbour cell (< 2^cell_bits)
-    or the patch."""
-    n = face_id.shape[0]
-    words = np.empty(n, dtype=np.uint64)
-    hi_shift, mid_shift = np.uint64(cell_bits + 3), np.uint64(3)
-    for s in range(0, n, _CHUNK):
-        cell = (face_id[s:s + _CHUNK] // 6).astype(np.uint64)
-        local = (face_id[s:s + _CHUNK] % 6).astype(np.uint64)
-        o = other[s:s + _CHUNK].astype(np.uint64)
-        first, second = (o, cell) if major else (cell, o)
-        words[s:s + _CHUNK] = (first << hi_shift) | (second << mid_shift) | local
+def _decode_sorted(words, cell_bits, first_out, local_out, second_out) -> None:
+    """Sort ``words`` = first << (cell_bits + 3) | second << 3 | local in place and write
+    the fields in that order (``first_out`` may be None)."""
     words.sort()
     low_mask = np.uint64((1 << cell_bits) - 1)
-    for s in range(0, n, _CHUNK):
+    for s in range(0, words.shape[0], _CHUNK):
         w = words[s:s + _CHUNK]
-        first = (w >> hi_shift).astype(np.int32)
-        second = ((w >> mid_shift) & low_mask).astype(np.int32)
-        owner_out[s:s + _CHUNK] = second if major else first
-        local_out[s:s + _CHUNK] = (w & np.uint64(7)).astype(np.int8)
-        if other_out is not None:
-            other_out[s:s + _CHUNK] = first if major else second
+        if first_out is not None:
+            first_out[s:s + _CHUNK] = w >> np.uint64(cell_bits + 3)
+        second_out[s:s + _CHUNK] = (w >> np.uint64(3)) & low_mask
+        local_out[s:s + _CHUNK] = w & np.uint64(7)
 
 
 # ----------------------------------------------------------------------------
