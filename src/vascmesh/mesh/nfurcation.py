@@ -102,7 +102,7 @@ def daughter_groups(inlet, tubes) -> tuple[list[int], list[int]]:
     return first, [k for k in range(n) if k not in group]
 
 
-def _group_end(member_tubes, other_tubes) -> float:
+def _group_end(member_tubes, other_tubes, clearance: float = GROUP_END_CLEARANCE) -> float:
     """Tube parameter where a group's virtual tube ends (the next bifurcation block begins):
     the first of GROUP_END_CANDIDATES where the virtual outlet's wall circle lies outside
     every tube of the other group by GROUP_END_CLEARANCE x its radius (else the block's
@@ -117,7 +117,7 @@ def _group_end(member_tubes, other_tubes) -> float:
         e2 = np.cross(n, e1)
         ring = c[:3] + c[3] * (np.cos(angle)[:, None] * e1 + np.sin(angle)[:, None] * e2)
         depth = (np.linalg.norm(ring[:, None] - centers[None], axis=2) - radii[None]).min()
-        if depth > GROUP_END_CLEARANCE * c[3]:
+        if depth > clearance * c[3]:
             return float(end)
     return float(GROUP_END_CANDIDATES[-1])
 
@@ -227,7 +227,31 @@ def block_rank(block, template) -> tuple[int, float]:
 
 
 def _decomposed_block(inlet, outlets, tubes, vessels, template, density, **options):
-    """An n-furcation as successive bifurcation blocks (see the module docstring)."""
+    """An n-furcation as successive bifurcation blocks (see the module docstring), the best
+    of :data:`GROUP_CLEARANCES` (where the group's virtual tube ends decides how much room
+    both blocks get; no single value suits every shape)."""
+    from vascmesh.errors import MeshError
+
+    candidates = []
+    for clearance in GROUP_CLEARANCES:
+        try:
+            candidates.append(_decomposition(inlet, outlets, tubes, vessels, template, density,
+                                             group_clearance=clearance, **options))
+        except MeshError:
+            continue
+        if block_rank(candidates[-1], template)[0] == 0:
+            break
+    if not candidates:
+        raise MeshError(f"{len(tubes)}-furcation: no decomposition into bifurcation blocks could be built")
+    return min(candidates, key=lambda b: block_rank(b, template))
+
+
+#: clearances (x the virtual outlet radius) tried, in order, for the end of a group's virtual tube.
+GROUP_CLEARANCES = (0.1, 0.3, 0.2, 0.45)
+
+
+def _decomposition(inlet, outlets, tubes, vessels, template, density, group_clearance=GROUP_END_CLEARANCE,
+                   **options):
     from vascmesh.mesh.furcation import _nfurcation
     from vascmesh.model.base import Section
 
@@ -242,7 +266,7 @@ def _decomposed_block(inlet, outlets, tubes, vessels, template, density, **optio
             continue
         member_tubes = [tubes[k] for k in members]
         others = [tubes[k] for k in range(degree) if k not in members]
-        virtual = _GroupTube(member_tubes, _group_end(member_tubes, others))
+        virtual = _GroupTube(member_tubes, _group_end(member_tubes, others, group_clearance))
         end = virtual.evaluate(np.array([1.0]))[0]
         normal = unit(virtual.evaluate(np.array([1.0]), derivative=1)[0, :3])
         section = Section(center=end[:3].copy(), normal=normal, radius=float(end[3]))

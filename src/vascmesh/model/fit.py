@@ -27,6 +27,7 @@ DEFAULTS = {
     "max_control": 80,
     "inlet_cut_radii": 2.0,
     "outlet_cut_radii": 1.0,
+    "nfurcation_outlet_cut_radii": 3.0,
     "min_sweep_radii": 0.25,
     "max_curvature_radius": 0.5,
     "curvature_tolerance_radii": 0.75,
@@ -84,6 +85,8 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
         ``max_control`` = 80).
     inlet_cut_radii : inlet cut distance upstream of the furcation point, in parent radii (2).
     outlet_cut_radii : outlet cut distance downstream of the apex, in daughter radii (1).
+    nfurcation_outlet_cut_radii : the same for planar n-furcations (degree >= 3), meshed as
+        successive bifurcation blocks that need the room (3).
     min_sweep_radii : shortest plain-tube part left on a vessel between cuts, in radii (0.25).
 
     Returns

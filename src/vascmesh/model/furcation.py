@@ -262,7 +262,12 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
         pairs.append((degree - 1, 0))
     apex = np.array([apex_between(data_tubes[i], data_tubes[j], 100, 200)[0] for i, j in pairs]).reshape(-1, 3)
 
-    # 2. Outlet cuts alpha radii past the apexes (measured along each daughter).
+    # 2. Outlet cuts alpha radii past the apexes (measured along each daughter).  A planar
+    #    n-furcation is meshed as successive bifurcation blocks (vascmesh.mesh.nfurcation):
+    #    the second block needs room past the first one's separation, so its outlets are cut
+    #    further downstream (longer tubes bend less: continuity and the curvature bound hold).
+    if degree >= 3 and planar:
+        alpha = max(alpha, options.get("nfurcation_outlet_cut_radii", alpha))
     s_out, s_hi = [], []
     for k, (d, path) in enumerate(daughters):
         dv = vessels[d]
