@@ -51,6 +51,16 @@ SPLIT_FRACTION = 1.2
 # The separation surface stops at this fraction of the way to the outlet planes
 # (:func:`_separation_limit`).
 SEPARATION_REACH = 0.6
+# Constructions tried by furcation_block, in order, as (split_fraction, separation_reach):
+# a greedy cover of the 78 BraVa P1 bifurcations over split_fraction 0.45-1.2 x reach
+# 0.25-0.7 (each pair here is the one that brings the most remaining blocks to a minimum
+# scaled Jacobian >= 0.3 before optimisation): 1 construction for most blocks, all 5 for
+# the ~25 hardest.
+# The last three orient the separation plane by the daughters' bisector instead of the
+# apex (``separation_bisects``), which saves the blocks where one daughter runs straight on.
+CONSTRUCTIONS = ((0.9, 0.7, False), (0.6, 0.5, False), (0.75, 0.35, False), (0.45, 0.25, False),
+                 (1.2, 0.7, False), (0.9, 0.7, True), (0.6, 0.5, True), (0.75, 0.35, True))
+CONSTRUCTION_GOOD = 0.3
 
 
 @dataclass(eq=False)
@@ -333,7 +343,8 @@ def _split_parameters(tubes, fraction: float):
 def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
                       layer_factor: float = 1.0, separation_scale: float = 1.0,
                       apex=None, split_fraction: float = SPLIT_FRACTION,
-                      outlet_e1=None, separation_reach: float = SEPARATION_REACH) -> BifurcationBlock:
+                      outlet_e1=None, separation_reach: float = SEPARATION_REACH,
+                      separation_bisects: bool = False) -> BifurcationBlock:
     """Build the hex block of a bifurcation.
 
     Parameters
@@ -411,7 +422,17 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
     # Separation plane: through the split line (s1) and the split section's normal,
     # tilted toward the apex when one is given (asymmetric daughters).
     m = split_n
-    if apex is not None:
+    if separation_bisects:
+        # The plane bisecting the daughters' directions past the split (not their
+        # tangents at the split, still nearly parallel there): when one daughter runs
+        # straight on and the other branches off, a plane along the trunk is seen edge-on
+        # by the straight daughter and its first cells are flat (BraVa P1 furcation 74).
+        far = [unit(tubes[j].evaluate(np.array([0.5 * (1.0 + tau_split[j])]))[0, :3] - split_c) for j in (0, 1)]
+        bisector = far[0] + far[1]
+        bisector = bisector - np.dot(bisector, s1) * s1
+        if np.linalg.norm(bisector) > 1e-9 and np.dot(unit(bisector), split_n) > 0:
+            m = unit(bisector)
+    elif apex is not None:
         up = np.asarray(apex, dtype=float) - split_c
         up = up - np.dot(up, s1) * s1
         if np.linalg.norm(up) > 0 and np.dot(unit(up), split_n) > np.cos(np.radians(35)):
@@ -510,12 +531,47 @@ def furcation_block(inlet, outlets, tubes, vessels, template, density: float, ap
         raise MeshError(f"furcation at inlet centre {np.round(np.asarray(inlet.center), 3).tolist()} has "
                         f"{degree} daughter(s): a furcation needs at least 2")
     optimise = options.pop("optimise", True)
-    block = _nfurcation(inlet, outlets, tubes, vessels, template, density, apex=apex if degree == 2 else None,
-                        **options)
+    if degree == 2 and not {"split_fraction", "separation_reach", "separation_bisects"} & set(options):
+        block = _best_construction(inlet, outlets, tubes, vessels, template, density, apex, options)
+    else:
+        block = _nfurcation(inlet, outlets, tubes, vessels, template, density,
+                            apex=apex if degree == 2 else None, **options)
     if optimise:
         centers, radii = _sphere_samples(_all_tubes(block, tubes))
         optimise_block(block, template, centers, radii)
     return block
+
+
+def block_min_quality(block, template) -> tuple[int, float]:
+    """(number of cells with scaled Jacobian <= 0, minimum scaled Jacobian) of a block."""
+    from vascmesh.mesh.smoothing import corner_scaled_jacobian
+
+    store, hexes, _, _ = block_cells(block, template)
+    cell = corner_scaled_jacobian(store.points(), hexes).min(axis=1)
+    return int((cell <= 0).sum()), float(cell.min())
+
+
+def _best_construction(inlet, outlets, tubes, vessels, template, density, apex, options):
+    """The bifurcation block of the first of :data:`CONSTRUCTIONS` whose cells all reach
+    :data:`CONSTRUCTION_GOOD`, else the best one tried (fewest inverted cells, then
+    highest minimum). A construction costs ~0.03 s, the optimisation 3-30 times more, so
+    the placement of the split and of the separation surface is chosen first."""
+    best, best_key = None, None
+    for split_fraction, separation_reach, separation_bisects in CONSTRUCTIONS:
+        try:
+            block = _nfurcation(inlet, outlets, tubes, vessels, template, density, apex=apex,
+                                split_fraction=split_fraction, separation_reach=separation_reach,
+                                separation_bisects=separation_bisects, **options)
+        except MeshError:
+            continue
+        n_bad, min_quality = block_min_quality(block, template)
+        if best_key is None or (n_bad, -min_quality) < best_key:
+            best, best_key = block, (n_bad, -min_quality)
+        if n_bad == 0 and min_quality >= CONSTRUCTION_GOOD:
+            break
+    if best is None:
+        return _nfurcation(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
+    return best
 
 
 def _all_tubes(block, tubes):
