@@ -149,16 +149,17 @@ def test_daughter_groups_split_at_the_widest_gap():
 
 
 @pytest.mark.openfoam
-def test_nonplanar_stress_trifurcation_passes_checkmesh(tmp_path):
-    """OpenFOAM's checkMesh -allGeometry -allTopology on the non-planar stress trifurcation at
-    the defaults: no ``***`` line and ``Mesh OK.``."""
+@pytest.mark.parametrize("name", ["stress_trifurcation_nonplanar", "stress_trifurcation_planar"])
+def test_stress_trifurcation_passes_checkmesh(name, tmp_path):
+    """OpenFOAM's checkMesh -allGeometry -allTopology on the stress trifurcations at the
+    defaults: no ``***`` line and ``Mesh OK.`` (max skewness 3.9 / 3.2 measured)."""
     import vascmesh.io as vio
     from vascmesh import model as vmodel
     from vascmesh.export import openfoam
 
     if openfoam.openfoam_environment() is None:
         pytest.skip("OpenFOAM is not installed (make openfoam)")
-    mesh = build(vmodel.fit(vio.read(EXAMPLES / "stress_trifurcation_nonplanar.txt")))
+    mesh = build(vmodel.fit(vio.read(EXAMPLES / f"{name}.txt")))
     openfoam.write_case(mesh, tmp_path / "tri")
     run = openfoam.run_openfoam("checkMesh", tmp_path / "tri", "-allGeometry", "-allTopology", timeout=300)
     log = run.stdout + run.stderr

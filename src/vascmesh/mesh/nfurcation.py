@@ -1,12 +1,40 @@
 """n-furcation blocks (degree >= 3): the hexahedra of a furcation with three or more daughters.
 
-Moved out of :mod:`vascmesh.mesh.furcation` (which keeps the bifurcation block and calls
-:func:`nfurcation_block` for degree >= 3).
+:mod:`vascmesh.mesh.furcation` keeps the bifurcation block and calls :func:`nfurcation_block`
+for degree >= 3. Two constructions; for a trifurcation both are built and the one with fewer
+inverted cells, then the higher minimum scaled Jacobian, is kept (:func:`block_rank`).
 
-Decomposition into successive bifurcation blocks: the daughters are split into two groups at the
-widest angular gap (:func:`daughter_groups`); a group of several daughters continues along a
-virtual tube (the mean of its tubes) to a section where a second block (recursively) separates
-them, its tubes being cubic Hermite curves from that section to the members' outlets.
+Sector block (:func:`sector_block`, option (a) of the issue: non-planar trifurcations and the
+merged close bifurcations). Decomposing a trifurcation whose daughters leave together (three
+daughters 120 degrees apart) into two successive bifurcations leaves the second block no room:
+the group's members separate where the first block's separation ends, ~1-1.5 radii before their
+outlets, and hundreds of cells invert whatever the virtual tube's length. The sector block
+splits the trunk once, three ways. The split lines must be grid lines of the O-grid (a fold
+through a cell inverts it), so the template is cut along its core's middle lines: daughter
+``h`` gets the half ``y >= 0``, daughters ``p`` and ``q`` the quarters ``x <= 0, y <= 0`` and
+``x >= 0, y <= 0``. Separation 1 (h | p, q) is the template half ``y > 0`` standing on the
+diameter, in two quarter planes through the axis; separation 2 (p | q) is the half ``x > 0``
+standing on the bent line made of the split radius toward the p-q crease and separation 1's
+mid line; the three meet on the axis at the triple point. Each daughter's first section is
+its part of the split section plus its two separation pieces (mirrored where needed), a full
+template, swept to its outlet in its tube's coordinates. The physical sectors are the
+daughters' azimuths (120 degrees each on the stress network) while the template's are
+180 / 90 / 90: the trunk sections between the inlet (shared with the parent, regular) and the
+split section warp their angles gradually (a smooth ramp), and the separation half-planes
+stand at the creases (the notch of the union of tubes between two daughters at the split).
+Wall nodes of the sweeps are moved back onto their tube (the interpolation in tube
+coordinates leaves crease nodes up to 0.3 radius off it) unless that costs the sweep's
+minimum scaled Jacobian more than a fifth.
+
+Decomposition (:func:`_decomposed_block`, for planar trifurcations, where a daughter runs
+along the trunk axis and sectors around the axis do not exist, and for degree >= 4): the
+daughters are split into two groups at the widest angular gap (:func:`daughter_groups`); a
+group of several daughters continues along a virtual tube (the mean of its tubes) to a
+section where a second block (recursively) separates them, its tubes cubic Hermite curves
+from that section to the members' outlets. The twist between blocks is a quarter-turn
+relabelling plus a spread remainder. It needs room: the model cuts a planar n-furcation's
+outlets 3 radii past the apexes (``nfurcation_outlet_cut_radii``, option (b)), and several
+clearances for the end of the virtual tube are tried (:data:`GROUP_CLEARANCES`).
 """
 
 from __future__ import annotations
