@@ -18,8 +18,11 @@ From it come
   contour segment), which tells a tube's section from one across a joint.
 
 All sections are computed together: candidate triangles come from one cKDTree
-query, contours are found with one connected-component labelling, and the
-eigen-problems and 3x3 solves are batched.
+query over points spread along each triangle (so long slivers stay local, see
+``SectionCutter._index_triangles``), contours are found with one connected-component
+labelling, per-query sums are reductions over contiguous runs, and the
+eigen-problems and 3x3 solves are batched.  ``refine`` cuts again only the
+sections that have not converged.
 """
 
 from __future__ import annotations
@@ -182,7 +185,24 @@ class SectionCutter:
         pick = np.full(n_comp, False)
         pick[chosen] = True
         sel = pick[comp]
-        c_sel, q_sel = comp[sel], qid[sel]
+        # the chosen contours' segments, grouped by query: per-query sums and minima are then
+        # ufunc.reduceat over contiguous runs (much faster than ufunc.at on (M, 3, 3) arrays)
+        sel = np.flatnonzero(sel)
+        sel = sel[np.argsort(qid[sel], kind="stable")]
+        q_sel = qid[sel]
+        run_start = np.flatnonzero(np.r_[True, q_sel[1:] != q_sel[:-1]])
+        run_q = q_sel[run_start]
+
+        def per_query_sum(values):
+            total = np.zeros((n_q,) + values.shape[1:])
+            total[run_q] = np.add.reduceat(values, run_start, axis=0)
+            return total
+
+        def per_query_min(values):
+            low = np.full(n_q, np.inf)
+            low[run_q] = np.minimum.reduceat(values, run_start)
+            return low
+
         # polygon centroid from the fan of triangles (q, a, b), signed areas
         tri_area = 0.5 * area2[sel]
         tri_c = centres[q_sel] + (ra[sel] + rb[sel]) / 3.0
@@ -197,9 +217,7 @@ class SectionCutter:
         mean_distance = np.bincount(q_sel, weights=seg_len * dist, minlength=n_q) / np.maximum(length, 1e-300)
         # ROSA plane normal: smallest-eigenvalue eigenvector of sum w n n^T (eq. 2)
         f = fn[sel]
-        cov = np.zeros((n_q, 3, 3))
-        outer = f[:, :, None] * f[:, None, :] * seg_len[:, None, None]
-        np.add.at(cov, q_sel, outer)
+        cov = per_query_sum(f[:, :, None] * f[:, None, :] * seg_len[:, None, None])
         cov[~valid] = np.eye(3)
         _, vec = np.linalg.eigh(cov)
         new_n = vec[:, :, 0]
@@ -207,10 +225,8 @@ class SectionCutter:
         new_n = np.where(valid[:, None], new_n, normals)
         # ROSA position: argmin sum w |(I - n n^T)(c - x)|^2 over the facets' normal lines (eq. 3)
         proj = (np.eye(3)[None] - f[:, :, None] * f[:, None, :]) * seg_len[:, None, None]
-        lhs = np.zeros((n_q, 3, 3))
-        rhs = np.zeros((n_q, 3))
-        np.add.at(lhs, q_sel, proj)
-        np.add.at(rhs, q_sel, np.einsum("mij,mj->mi", proj, mid[sel]))
+        lhs = per_query_sum(proj)
+        rhs = per_query_sum(np.einsum("mij,mj->mi", proj, mid[sel]))
         lhs[~valid] = np.eye(3)
         rosa_point = np.linalg.solve(lhs, rhs[:, :, None])[:, :, 0]
         rosa_point[~valid] = np.nan
@@ -221,23 +237,23 @@ class SectionCutter:
         ab = pb[sel] - pa[sel]
         t = np.clip(np.einsum("ij,ij->i", ca - pa[sel], ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
         gap = np.linalg.norm(pa[sel] + t[:, None] * ab - ca, axis=1)
-        inscribed = np.full(n_q, np.inf)
-        np.minimum.at(inscribed, q_sel, gap)
+        inscribed = per_query_min(gap)
         out.inscribed = np.where(valid, inscribed, 0.0)
         # Lobes: a figure-8 section (two daughters before they part) has larger inscribed
         # circles off its centre, along its long axis; an ellipse has its largest at the centre.
         w = seg_len[:, None] * (mid[sel] - ca)
-        spread = np.zeros((n_q, 3, 3))
-        np.add.at(spread, q_sel, w[:, :, None] * (mid[sel] - ca)[:, None, :])
+        spread = per_query_sum(w[:, :, None] * (mid[sel] - ca)[:, None, :])
         spread[~valid] = np.eye(3)
         long_axis = np.linalg.eigh(spread)[1][:, :, 2]
         radius_q = np.sqrt(np.abs(a_q) / np.pi)
         best = np.zeros(n_q)
+        pa_sel = pa[sel]
+        ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+        axis_step = radius_q[q_sel][:, None] * long_axis[q_sel]
         for t in (-0.6, -0.4, -0.2, 0.2, 0.4, 0.6):
-            probe = ca + (t * radius_q[q_sel])[:, None] * long_axis[q_sel]
-            tt = np.clip(np.einsum("ij,ij->i", probe - pa[sel], ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
-            gap_t = np.full(n_q, np.inf)
-            np.minimum.at(gap_t, q_sel, np.linalg.norm(pa[sel] + tt[:, None] * ab - probe, axis=1))
+            probe = ca + t * axis_step
+            tt = np.clip(np.einsum("ij,ij->i", probe - pa_sel, ab) / ab2, 0, 1)
+            gap_t = per_query_min(np.linalg.norm(pa_sel + tt[:, None] * ab - probe, axis=1))
             best = np.maximum(best, np.where(valid, gap_t, 0.0))
         out.lobe_ratio = np.where(valid, best / np.maximum(out.inscribed, 1e-300), 0.0)
         out.centroid = centroid
@@ -249,18 +265,43 @@ class SectionCutter:
         return out
 
 
-def refine(cutter: SectionCutter, centres, normals, radius_guess, iterations: int = 3) -> Sections:
-    """Iterate cut -> centroid, ROSA normal; the section converges to one perpendicular to the axis."""
+def refine(cutter: SectionCutter, centres, normals, radius_guess, iterations: int = 3,
+           tolerance: float = 1e-3) -> Sections:
+    """Iterate cut -> centroid, ROSA normal; the section converges to one perpendicular to the axis.
+
+    Parameters
+    ----------
+    cutter : the surface's :class:`SectionCutter`.
+    centres, normals : (Q, 3) starting points (mm) and plane normals.
+    radius_guess : (Q,) radius estimate, mm (contours are searched within 2.5 of it).
+    iterations : number of updates of the centre and the plane.
+    tolerance : a section whose update moves its centre and radius by less than this
+        fraction of its radius, and tilts its plane by less than this many radians,
+        has converged: it is not cut again (its last cut is the final one).
+
+    Returns
+    -------
+    Sections at the converged planes.
+    """
     c = np.asarray(centres, float).copy()
     n = np.asarray(normals, float).copy()
-    r = np.asarray(radius_guess, float)
-    result = None
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    r = np.asarray(radius_guess, float).copy()
+    result = cutter.cut(c, n, 2.5 * r)
     for _ in range(iterations):
-        result = cutter.cut(c, n, 2.5 * r)
         moved = result.valid
-        c[moved] = result.centroid[moved]
-        n[moved] = result.normal[moved]
-        r = np.where(moved, result.radius, r)
-    final = cutter.cut(c, n, 2.5 * r)
-    return final
-
+        new_c = np.where(moved[:, None], result.centroid, c)
+        new_n = np.where(moved[:, None], result.normal, n)
+        new_r = np.where(moved, result.radius, r)
+        scale = np.maximum(new_r, 1e-300)
+        active = moved & ((np.linalg.norm(new_c - c, axis=1) > tolerance * scale)
+                          | (np.abs(new_r - r) > tolerance * scale)
+                          | (np.abs(np.einsum("ij,ij->i", new_n, n)) < np.cos(tolerance)))
+        c, n, r = new_c, new_n, new_r
+        if not active.any():
+            break
+        again = cutter.cut(c[active], n[active], 2.5 * r[active])
+        for name in ("centroid", "radius", "mean_distance", "normal", "rosa_point", "valid", "inscribed",
+                     "lobe_ratio"):
+            getattr(result, name)[active] = getattr(again, name)
+    return result
