@@ -103,7 +103,7 @@ def _corner_gradient(points: np.ndarray, corner_nodes: np.ndarray):
 def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndarray,
                        wall: np.ndarray | None = None, project=None, target: float = 0.55,
                        iterations: int = 200, step: float = 0.1, active_below: float = 0.75,
-                       rings: int = 2, margin: float = 0.05) -> np.ndarray:
+                       rings: int = 2, margin: float = 0.05, off_surface: float = 0.1) -> np.ndarray:
     """Move the free nodes of a hexahedral block to raise its worst corner scaled Jacobians.
 
     Parameters
@@ -122,6 +122,8 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
         cost proportional to the poor region).
     rings : layers of neighbouring cells added around the poor ones.
     margin : the penalty acts on the corners within ``margin`` of the current worst.
+    off_surface : wall nodes farther than this x their local edge length from the surface
+        are moved freely (not projected): the construction put them inside the lumen.
 
     Returns
     -------
@@ -176,17 +178,31 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
     # tubes in their normal planes, not exactly on the sphere envelope), so projecting only
     # slides them along the surface.
     wall_nodes = np.flatnonzero(on_wall)
-    offset = pts[wall_nodes] - project(pts[wall_nodes]) if wall_nodes.size else None
+    if wall_nodes.size:
+        offset = pts[wall_nodes] - project(pts[wall_nodes])
+        # Wall nodes the construction left inside the lumen (the separation surface's
+        # crease rounded off short of the outlets, and the rows that blend out of it)
+        # are free: held at their offset from the nearest sphere they jam against the
+        # crease, where the nearest sphere jumps from one tube to the other.
+        inside = np.linalg.norm(offset, axis=1) > off_surface * h[wall_nodes]
+        on_wall[wall_nodes[inside]] = False
+        wall_nodes, offset = wall_nodes[~inside], offset[~inside]
+    else:
+        offset = None
     wall_slot = np.full(n_points, -1)
     wall_slot[wall_nodes] = np.arange(wall_nodes.size)
 
     min_cur = float(s_cell.min())
     eta = step
+    failures = 0
     for _ in range(iterations):
         if min_cur >= target:
             break
-        # Smoothed max-min: a quadratic penalty on the corners within ``margin`` of the worst.
-        goal = min(target, min_cur + margin)
+        # Smoothed max-min: a quadratic penalty on the corners within ``margin`` of the
+        # worst. When no step along that ascent keeps the worst corner from dropping (the
+        # corners just above the margin are the ones that get worse), the margin is
+        # doubled, bringing them into the penalty, before giving up.
+        goal = min(target, min_cur + margin * 2.0 ** failures)
         hot = np.flatnonzero((s_cell < goal).ravel())
         s_hot, grad = _corner_gradient(pts, corner_rows[hot])
         weight = 2.0 * (goal - s_hot)  # -dE/ds
@@ -209,13 +225,14 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
         others = np.ones(n_cells, dtype=bool)
         others[affected] = False
         min_others = float(s_cell[others].min()) if others.any() else np.inf
-        for _ in range(10):  # backtracking
-            trial = pts[moved] + eta * ascent
-            slots = wall_slot[moved]
-            w = slots >= 0
+        saved = pts[moved].copy()
+        slots = wall_slot[moved]
+        w = slots >= 0
+        accepted = False
+        for _ in range(8):  # backtracking
+            trial = saved + eta * ascent
             if w.any():
                 trial[w] = project(trial[w]) + offset[slots[w]]
-            saved = pts[moved].copy()
             pts[moved] = trial
             s_new = corner_scaled_jacobian(pts, cells[affected])
             e_new = np.sum(np.maximum(goal - s_new, 0.0) ** 2)
@@ -224,10 +241,16 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
                 s_cell[affected] = s_new
                 min_cur = min_new
                 eta = min(eta * 1.5, step)
+                accepted = True
                 break
-            pts[moved] = saved
             eta *= 0.5
-        else:
+        if accepted:
+            failures = 0
+            continue
+        pts[moved] = saved
+        failures += 1
+        eta = step
+        if failures > 4:
             break
     return pts
 
