@@ -100,6 +100,28 @@ class SectionCutter:
         self.max_cover = float(self.sample_cover[self.small].max())
         self.tree = cKDTree(self.sample_xyz[self.small])
 
+    def _near_samples(self, centres, radius):
+        """(query, sample) pairs closer than each query's ``radius``, as two flat arrays.
+
+        Queries are grouped by radius (within a factor 1.25) and each group is matched
+        with one tree-to-tree search, which returns arrays rather than a Python list per
+        query.
+        """
+        n_q = centres.shape[0]
+        if n_q == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        group = np.floor(np.log(np.maximum(radius, 1e-300) / radius.max()) / np.log(1.25)).astype(np.int64)
+        qids, samples = [], []
+        for g in np.unique(group).tolist():
+            members = np.flatnonzero(group == g)
+            hits = cKDTree(centres[members]).sparse_distance_matrix(
+                self.tree, float(radius[members].max()), output_type="ndarray")
+            q = members[hits["i"]]
+            ok = hits["v"] <= radius[q]
+            qids.append(q[ok])
+            samples.append(hits["j"][ok].astype(np.int64))
+        return np.concatenate(qids), np.concatenate(samples)
+
     def cut(self, centres, normals, reach) -> Sections:
         """Cross-sections at ``centres`` (Q, 3) with plane ``normals`` (Q, 3), contours within ``reach`` (Q,) mm."""
         centres = np.asarray(centres, float).reshape(-1, 3)
@@ -107,14 +129,12 @@ class SectionCutter:
         normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
         n_q = centres.shape[0]
         reach = np.broadcast_to(np.asarray(reach, float), (n_q,))
-        lists = self.tree.query_ball_point(centres, reach + self.max_cover)
-        counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=n_q)
         out = Sections(np.full((n_q, 3), np.nan), np.zeros(n_q), np.zeros(n_q), normals.copy(),
                        np.full((n_q, 3), np.nan), np.zeros(n_q, dtype=bool), np.zeros(n_q), np.zeros(n_q))
-        if counts.sum() == 0 and self.big.size == 0:
+        qid, sample = self._near_samples(centres, reach + self.max_cover)
+        if sample.size == 0 and self.big.size == 0:
             return out
-        sample = self.small[np.concatenate([np.asarray(x, dtype=np.int64) for x in lists] + [np.zeros(0, np.int64)])]
-        qid = np.repeat(np.arange(n_q), counts)
+        sample = self.small[sample]
         if self.big.size:
             sample = np.concatenate([sample, np.tile(self.big, n_q)])
             qid = np.concatenate([qid, np.repeat(np.arange(n_q), self.big.size)])

@@ -137,9 +137,9 @@ def reeb_skeleton(points, faces, edges, g, h) -> ReebSkeleton:
     # Bipartite tree: loops (0..n_loops-1) and bands (n_loops + band id).
     below = band_of[low]
     above = band_of[up]
-    pairs = np.unique(np.concatenate([
-        np.stack([loop_of_q, n_loops + below], 1),
-        np.stack([loop_of_q, n_loops + above], 1)]), axis=0)
+    # unique (loop, band) pairs through 1-D keys (np.unique(axis=0) sorts rows: 10x slower)
+    pair_key = np.unique(np.concatenate([loop_of_q * n_bands + below, loop_of_q * n_bands + above]))
+    pairs = np.stack([pair_key // n_bands, n_loops + pair_key % n_bands], 1)
     n_nodes = n_loops + n_bands
 
     # Node geometry: loop centroid (segment-length weighted) and perimeter radius.
