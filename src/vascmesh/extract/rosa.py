@@ -5,8 +5,11 @@ Pipeline (``rosa``):
 1. pre-processing (:mod:`vascmesh.extract.preprocess`, Shi, Guo et al.);
 2. skeleton connection (:mod:`vascmesh.extract.skeleton`): Reeb graph of the
    geodesic distance from the inlet end, one tree by construction;
-3. spurs shorter than 2 radii are pruned; the inlet is the largest open end
-   (closed surfaces: the end of largest radius; or the end nearest ``inlet``);
+3. every open boundary loop gets exactly one end of the skeleton, which is never
+   pruned (an open end is ground truth that a vessel ends there, however short
+   the branch); other spurs shorter than 2 radii are pruned; the inlet is the
+   largest open end (closed surfaces: the end of largest radius; or the end
+   nearest ``inlet``);
 4. every branch is resampled every ``spacing`` radii and each sample is moved by
    ROSA iterations on its cutting plane (:mod:`vascmesh.extract.sections`):
    plane normal = smallest-eigenvalue eigenvector of the normals' covariance,
@@ -120,7 +123,8 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     inlet : optional (3,) point in mm; the end nearest to it becomes the inlet.
     units : units of the file when ``surface`` is a path.
     spacing : distance between centerline points, in local radii.
-    spur_radii : terminal branches shorter than this many radii are removed.
+    spur_radii : terminal branches shorter than this many radii are removed (not those
+        ending at an open boundary loop).
     report : optional dict, filled with the pre-processing report and timings.
 
     Returns
