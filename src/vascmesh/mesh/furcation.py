@@ -58,8 +58,8 @@ SEPARATION_REACH = 0.6
 # the ~25 hardest.
 # The last three orient the separation plane by the daughters' bisector instead of the
 # apex (``separation_bisects``), which saves the blocks where one daughter runs straight on.
-CONSTRUCTIONS = ((0.9, 0.7, False), (0.6, 0.5, False), (0.75, 0.35, False), (0.45, 0.25, False),
-                 (1.2, 0.7, False), (0.9, 0.7, True), (0.6, 0.5, True), (0.75, 0.35, True))
+CONSTRUCTIONS = ((1.2, 0.7, False), (0.75, 0.7, False), (0.6, 0.5, False), (0.9, 0.7, False),
+                 (0.45, 0.25, False), (0.9, 0.7, True), (0.6, 0.5, True), (0.75, 0.35, True))
 CONSTRUCTION_GOOD = 0.3
 
 

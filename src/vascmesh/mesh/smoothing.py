@@ -103,7 +103,8 @@ def _corner_gradient(points: np.ndarray, corner_nodes: np.ndarray):
 def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndarray,
                        wall: np.ndarray | None = None, project=None, target: float = 0.55,
                        iterations: int = 200, step: float = 0.1, active_below: float = 0.75,
-                       rings: int = 2, margin: float = 0.05, off_surface: float = 0.1) -> np.ndarray:
+                       rings: int = 2, margin: float = 0.05, off_surface: float = 0.1,
+                       stall_window: int = 20, stall_gain: float = 0.003) -> np.ndarray:
     """Move the free nodes of a hexahedral block to raise its worst corner scaled Jacobians.
 
     Parameters
@@ -124,6 +125,8 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
     margin : the penalty acts on the corners within ``margin`` of the current worst.
     off_surface : wall nodes farther than this x their local edge length from the surface
         are moved freely (not projected): the construction put them inside the lumen.
+    stall_window, stall_gain : stop when the minimum rose by less than ``stall_gain`` over
+        the last ``stall_window`` iterations.
 
     Returns
     -------
@@ -195,8 +198,14 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
     min_cur = float(s_cell.min())
     eta = step
     failures = 0
-    for _ in range(iterations):
+    history = []
+    for iteration in range(iterations):
         if min_cur >= target:
+            break
+        # Stop when the worst corner has stopped rising (the steps then only trade
+        # corners near the minimum against each other, at full cost).
+        history.append(min_cur)
+        if iteration >= stall_window and min_cur - history[-stall_window] < stall_gain:
             break
         # Smoothed max-min: a quadratic penalty on the corners within ``margin`` of the
         # worst. When no step along that ascent keeps the worst corner from dropping (the
