@@ -73,3 +73,27 @@ def test_round_trip_wall_faces_in_memory(meshed):
     truth = fitted.sample(0.1)
     m = compare(net, truth.positions, truth.radii, truth.edges)
     assert m["truth_p95"] <= 0.15 and m["ext_p95"] <= 0.15 and m["coverage"] >= 0.98, m["truth_p95"]
+
+
+def test_short_daughter_ending_at_an_open_end_is_kept(tmp_path):
+    """A 3 mm daughter (r 1.2 mm) on an r 2 mm trunk: shorter than 2 hub radii, yet a real branch.
+
+    Its open end is ground truth that a vessel ends there: the spur rule must not prune it
+    (with open ends unprotected this surface gives 2 ends and no furcation).
+    """
+    from vascmesh import mesh, model
+    from vascmesh.export import write_mesh
+
+    (tmp_path / "y.txt").write_text("0 20 2.0 21 0 -1\n1 15 1.5 16 35 0\n2 3 1.2 4 -50 0\n")
+    fitted = model.fit(read(tmp_path / "y.txt"))
+    write_mesh(mesh.build(fitted, nodes=24), tmp_path / "wall.stl")
+    net = rosa(tmp_path / "wall.stl")
+    truth = fitted.sample(0.1)
+    got, want = net.topology(), truth.topology()
+    assert (len(got.inlets), len(got.outlets), len(got.furcations)) == (1, 2, 1)
+    ours = net.positions[np.concatenate([got.inlets, got.outlets])]
+    theirs = np.concatenate([want.inlets, want.outlets])
+    gap = np.linalg.norm(ours[:, None] - truth.positions[theirs][None], axis=2)
+    assert (gap.min(axis=0) <= 0.25 * truth.radii[theirs]).all(), gap.min(axis=0)
+    m = compare(net, truth.positions, truth.radii, truth.edges)
+    assert m["ext_p95"] <= 0.15 and m["truth_p95"] <= 0.15 and m["coverage"] >= 0.98, (m["ext_p95"], m["truth_p95"])
