@@ -76,7 +76,7 @@ def main() -> None:
         binary = fmt == "binary"
         best = None
         for _ in range(repeat):
-            with tempfile.TemporaryDirectory(dir=".") as tmp:
+            with tempfile.TemporaryDirectory() as tmp:
                 reset = _reset_peak()
                 _, wall, cpu = _timed(lambda: openfoam.write_polymesh(mesh, tmp, binary=binary))
                 peak = _status_mb("VmHWM") if reset else float("nan")

@@ -183,23 +183,16 @@ REAL_INPUTS = {
 }
 
 
-@pytest.mark.parametrize("name, options", [
-    ("ica", {}),
-    pytest.param("ideal", {}, marks=pytest.mark.xfail(
-        strict=True, reason="at the defaults (48 nodes) the ideal model's furcation still has 46 faces "
-        "with skewness > 4 (max 4.39; meshing issue 4); passes at 24 nodes")),
-    ("ideal", {"nodes": 24}),
-    ("stress_trifurcation_nonplanar", {}),
-], ids=["ica", "ideal-defaults", "ideal-24-nodes", "stress-trifurcation-nonplanar"])
-def test_checkmesh_real_networks(foam, shared_data, tmp_path, name, options):
+@pytest.mark.parametrize("name", ["ica", "ideal", "stress_trifurcation_nonplanar"])
+def test_checkmesh_real_networks(foam, shared_data, tmp_path, name):
     """checkMesh -allGeometry -allTopology on cases written from vascmesh.mesh.build at the
-    mesher's defaults (48 nodes, density 0.25) unless ``options`` say otherwise. The
-    trifurcation skips (with build's message) while build refuses to mesh it."""
+    mesher's defaults (48 nodes, density 0.25). The trifurcation skips (with build's
+    message) while build refuses to mesh it."""
     if name.startswith("stress"):
         path = EXAMPLES / f"{name}.txt"
     else:
         path = data_file(shared_data, REAL_INPUTS[name])
-    mesh = built_mesh(path, **options)
+    mesh = built_mesh(path)
     openfoam.write_case(mesh, tmp_path / name)
     log = check_mesh(foam, tmp_path / name, "-allGeometry", "-allTopology")
     assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
@@ -258,9 +251,11 @@ def test_ica_with_extensions_solved_conserves_mass(foam, shared_data, tmp_path):
     path = data_file(shared_data, REAL_INPUTS["ica"])
     mesh = built_mesh(path, extensions=5.0, nodes=16, density=0.6, counts=(2, 2))
     case = tmp_path / "ica"
-    # 150 SIMPLE iterations: every iteration ends with a conservative flux, so the
-    # balance is checked without paying for full convergence.
-    openfoam.write_case(mesh, case, inlet_velocity=0.1, end_time=150, non_orthogonal_correctors=1)
+    # 300 SIMPLE iterations, not full convergence: each iteration ends with a flux that is
+    # conservative up to the pressure solve's residual, and the imbalance falls with it
+    # (measured on this case: 1.9e-6 after 50 iterations, 2e-7 to 1.7e-6 after 150,
+    # 7e-8 after 300).
+    openfoam.write_case(mesh, case, inlet_velocity=0.1, end_time=300, non_orthogonal_correctors=1)
     check_mesh(foam, case)
     run = foam("simpleFoam", case, timeout=300)
     assert run.returncode == 0, run.stdout[-2000:]

@@ -56,7 +56,7 @@ HEX_FACES = np.array([
 ])
 
 _LABEL_MAX = 2**31 - 1  # Debian's OpenFOAM uses 32-bit labels
-_CHUNK = 1 << 20  # cells, faces or rows handled at once (bounded working memory)
+_CHUNK = 1 << 18  # cells, faces or rows handled at once (bounded working memory)
 _BUCKET_ENTRIES = 1 << 25  # face keys sorted at once (256 MB of uint64)
 _DEFAULT_DIGITS = 12  # significant digits of the largest coordinate
 
@@ -152,17 +152,17 @@ def _cell_faces(cells: np.ndarray, cell: np.ndarray, local: np.ndarray) -> np.nd
     return flat[index].astype(np.int32, copy=False)
 
 
-def _quad_keys(quads, n_points: int, primary_only: bool = False):
+def _quad_keys(quads, n_points: int, second: bool = True, turn: bool = True):
     """Exact keys of quads, whatever their starting vertex or turning sense.
 
     A quad is known by its two diagonals: ``k1 = lo * P + hi`` for the diagonal
     holding its smallest vertex ``lo`` (``hi`` the vertex opposite), ``k2`` the same
-    for the other diagonal. ``turn`` is True when the vertex after ``lo`` is the
+    for the other diagonal. ``turns`` is True when the vertex after ``lo`` is the
     smaller end of the other diagonal: a face seen from its two cells turns both
     ways, a boundary quad listed outward turns like its cell's face.
 
-    ``quads`` is an (n, 4) array or its four columns; with ``primary_only`` True only
-    ``k1`` is computed (``k2``, ``turn`` are None), with None ``k1`` and ``turn``.
+    ``quads`` is an (n, 4) array or its four columns. Returns ``(k1, k2, turns)``
+    (int64, int64, bool), ``k2`` / ``turns`` None when not asked for.
     """
     a, b, c, d = (quads[:, j] for j in range(4)) if isinstance(quads, np.ndarray) else quads
     lo0, hi0 = np.minimum(a, c), np.maximum(a, c)
@@ -171,13 +171,16 @@ def _quad_keys(quads, n_points: int, primary_only: bool = False):
     lo = np.where(first, lo0, lo1)
     p = np.int64(n_points)
     k1 = lo.astype(np.int64) * p + np.where(first, hi0, hi1)
-    if primary_only:
-        return k1, None, None
-    other_lo = np.where(first, lo1, lo0)
-    k2 = None if primary_only is None else other_lo.astype(np.int64) * p + np.where(first, hi1, hi0)
-    # vertex after lo: a->b, c->d, b->c, d->a
-    after = np.where(first, np.where(lo == a, b, d), np.where(lo == b, c, a))
-    return k1, k2, after == other_lo
+    k2 = turns = None
+    if second or turn:
+        other_lo = np.where(first, lo1, lo0)
+    if second:
+        k2 = other_lo.astype(np.int64) * p + np.where(first, hi1, hi0)
+    if turn:
+        # vertex after lo: a->b, c->d, b->c, d->a
+        after = np.where(first, np.where(lo == a, b, d), np.where(lo == b, c, a))
+        turns = after == other_lo
+    return k1, k2, turns
 
 
 class _FaceSource:
@@ -195,7 +198,8 @@ class _FaceSource:
         self.n_total = self.n_cell_faces + boundary_quads.shape[0]
         self.index_bits = max(1, int(self.n_total - 1).bit_length())
         self.key_bits = 63 - self.index_bits
-        # The exact primary key lo * P + hi when it fits, else a hash of both diagonals.
+        # The exact key lo * P + hi when it fits beside the index and turn bit, else a
+        # hash of both diagonals (P = 24.7 M points, 145 M faces: 50 + 28 + 1 > 64 bits).
         self.exact = n_points * n_points <= (1 << self.key_bits)
 
     def vertices(self, ids: np.ndarray) -> np.ndarray:
@@ -227,8 +231,7 @@ class _FaceSource:
             yield ids, [quads[:, k] for k in range(4)]
 
     def words(self, ids, columns) -> np.ndarray:
-        # The exact key needs no second diagonal key (primary_only=None: k1 and turn).
-        k1, k2, turn = _quad_keys(columns, self.n_points, primary_only=None if self.exact else False)
+        k1, k2, turn = _quad_keys(columns, self.n_points, second=not self.exact)
         if self.exact:
             key = k1.view(np.uint64)
         else:
@@ -304,8 +307,8 @@ def _pair_sorted(source, words, out) -> None:
         # mesh occurs exactly twice, so two different faces whose keys collide make a run
         # of four (resolved exactly below), never a run of two.
         check = boundary
-        k1i, k2i, _ = _quad_keys(source.vertices(i[check]), source.n_points)
-        k1j, k2j, _ = _quad_keys(source.vertices(j[check]), source.n_points)
+        k1i, k2i, _ = _quad_keys(source.vertices(i[check]), source.n_points, turn=False)
+        k1j, k2j, _ = _quad_keys(source.vertices(j[check]), source.n_points, turn=False)
         differ = np.zeros(i.shape[0], dtype=bool)
         differ[check] = (k1i != k1j) | (k2i != k2j)
         if differ.any():
@@ -399,8 +402,9 @@ def _check_right_handed(points, hexes, mesh) -> None:
     """Refuse left-handed or flat cells: their faces would all point inward."""
     bad = []
     for start in range(0, hexes.shape[0], 1 << 16):
+        rows_t = hexes[start:start + (1 << 16)].T
         # Corners as (3, 8, n): every coordinate of every corner a contiguous row.
-        c = np.ascontiguousarray(points[hexes[start:start + (1 << 16)]].transpose(2, 1, 0))
+        c = np.stack([points[:, k][rows_t] for k in range(3)])
         # Centre Jacobian columns d x / d(xi, eta, zeta), (3, n) each: +side minus -side
         # corner sums (plain adds: a threaded BLAS product on tiny matrices spins on a busy
         # machine).
