@@ -218,18 +218,18 @@ def test_ascii_rendering_matches_python_formatting():
     labels = rng.integers(0, 10**7, size=(500, 4))
     labels[0] = [0, 9, 10, 99]
     labels[1] = [10**4 - 1, 10**4, 10**6, 10**7 - 1]  # across the 4-digit table groups
-    text = openfoam._label_rows(labels, "4(", ")\n").decode()
+    text = bytes(openfoam._label_rows(labels, "4(", ")\n")).decode()
     # Right-aligned in the widest label's width (OpenFOAM reads any whitespace).
     assert text == "".join(f"4({a:7d} {b:7d} {c:7d} {d:7d})\n" for a, b, c, d in labels)
     big = np.array([[0], [123456789], [2**31 - 1]])
-    assert openfoam._label_rows(big).decode() == "".join(f"{v:10d}\n" for v in big.ravel())
+    assert bytes(openfoam._label_rows(big)).decode() == "".join(f"{v:10d}\n" for v in big.ravel())
     values = rng.normal(scale=0.05, size=(500, 3))
     values[0] = [0.0, -0.0, 1e-3]
     values[1] = [-0.1, 0.25, 0.123456789012]
     values[2] = [-1.5, -12.25, 3e-13]  # whole digits and a sign before a shorter number
     decimals = openfoam._decimals_for(values, 12)
     assert decimals == 10  # 12 significant digits on |-12.25|
-    text = openfoam._vector_rows(values, decimals).decode()
+    text = bytes(openfoam._vector_rows(values, decimals)).decode()
     back = np.array(re.sub(r"[()]", " ", text).split(), float).reshape(-1, 3)
     assert np.abs(back - values).max() <= 0.5 * 10.0**-decimals * (1 + 1e-9)
     lines = text.splitlines()
@@ -305,6 +305,22 @@ def test_hashed_face_keys_give_the_same_polymesh(monkeypatch, key_bits):
     tripled.hexahedra = np.concatenate([tripled.hexahedra, tripled.hexahedra[:1]])
     with pytest.raises(MeshError, match="more than two cells"):
         openfoam.to_polymesh(tripled)
+
+
+@pytest.mark.parametrize("binary, chunk", [(False, 7), (True, 7), (False, 1)])
+def test_chunked_conversion_and_writing_give_the_same_files(monkeypatch, tmp_path, binary, chunk):
+    """Large meshes are matched, ordered and written in chunks: with tiny chunks (runs of
+    equal keys cut at slice ends, many word blocks, many text blocks) the files are
+    byte for byte those written in one piece."""
+    mesh = tube_mesh(n_circ=16, n_rings=2, n_axial=7, axis=(1.0, 0.2, 0.4), label_dtype=np.int32)
+    openfoam.write_polymesh(mesh, tmp_path / "whole", binary=binary)
+    monkeypatch.setattr(openfoam, "_CHUNK", chunk)  # 1: every run of two crosses a slice end
+    poly = openfoam.write_polymesh(mesh, tmp_path / "chunked", binary=binary)
+    assert poly.n_faces > 50 * 7
+    for name in ("points", "faces", "owner", "neighbour", "boundary"):
+        a = (tmp_path / "whole/constant/polyMesh" / name).read_bytes()
+        b = (tmp_path / "chunked/constant/polyMesh" / name).read_bytes()
+        assert a == b, name
 
 
 def test_int32_and_int64_connectivity_write_the_same_files(tmp_path):

@@ -615,9 +615,9 @@ def _label_width(values: np.ndarray) -> int:
     return len(str(int(values.max()))) if values.size else 1
 
 
-def _label_rows(rows: np.ndarray, prefix: str = "", suffix: str = "\n", width: int | None = None) -> bytes:
-    """Rows of labels as text, ``prefix a b c suffix`` per row, each label right-aligned in
-    ``width`` characters (default: the widest)."""
+def _label_rows(rows: np.ndarray, prefix: str = "", suffix: str = "\n", width: int | None = None) -> memoryview:
+    """Rows of labels as text (ASCII bytes), ``prefix a b c suffix`` per row, each label
+    right-aligned in ``width`` characters (default: the widest)."""
     rows = rows.reshape(rows.shape[0], -1)
     n, m = rows.shape
     width = _label_width(rows) if width is None else width
@@ -634,11 +634,12 @@ def _label_rows(rows: np.ndarray, prefix: str = "", suffix: str = "\n", width: i
     separators[-1] = suf[0]
     blocks[:, :, width] = separators
     out[:, len(pre) + m * (width + 1):] = np.frombuffer(suf[1:], dtype=np.uint8)
-    return out.tobytes()
+    return memoryview(out).cast("B")  # written as is: no copy into a bytes object
 
 
-def _vector_rows(rows: np.ndarray, decimals: int, whole_width: int | None = None) -> bytes:
-    """Rows ``(x y z)`` in fixed point with ``decimals`` digits (1..16), right-aligned."""
+def _vector_rows(rows: np.ndarray, decimals: int, whole_width: int | None = None) -> memoryview:
+    """Rows ``(x y z)`` (ASCII bytes) in fixed point with ``decimals`` digits (1..16),
+    right-aligned."""
     n, m = rows.shape
     values = rows.reshape(-1)
     q = np.rint(np.abs(values) * 10.0 ** decimals).astype(np.uint64)
@@ -662,7 +663,7 @@ def _vector_rows(rows: np.ndarray, decimals: int, whole_width: int | None = None
     if neg.size:  # the sign goes just before the first digit
         n_digits = 1 + (whole[neg][:, None] >= _POW10[1:whole_width][None, :]).sum(axis=1)
         blocks[neg // m, neg % m, whole_width - n_digits] = ord("-")
-    return out.tobytes()
+    return memoryview(out).cast("B")  # written as is: no copy into a bytes object
 
 
 def _decimals_for(values: np.ndarray, digits: int) -> int:
