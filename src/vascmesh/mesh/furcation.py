@@ -61,6 +61,8 @@ SEPARATION_REACH = 0.6
 CONSTRUCTIONS = ((1.2, 0.7, False), (0.75, 0.7, False), (0.6, 0.5, False), (0.9, 0.7, False),
                  (0.45, 0.25, False), (0.9, 0.7, True), (0.6, 0.5, True), (0.75, 0.35, True))
 CONSTRUCTION_GOOD = 0.3
+# Constructions are compared on the cells around the fold only (see block_min_quality).
+CONSTRUCTION_ROWS = 8
 
 
 @dataclass(eq=False)
@@ -136,7 +138,9 @@ class BifurcationBlock:
             out = store.add(d.outlet)
             sweeps.append([first] + list(mid) + [out])
             outlets[j] = out
-        return {"inlet": inlet, "sweeps": sweeps, "outlets": outlets}
+        crease = getattr(self, "crease", None)
+        return {"inlet": inlet, "sweeps": sweeps, "outlets": outlets,
+                "crease": upper_ids[crease] if crease is not None else np.zeros(0, dtype=np.int64)}
 
 
 class _Tube:
@@ -495,6 +499,8 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
     block.tubes = list(tubes)
     block.upper = upper
     block.separation_upper = separation[upper]
+    # the separation surface's wall nodes (the crease over the apex), in separation_upper order
+    block.crease = np.isin(np.flatnonzero(upper), template.wall)
     block.mirror = template.mirror
     return block
 
@@ -542,13 +548,27 @@ def furcation_block(inlet, outlets, tubes, vessels, template, density: float, ap
     return block
 
 
-def block_min_quality(block, template) -> tuple[int, float]:
-    """(number of cells with scaled Jacobian <= 0, minimum scaled Jacobian) of a block."""
-    from vascmesh.mesh.smoothing import corner_scaled_jacobian
+def block_min_quality(block, template, fold_rows: int | None = None) -> tuple[int, float]:
+    """(number of cells with scaled Jacobian <= 0, minimum scaled Jacobian) of a block.
 
-    store, hexes, _, _ = block_cells(block, template)
-    cell = corner_scaled_jacobian(store.points(), hexes).min(axis=1)
-    return int((cell <= 0).sum()), float(cell.min())
+    ``fold_rows``: only the cells of the last ``fold_rows`` section pairs of the trunk and
+    the first ``fold_rows`` of each daughter sweep (around the fold, where a bifurcation
+    block's poor cells are; the rest is swept along single tubes); None: all cells.
+    """
+    from vascmesh.mesh.quality import swept_scaled_jacobian
+
+    store = _LocalStore()
+    ids = block.allocate(store)
+    pts = store.points()
+    n_bad, min_quality = 0, np.inf
+    for k, sweep in enumerate(ids["sweeps"]):
+        rows = np.stack(sweep)
+        if fold_rows is not None:
+            rows = rows[-fold_rows - 1:] if k == 0 else rows[:fold_rows + 1]
+        cell = swept_scaled_jacobian(pts[rows], template.quads)
+        n_bad += int((cell <= 0).sum())
+        min_quality = min(min_quality, float(cell.min()))
+    return n_bad, min_quality
 
 
 def _best_construction(inlet, outlets, tubes, vessels, template, density, apex, options):
@@ -564,7 +584,7 @@ def _best_construction(inlet, outlets, tubes, vessels, template, density, apex, 
                                 separation_bisects=separation_bisects, **options)
         except MeshError:
             continue
-        n_bad, min_quality = block_min_quality(block, template)
+        n_bad, min_quality = block_min_quality(block, template, fold_rows=CONSTRUCTION_ROWS)
         if best_key is None or (n_bad, -min_quality) < best_key:
             best, best_key = block, (n_bad, -min_quality)
         if n_bad == 0 and min_quality >= CONSTRUCTION_GOOD:
@@ -631,6 +651,12 @@ def block_cells(block, template):
         rows = np.stack(sweep)
         wall[rows[:, template.wall].ravel()] = True
         hexes.append(np.concatenate([rows[:-1][:, quads], rows[1:][:, quads]], axis=2).reshape(-1, 8))
+    # The crease (the separation surface's boundary, where the daughters' walls meet)
+    # is not held on the tubes: the wedge there makes the daughters' first wall cells
+    # thin, and letting the optimisation round it off is what lifts them (an apex
+    # smoothing; the crease is a line of the surface, so it stays within a fraction of a
+    # cell of it).
+    wall[np.asarray(ids.get("crease", []), dtype=np.int64)] = False
     fixed = np.zeros(store.count, dtype=bool)
     fixed[ids["inlet"]] = True
     for out in ids["outlets"].values():

@@ -101,10 +101,10 @@ def _corner_gradient(points: np.ndarray, corner_nodes: np.ndarray):
 
 
 def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndarray,
-                       wall: np.ndarray | None = None, project=None, target: float = 0.55,
+                       wall: np.ndarray | None = None, project=None, target: float = 0.5,
                        iterations: int = 200, step: float = 0.1, active_below: float = 0.75,
                        rings: int = 2, margin: float = 0.05, off_surface: float = 0.1,
-                       stall_window: int = 20, stall_gain: float = 0.003) -> np.ndarray:
+                       stall_window: int = 10, stall_gain: float = 0.005) -> np.ndarray:
     """Move the free nodes of a hexahedral block to raise its worst corner scaled Jacobians.
 
     Parameters
