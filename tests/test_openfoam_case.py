@@ -142,6 +142,8 @@ def test_hagen_poiseuille_pressure_gradient(foam, tmp_path):
     p_section = np.bincount(section, p * area) / np.bincount(section, area)
     downstream = z_section > 0.5 * length_mm * 1e-3
     gradient = -np.polyfit(z_section[downstream], p_section[downstream], 1)[0]
+    print(f"Hagen-Poiseuille: {mesh.n_cells} cells, downstream-half gradient {gradient / expected - 1:+.2%} "
+          "from 8 nu Q / (pi R^4)")
     assert gradient == pytest.approx(expected, rel=0.02)
     # The drop from the first downstream-half section to the outlet (p = 0) as well.
     first = np.flatnonzero(downstream)[0]
