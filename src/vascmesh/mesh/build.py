@@ -267,7 +267,10 @@ def _repaired_block(fid, furcation, template, density, timings, repaired) -> _Bl
     variants.sort(key=lambda item: rank(item[0]))
     piece, kept = variants[0][0], variants[0][1]
     if not optimised and piece.min_quality < OPTIMISE_BELOW:
-        for trial, name, params in variants[:2]:
+        # The plain block is optimised first even when a repair ranks better unoptimised:
+        # its optimisation also untangles mildly inverted cells (BraVa P1 furcations 31, 66).
+        plain = next(v for v in variants if v[1] is None)
+        for trial, name, params in [plain] + [v for v in variants[:2] if v is not plain]:
             try:
                 candidate = make(params, True)
             except MeshError:
