@@ -7,25 +7,36 @@ Construction of a bifurcation (after Decroocq et al., MedIA 2023, section 3.2)
    lies across the daughters: ``e2`` points from the second daughter toward the
    first, ``e1 = e2 x n``. Half ``y >= 0`` of the template belongs to the first
    daughter, half ``y <= 0`` to the second.
-2. The separation surface is the half O-grid (the template's half ``y > 0``) laid in
-   the plane through the split line and the inlet normal: a template node at polar
-   (rho, phi) goes to ``c0 + rho D(phi) (cos phi e1 + sin phi m)`` where ``D(phi)`` is
-   where a ray from the inlet centre leaves the furcation surface (the union of the
-   daughter tubes, each a union of spheres of the 4-D curve): its boundary is the
-   crease where the daughters' walls meet, over the apex.
-3. Each daughter's first "section" is the O-grid folded along the split line: its
-   half of the inlet, and the separation surface as the other half (mirrored for the
-   first daughter). Its block is swept from that folded section to the outlet
-   section along the daughter's tube: every node is written in tube coordinates
-   (tube parameter tau, and X, Y in the tube's rotation-minimizing frame in units of
-   the tube radius) at both ends and interpolated linearly in between, so wall nodes
-   stay on the tube (the furcation surface), and the fold opens gradually.
-
-4. The block is then optimised (:func:`optimise_block`, :mod:`vascmesh.mesh.smoothing`):
+2. A trunk of sections of the union of the tubes runs from the inlet to the split
+   section, where the daughter centrelines, compared at equal arc length from the inlet
+   (:func:`_split_parameters`), are ``split_fraction`` mean radii apart.
+3. The separation surface is the half O-grid (the template's half ``y > 0``) laid in
+   the plane through the split line and ``m`` (the split normal, tilted toward the apex,
+   or the bisector of the daughters' directions): a template node at polar (rho, phi)
+   goes to ``c + rho D(phi) (cos phi e1 + sin phi m)`` where ``D(phi)`` is where a ray
+   from the split centre leaves the furcation surface (the union of the daughter tubes,
+   each a union of spheres of the 4-D curve): its boundary is the crease where the
+   daughters' walls meet, over the apex -- but never more than ``separation_reach`` of
+   the way to an outlet plane (:func:`_separation_limit`; the crease is then rounded off
+   inside the lumen).
+4. Each daughter's first "section" is the O-grid folded along the split line: its
+   half of the split section, and the separation surface as the other half (mirrored
+   for the first daughter). Its block is swept from that folded section to the outlet
+   section along the daughter's tube: every node is written in tube coordinates (tau of
+   the nearest centreline point, X, Y in the tube's rotation-minimizing frame and Z
+   along its tangent, in units of the tube radius) at both ends and interpolated in
+   between (Z back to 0), so wall nodes stay on the tube and the fold opens gradually.
+5. A few placements of the split and of the separation (:data:`CONSTRUCTIONS`) are
+   built -- a construction is cheap -- and the first whose cells around the fold all
+   reach :data:`CONSTRUCTION_GOOD` (else the best) is kept.
+6. The block is then optimised (:func:`optimise_block`, :mod:`vascmesh.mesh.smoothing`):
    a max-min ascent of the corner scaled Jacobians over the block's free nodes (not the
-   inlet / outlet sections, shared with the vessels; wall nodes slide on the tubes). The
-   fold makes the daughters' first cells sheared; on ICA this raises the blocks' minimum
-   from 0.34 / 0.41 to 0.54 / 0.53 (and OpenFOAM's max skewness from 5.4 to 3.2).
+   inlet / outlet sections, shared with the vessels; wall nodes slide on the tubes, the
+   crease and the nodes the construction left inside the lumen move freely).
+
+Measured (benchmarks/bench_furcation.py, nodes=48, density=0.25, counts=(4, 4)): BraVa P1,
+78 bifurcations, every block valid (before: 9 blocks with 8,065 cells <= 0), 8 blocks
+under 0.25 (worst 0.02: thin wall cells at a sharp crease), median 0.47; ICA 0.50 / 0.50.
 
 n-furcations (degree >= 3) are built by :mod:`vascmesh.mesh.nfurcation`.
 
@@ -576,7 +587,15 @@ def _best_construction(inlet, outlets, tubes, vessels, template, density, apex, 
     :data:`CONSTRUCTION_GOOD`, else the best one tried (fewest inverted cells, then
     highest minimum). A construction costs ~0.03 s, the optimisation 3-30 times more, so
     the placement of the split and of the separation surface is chosen first."""
-    best, best_key = None, None
+    key = (id(inlet), tuple(id(t) for t in tubes), id(template), float(density),
+           tuple(sorted((k, repr(v)) for k, v in options.items())))
+    remembered = _CHOSEN.get(key)
+    if remembered is not None and remembered[0] is inlet:
+        split_fraction, separation_reach, separation_bisects = remembered[1]
+        return _nfurcation(inlet, outlets, tubes, vessels, template, density, apex=apex,
+                           split_fraction=split_fraction, separation_reach=separation_reach,
+                           separation_bisects=separation_bisects, **options)
+    best, best_key, chosen = None, None, None
     for split_fraction, separation_reach, separation_bisects in CONSTRUCTIONS:
         try:
             block = _nfurcation(inlet, outlets, tubes, vessels, template, density, apex=apex,
@@ -587,11 +606,22 @@ def _best_construction(inlet, outlets, tubes, vessels, template, density, apex, 
         n_bad, min_quality = block_min_quality(block, template, fold_rows=CONSTRUCTION_ROWS)
         if best_key is None or (n_bad, -min_quality) < best_key:
             best, best_key = block, (n_bad, -min_quality)
+            chosen = (split_fraction, separation_reach, separation_bisects)
         if n_bad == 0 and min_quality >= CONSTRUCTION_GOOD:
             break
     if best is None:
         return _nfurcation(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
+    if len(_CHOSEN) >= 1024:
+        _CHOSEN.clear()
+    # the inlet Section itself is kept with the choice, so its id cannot be reused
+    _CHOSEN[key] = (inlet, chosen)
     return best
+
+
+# The construction chosen for a furcation, by identity of its inlet section, tubes and
+# template: a caller that ranks the unoptimised block and then builds it optimised (as
+# mesh.build does) pays for the search once.
+_CHOSEN: dict = {}
 
 
 def _all_tubes(block, tubes):
