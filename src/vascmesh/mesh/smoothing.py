@@ -53,7 +53,12 @@ def corner_scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, gradient: 
     """
     # Structure of arrays: (H, 8) per coordinate; numpy vectorises these far better than
     # (H, 8, 3) arrays with np.cross (an inner dimension of 3).
-    px, py, pz = (np.ascontiguousarray(points[:, k])[hexahedra] for k in range(3))
+    if 3 * hexahedra.size < points.shape[0]:
+        # a few cells of a large block (the optimisation's trial steps): gather them first
+        corners = points[hexahedra]
+        px, py, pz = corners[..., 0], corners[..., 1], corners[..., 2]
+    else:
+        px, py, pz = (np.ascontiguousarray(points[:, k])[hexahedra] for k in range(3))
     ax, ay, az = px[:, _XI] - px, py[:, _XI] - py, pz[:, _XI] - pz
     bx, by, bz = px[:, _ETA] - px, py[:, _ETA] - py, pz[:, _ETA] - pz
     cx, cy, cz = px[:, _ZETA] - px, py[:, _ZETA] - py, pz[:, _ZETA] - pz
@@ -133,8 +138,6 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
     (P, 3) the optimised coordinates (a new array; ``points`` is not modified). The
     minimum corner scaled Jacobian of the block is never lower than the input's.
     """
-    from scipy import sparse
-
     pts = np.array(points, dtype=np.float64)
     n_points = pts.shape[0]
     if hexahedra.shape[0] == 0:
@@ -164,13 +167,10 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
         on_wall[:] = False
     if not free.any():
         return pts
-    # Every corner as (corner node, xi, eta, zeta) rows; node -> cells incidence.
+    # Every corner as (corner node, xi, eta, zeta) rows.
     corner_nodes = np.stack([cells[:, _CORNER], cells[:, _XI], cells[:, _ETA], cells[:, _ZETA]], axis=2)
     corner_rows = corner_nodes.reshape(-1, 4)
     n_cells = cells.shape[0]
-    incidence = sparse.csr_matrix((np.ones(cells.size, dtype=np.int8),
-                                   (cells.ravel(), np.repeat(np.arange(n_cells), 8))),
-                                  shape=(n_points, n_cells))
     # Squared local edge length per node (mean over its corners' three edges).
     edge2 = np.zeros(n_points)
     np.add.at(edge2, corner_nodes[..., 0].ravel(), sum(
@@ -217,19 +217,22 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
         weight = 2.0 * (goal - s_hot)  # -dE/ds
         nodes = corner_rows[hot].ravel()
         g = (grad * weight[:, None, None]).reshape(-1, 3)
-        moved = np.unique(nodes)
-        moved = moved[free[moved]]
+        # Gradient summed per node over the whole block's numbering (bincount over P is
+        # cheaper than a sort-based unique of the hot corners' nodes).
+        touched = np.zeros(n_points, dtype=bool)
+        touched[nodes] = True
+        moved = np.flatnonzero(touched & free)
         if moved.size == 0:
             break
-        local = np.searchsorted(moved, nodes)
-        keep = (local < moved.size) & (moved[np.minimum(local, moved.size - 1)] == nodes)
-        ascent = np.stack([np.bincount(local[keep], weights=g[keep, k], minlength=moved.size)
+        ascent = np.stack([np.bincount(nodes, weights=g[:, k], minlength=n_points)[moved]
                            for k in range(3)], axis=1) * (h[moved] ** 2)[:, None]
         norm = np.linalg.norm(ascent, axis=1) / np.maximum(h[moved], 1e-300)
         if not norm.max() > 0:
             break
         ascent /= norm.max()
-        affected = np.unique(incidence[moved].indices)
+        is_moved = np.zeros(n_points, dtype=bool)
+        is_moved[moved] = True
+        affected = np.flatnonzero(is_moved[cells].any(axis=1))
         e_old = np.sum(np.maximum(goal - s_cell[affected], 0.0) ** 2)
         others = np.ones(n_cells, dtype=bool)
         others[affected] = False
