@@ -161,7 +161,17 @@ def write_vtu(mesh, path, scaled_jacobian=None, boundary: bool = True, **options
     """
     if options:
         raise WriteError(f"{path}: unknown .vtu option(s) {sorted(options)}")
-    path = Path(path)
+
+    def grid(target, points, cells, cell_type, cell_data, point_data):
+        _write_xml_grid(target, points, cells, cell_type, cell_data, point_data, list(mesh.patch_names))
+
+    return _write_volume_and_boundary(mesh, Path(path), grid, scaled_jacobian, boundary)
+
+
+def _write_volume_and_boundary(mesh, path: Path, write_grid, scaled_jacobian, boundary: bool) -> list[Path]:
+    """Write the boundary quads (``patch`` cell array, ``mesh_node`` point array) to
+    ``<stem>_boundary<suffix>`` and the hexahedra to ``path``, each atomically, with
+    ``write_grid(target, points, cells, vtk_cell_type, cell_data, point_data)``."""
     from vascmesh.export import boundary_path
 
     written = []
@@ -170,13 +180,11 @@ def write_vtu(mesh, path, scaled_jacobian=None, boundary: bool = True, **options
             bpath = boundary_path(path)
             bpoints, bquads, mesh_node = boundary_submesh(mesh)
             with atomic_path(bpath) as tmp:
-                _write_xml_grid(tmp, bpoints, bquads, VTK_QUAD,
-                                {"patch": np.asarray(mesh.boundary_patch).astype(np.int32)},
-                                {"mesh_node": mesh_node}, list(mesh.patch_names))
+                write_grid(tmp, bpoints, bquads, VTK_QUAD,
+                           {"patch": np.asarray(mesh.boundary_patch).astype(np.int32)}, {"mesh_node": mesh_node})
             written.append(bpath)
         with atomic_path(path) as tmp:
-            _write_xml_grid(tmp, mesh.points, mesh.hexahedra, VTK_HEXAHEDRON,
-                            cell_arrays(mesh, scaled_jacobian), {})
+            write_grid(tmp, mesh.points, mesh.hexahedra, VTK_HEXAHEDRON, cell_arrays(mesh, scaled_jacobian), {})
     except OSError as exc:
         raise WriteError(f"{path}: {exc}") from exc
     return [path] + written
@@ -233,24 +241,7 @@ def write_legacy(mesh, path, scaled_jacobian=None, boundary: bool = True, **opti
     if mesh.n_points >= 2**31:
         raise WriteError(f"{path}: legacy VTK stores node indices as int32; {mesh.n_points} nodes is too many "
                          "(write .vtu instead)")
-    from vascmesh.export import boundary_path
-
-    written = []
-    try:
-        if boundary:
-            bpath = boundary_path(path)
-            bpoints, bquads, mesh_node = boundary_submesh(mesh)
-            with atomic_path(bpath) as tmp:
-                _write_legacy_grid(tmp, bpoints, bquads, VTK_QUAD,
-                                   {"patch": np.asarray(mesh.boundary_patch).astype(np.int32)},
-                                   {"mesh_node": mesh_node})
-            written.append(bpath)
-        with atomic_path(path) as tmp:
-            _write_legacy_grid(tmp, mesh.points, mesh.hexahedra, VTK_HEXAHEDRON,
-                               cell_arrays(mesh, scaled_jacobian), {})
-    except OSError as exc:
-        raise WriteError(f"{path}: {exc}") from exc
-    return [path] + written
+    return _write_volume_and_boundary(mesh, Path(path), _write_legacy_grid, scaled_jacobian, boundary)
 
 
 def to_vtk(mesh, scaled_jacobian=None):
