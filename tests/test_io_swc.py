@@ -116,3 +116,13 @@ def test_round_trip_generated_tree_exact(tmp_path):
     np.testing.assert_array_equal(back.positions[index], net.positions)
     np.testing.assert_array_equal(back.radii[index], net.radii)
     assert_same_network(net, back)
+
+
+def test_writing_a_directed_ring_is_refused_not_a_hang(tmp_path):
+    """A closed ring (every point one edge in, one out) has no root: SWC cannot hold it."""
+    from vascmesh.errors import WriteError
+
+    ring = Network(np.eye(3) * 5.0, np.ones(3), np.array([[0, 1], [1, 2], [2, 0]]))
+    with pytest.raises(WriteError, match="cycle"):
+        vio.write(ring, tmp_path / "ring.swc")
+    assert not (tmp_path / "ring.swc").exists()

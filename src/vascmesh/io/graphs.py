@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from vascmesh.errors import ReadError, WriteError
-from vascmesh.io.repair import orient_from_inlets
+from vascmesh.io.repair import orient_from_inlets, with_loop_warning
 from vascmesh.network import Network
 
 RADIUS_COLUMNS = ("avgRadiusAvg", "radius", "avgRadius", "meanRadius", "radius_avg", "mean_radius")
@@ -228,10 +228,7 @@ def _undirected_network(path, positions, edges, edge_radius, inlet_index):
         inlet_index = None if inlet_index is None else int(old_to_new[inlet_index])
     directed, more = orient_from_inlets(network.positions, network.radii, network.edges, inlet_index)
     out = Network(network.positions, network.radii, directed)
-    loops = out.topology().loops
-    if loops:
-        notes.append(f"{loops} loop(s) (independent cycles): the graph is not a tree")
-    return out, notes + list(more)
+    return out, notes + list(more) + list(with_loop_warning(out).warnings)
 
 
 # ------------------------------------------------------------------------ GXL
@@ -350,10 +347,7 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
     if isolated.any():
         network, _ = network.subnetwork(~isolated)
         network = network.with_warnings(f"dropped {int(isolated.sum())} isolated nodes (no edge)")
-    loops = network.topology().loops
-    if loops:
-        network = network.with_warnings(f"{loops} loop(s) (independent cycles): the graph is not a tree")
-    return network
+    return with_loop_warning(network)
 
 
 # ------------------------------------------------------------------- dispatch

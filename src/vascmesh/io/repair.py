@@ -133,3 +133,40 @@ def orient_from_inlets(positions: np.ndarray, radii: np.ndarray, undirected: np.
     # Keep the downstream point's order so branch ids follow the file order.
     edges = edges[np.argsort(edges[:, 1], kind="stable")]
     return edges.astype(np.int64), notes
+
+
+def orient_network(network: Network, inlet_xyz=None, source=None) -> Network:
+    """Direct a freshly read undirected network from its inlets and report its loops.
+
+    The inlet is the point nearest ``inlet_xyz`` (mm) when given, else each tree's
+    largest-radius end point (:func:`orient_from_inlets`).
+    """
+    inlet_index = None
+    if inlet_xyz is not None:
+        inlet_index = int(cKDTree(network.positions).query(np.asarray(inlet_xyz, dtype=float))[1])
+    directed, notes = orient_from_inlets(network.positions, network.radii, network.edges, inlet_index)
+    out = Network(network.positions, network.radii, directed, network.warnings + tuple(notes),
+                  network.source if source is None else str(source))
+    return with_loop_warning(out)
+
+
+def with_loop_warning(network: Network) -> Network:
+    """The network, with a warning naming its loop count when it is not a forest."""
+    loops = network.topology().loops
+    if loops:
+        network = network.with_warnings(f"{loops} loop(s) (independent cycles): the graph is not a tree")
+    return network
+
+
+def forest_depths(parent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (number of ancestors) of each item of a forest given by ``parent`` (-1 at
+    roots), by pointer jumping in O(N log depth); and the items whose ancestor chain
+    never reaches a root (they lie on or below a cycle)."""
+    n = len(parent)
+    anc = np.where(parent >= 0, parent, np.arange(n))
+    depth = (parent >= 0).astype(np.int64)
+    for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 2):
+        depth = depth + depth[anc]
+        anc = anc[anc]
+    cyclic = np.flatnonzero(parent[anc] >= 0)
+    return depth, cyclic

@@ -20,7 +20,7 @@ import numpy as np
 
 from vascmesh.errors import ReadError, WriteError
 from vascmesh.io._atomic import atomic_open
-from vascmesh.io.repair import merge_coincident, repair_zero_radii
+from vascmesh.io.repair import forest_depths, merge_coincident, repair_zero_radii
 from vascmesh.network import Network
 
 
@@ -125,12 +125,8 @@ def read(path, inlet=None, repair: bool = True) -> Network:
 
 
 def _check_acyclic(path, parent_index: np.ndarray, ids: np.ndarray, numbers: np.ndarray) -> None:
-    """Raise when following parents from some point never reaches a root (pointer jumping)."""
-    n = len(parent_index)
-    anc = np.where(parent_index >= 0, parent_index, np.arange(n))
-    for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 2):
-        anc = anc[anc]
-    cyclic = np.flatnonzero(parent_index[anc] >= 0)
+    """Raise when following parents from some point never reaches a root."""
+    _, cyclic = forest_depths(parent_index)
     if cyclic.size:
         k = int(cyclic[0])
         raise ReadError(path, f"cycle: following the parents of point {ids[k]} never reaches a root",
@@ -151,7 +147,7 @@ def write(network: Network, path, precision: int = 17) -> None:
     n = network.n_points
     parent = np.full(n, -1, dtype=np.int64)
     parent[network.edges[:, 1]] = network.edges[:, 0]
-    order = _parents_first(parent)
+    order = _parents_first(parent, path)
     new_id = np.empty(n, dtype=np.int64)
     new_id[order] = np.arange(1, n + 1)
     p = parent[order]
@@ -166,19 +162,9 @@ def write(network: Network, path, precision: int = 17) -> None:
         np.savetxt(handle, table, fmt=["%d", "%d", fmt, fmt, fmt, fmt, "%d"], delimiter=" ")
 
 
-def _parents_first(parent: np.ndarray) -> np.ndarray:
+def _parents_first(parent: np.ndarray, path=None) -> np.ndarray:
     """Point order with every parent before its children (by depth, stable)."""
-    return np.argsort(depths(parent), kind="stable")
-
-
-def depths(parent: np.ndarray) -> np.ndarray:
-    """Number of ancestors of each point of a forest given by ``parent`` (-1 at roots),
-    by pointer jumping: O(N log depth)."""
-    n = len(parent)
-    ptr = np.where(parent >= 0, parent, np.arange(n))
-    steps = (parent >= 0).astype(np.int64)
-    while True:
-        steps = steps + steps[ptr]
-        ptr = ptr[ptr]
-        if np.array_equal(ptr, ptr[ptr]):
-            return steps
+    depth, cyclic = forest_depths(parent)
+    if cyclic.size:
+        raise WriteError(f"{path}: SWC holds trees only; point {int(cyclic[0])} lies on a directed cycle")
+    return np.argsort(depth, kind="stable")

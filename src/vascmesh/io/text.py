@@ -45,7 +45,7 @@ import numpy as np
 
 from vascmesh.errors import ReadError, WriteError
 from vascmesh.io._atomic import atomic_open
-from vascmesh.io.repair import merge_coincident, orient_from_inlets, repair_zero_radii
+from vascmesh.io.repair import forest_depths, merge_coincident, orient_network, repair_zero_radii
 from vascmesh.network import Network
 
 IDEAL_COLUMNS = ("id", "length", "radius", "n_points", "angle_deg", "parent_id", "azimuth_deg")
@@ -181,14 +181,7 @@ def _parents_first(path, ids: np.ndarray, parents: np.ndarray, numbers: np.ndarr
     self_parent = np.flatnonzero(parent_row == np.arange(len(ids)))
     if self_parent.size:
         raise ReadError(path, f"branch {ids[self_parent[0]]} is its own parent", line=int(numbers[self_parent[0]]))
-    # Depth by pointer jumping; a row that never reaches the root lies on a cycle.
-    n = len(ids)
-    anc = np.where(parent_row >= 0, parent_row, np.arange(n))
-    depth = (parent_row >= 0).astype(np.int64)
-    for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 2):
-        depth = depth + depth[anc]
-        anc = anc[anc]
-    cyclic = np.flatnonzero(parent_row[anc] >= 0)
+    depth, cyclic = forest_depths(parent_row)  # a row that never reaches the root lies on a cycle
     if cyclic.size:
         k = int(cyclic[0])
         raise ReadError(path, f"cycle: following the parents of branch {ids[k]} never reaches the root",
@@ -333,15 +326,7 @@ def read_pair(path, inlet: int | None = None) -> Network:
     network = repair_zero_radii(network, node_lines, nodes_path)
     inlet_xyz = network.positions[int(inlet)] if inlet is not None else None
     network = merge_coincident(network, what="coincident points")
-    inlet_index = None
-    if inlet_xyz is not None:
-        inlet_index = int(np.argmin(np.linalg.norm(network.positions - inlet_xyz, axis=1)))
-    directed, notes = orient_from_inlets(network.positions, network.radii, network.edges, inlet_index)
-    out = Network(network.positions, network.radii, directed, network.warnings + tuple(notes), str(nodes_path))
-    loops = out.topology().loops
-    if loops:
-        out = out.with_warnings(f"{loops} loop(s): the graph is not a tree")
-    return out
+    return orient_network(network, inlet_xyz, nodes_path)
 
 
 # ----------------------------------------------------------------------- dispatch

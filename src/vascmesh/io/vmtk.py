@@ -47,7 +47,7 @@ import numpy as np
 from vascmesh.errors import ReadError, WriteError
 from vascmesh.io._atomic import atomic_path
 from vascmesh.io._vtk import captured_vtk_errors
-from vascmesh.io.repair import merge_coincident, orient_from_inlets, repair_zero_radii
+from vascmesh.io.repair import merge_coincident, orient_network, repair_zero_radii
 from vascmesh.network import Network
 
 RADIUS_ARRAY = "MaximumInscribedSphereRadius"
@@ -269,17 +269,7 @@ def read(path, inlet: int | None = None, radius_array: str | None = None, merge_
     flow_directed = polydata.GetFieldData().GetArray(FLOW_DIRECTED)
     if flow_directed is not None and inlet is None and flow_directed.GetValue(0) == 1:
         return network
-    inlet_index = None
-    if inlet_xyz is not None:
-        from scipy.spatial import cKDTree
-
-        inlet_index = int(cKDTree(network.positions).query(inlet_xyz)[1])
-    directed, notes = orient_from_inlets(network.positions, network.radii, network.edges, inlet_index)
-    out = Network(network.positions, network.radii, directed, network.warnings + tuple(notes), str(path))
-    loops = out.topology().loops
-    if loops:
-        out = out.with_warnings(f"{loops} loop(s): the graph is not a tree")
-    return out
+    return orient_network(network, inlet_xyz, path)
 
 
 # ---------------------------------------------------------------------- writing
