@@ -4,8 +4,11 @@ Run by hand: ``.venv/bin/python benchmarks/bench_furcation.py [brava|ica]``.
 Parameters of issue 4: nodes=48, density=0.25, layers=(0.2, 0.4, 0.4), counts=(4, 4).
 Prints, per case, the CPU seconds of the block construction (including the choice among
 ``furcation.CONSTRUCTIONS``) and of the optimisation, the number of blocks with cells of
-scaled Jacobian <= 0 and under 0.25, and the worst blocks. Target (issue 4): a few
-seconds for all 78 BraVa blocks, every block valid, minimum >= 0.25.
+scaled Jacobian <= 0 and under 0.25, and the worst blocks; then the blocks under 0.25
+rebuilt as ``vascmesh.mesh.build`` does, from a model with that furcation's outlets cut
+further past the apex (``recut_outlets``, distances ``build.RECUT_OUTLET_RADII``), with
+its CPU seconds. Target (issue 4): a few seconds for all 78 BraVa blocks, every block
+valid, minimum >= 0.25.
 """
 
 from __future__ import annotations
@@ -56,6 +59,27 @@ def run(name: str) -> None:
     print(f"  blocks under 0.25: {int((mins < 0.25).sum())}; min {mins.min():.3f}, median {np.median(mins):.3f}")
     worst = np.argsort(mins)[:8]
     print("  worst blocks: " + ", ".join(f"{i} ({mins[i]:.3f})" for i in worst))
+
+    import importlib
+    build = importlib.import_module("vascmesh.mesh.build")
+    timings = {"furcation blocks": 0.0}
+    pieces = [_Piece(m, n) for m, n in minima]
+    repaired: list[str] = []
+    t0 = time.process_time()
+    build._recut_poor_blocks(model, pieces, template, 0.25, timings, repaired)
+    recut_s = time.process_time() - t0
+    mins = np.array([p.min_quality for p in pieces])
+    print(f"  longer outlet cuts: {len(repaired)} blocks, CPU s {recut_s:.2f}; blocks under 0.25 now "
+          f"{int((mins < 0.25).sum())}, min {mins.min():.3f}, inverted cells {sum(p.n_bad for p in pieces)}")
+    for line in repaired:
+        print("    " + line)
+
+
+class _Piece:
+    """The figures build's recut pass reads from a block."""
+
+    def __init__(self, min_quality, n_bad):
+        self.min_quality, self.n_bad = min_quality, n_bad
 
 
 if __name__ == "__main__":

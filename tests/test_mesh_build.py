@@ -361,8 +361,6 @@ def test_brava_assembly_int32_quality_of_the_written_arrays(brava_mesh):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="some BraVa furcation blocks still invert (folding model tubes, "
-                   "block construction: the furcation and model engineers' work in progress)")
 def test_brava_written_mesh_valid(brava_mesh, tmp_path):
     from vascmesh.export import write_mesh
     model, mesh = brava_mesh

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import data_file
+from vascmesh.errors import ModelError
 from test_mesh_build import PolyVessel, cap_components, check_conforming
 from vascmesh.mesh import build
 from vascmesh.mesh.quality import scaled_jacobian
@@ -205,8 +206,9 @@ def test_brava_all_bifurcations_meshed(shared_data):
     mesh = build(model, nodes=48, density=0.25, counts=(4, 4))
     assert sum(1 for k, _ in mesh.regions if k == "furcation") == len(model.furcations)
     assert int((mesh.cell_quality <= 0).sum()) == 0
-    # min >= 0.25 is not reached yet: test_brava_every_bifurcation_block_min_quarter (xfail)
-    assert mesh.cell_quality.min() > 0
+    # the blocks under 0.25 are rebuilt from longer outlet cuts (BraVa: 8 of them)
+    assert mesh.cell_quality.min() >= 0.25
+    assert sum("outlets cut" in r for r in mesh.repaired) >= 1
 
 
 @pytest.mark.parametrize("out_of_plane", [0.0, 25.0])
@@ -331,7 +333,33 @@ def test_brava_every_bifurcation_block_valid(brava_model, brava_blocks):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="8 BraVa P1 blocks stay under 0.25 (worst 0.02-0.06: 27, 40, 51, 74, "
-                   "thin wall cells at the crease where the daughters meet)")
-def test_brava_every_bifurcation_block_min_quarter(brava_blocks):
-    assert min(brava_blocks.values()) >= 0.25
+def test_brava_every_bifurcation_block_min_quarter(brava_model, brava_blocks):
+    """The blocks under 0.25 (8: the separation ends inside the lumen, worst 0.018) reach
+    0.25 from a model with that furcation's outlets cut further past the apex
+    (recut_outlets, the distances build tries), every block touched by the recut included."""
+    from vascmesh.mesh import furcation as fur
+    from vascmesh.mesh.build import RECUT_OUTLET_RADII
+    from vascmesh.mesh.section import ogrid_template
+    from vascmesh.model.fit import recut_outlets
+
+    template = ogrid_template(48, (0.2, 0.4, 0.4), (4, 4))
+    poor = [fid for fid, q in brava_blocks.items() if q < 0.25]
+    assert 0 < len(poor) <= 8
+    for fid in poor:
+        best = brava_blocks[fid]
+        for alpha in RECUT_OUTLET_RADII:
+            try:
+                model = recut_outlets(brava_model, fid, alpha)
+            except ModelError:
+                continue
+            worst = 1.0
+            for k, f in enumerate(model.furcations):
+                if f is brava_model.furcations[k]:
+                    continue
+                block = fur.furcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.25, apex=f.apex[0])
+                store, hexes, _, _ = fur.block_cells(block, template)
+                worst = min(worst, float(scaled_jacobian(store.points(), hexes).min()))
+            best = max(best, worst)
+            if best >= 0.3:
+                break
+        assert best >= 0.25, (fid, brava_blocks[fid], best)

@@ -215,3 +215,36 @@ def test_sample_returns_connected_network(ica):
     # sampled radii are the model's
     v = model.vessels[0]
     assert np.isclose(net.radii[0], v.evaluate(0.0)[0, 3])
+
+
+def test_recut_outlets_longer_cuts_local_and_continuous(ica):
+    """recut_outlets: the chosen furcation's outlets move about (alpha - 1) daughter radii
+    downstream along each daughter, the model stays C1, the other furcations are the same
+    objects, and the caller's model is untouched."""
+    from vascmesh.model.fit import recut_outlets
+    from vascmesh.model.geometry import arc_at_t
+
+    model = fit(ica)
+    assert len(model.furcations) >= 2
+    before = {v.id: (v.t_start, v.t_end) for v in model.vessels}
+    fid = 0
+    f0 = model.furcations[fid]
+    new = recut_outlets(model, fid, 2.5)
+    assert {v.id: (v.t_start, v.t_end) for v in model.vessels} == before  # caller's model untouched
+    assert model.furcations[fid] is f0
+    assert_continuous(new)
+    for k, d in enumerate(f0.daughters):
+        old_v, new_v = model.vessels[d], new.vessels[d]
+        moved_mm = float(arc_at_t(new_v, new_v.t_start) - arc_at_t(old_v, old_v.t_start))
+        r = f0.outlets[k].radius
+        # 1.5 more radii past the apex (cuts pushed further for clearance / bending move both alike)
+        assert 1.0 * r < moved_mm < 3.0 * r, (d, moved_mm / r)
+        assert np.allclose(new.furcations[fid].outlets[k].center, new_v.evaluate(new_v.t_start)[0, :3])
+    changed = [k for k, f in enumerate(new.furcations) if f is not model.furcations[k]]
+    assert fid in changed
+    for k in set(range(len(model.furcations))) - set(changed):
+        assert new.furcations[k] is model.furcations[k]
+    with pytest.raises(EditError, match="does not exist"):
+        recut_outlets(model, 99, 2.0)
+    with pytest.raises(EditError, match="> 0"):
+        recut_outlets(model, 0, 0.0)

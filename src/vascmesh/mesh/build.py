@@ -128,6 +128,8 @@ def build(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4),
     for fid, furcation in enumerate(furcations):
         pieces.append(_repaired_block(fid, furcation, template, density, timings, repaired))
         report("furcation blocks", (fid + 1) / max(len(furcations), 1))
+    model = _recut_poor_blocks(model, pieces, template, density, timings, repaired)
+    vessels, furcations = model.vessels, model.furcations
 
     # 2. Vessel sections.
     t0 = time.process_time()
@@ -284,6 +286,61 @@ def _repaired_block(fid, furcation, template, density, timings, repaired) -> _Bl
                         + ("" if piece.n_bad == 0 else f" ({piece.n_bad} cells still inverted)"))
     timings["furcation blocks"] += time.process_time() - t0
     return piece
+
+
+#: blocks still under this minimum scaled Jacobian after the block repairs get a model
+#: whose outlets are cut further past the apex (:func:`vascmesh.model.fit.recut_outlets`),
+#: distances tried in order (daughter radii), the first block reaching
+#: ``RECUT_TARGET`` kept, else the best.
+RECUT_BELOW = 0.25
+RECUT_TARGET = 0.3
+RECUT_OUTLET_RADII = (2.0, 3.0, 4.0, 4.5, 5.0)
+
+
+def _recut_poor_blocks(model, pieces, template, density, timings, repaired):
+    """Rebuild each block under :data:`RECUT_BELOW` from a model with longer outlet cuts
+    at that furcation only; returns the model the mesh is built from (the caller's model
+    is not modified).
+
+    Why: where the outlets are cut close to the apex, the block's separation surface must
+    end inside the lumen, and the daughters' first cells share the 360 deg around its
+    edge (about 180 deg each: scaled Jacobian near 0, which no node optimisation lifts).
+    With the outlets further downstream the separation ends on the crease of the tubes.
+    Only the cut parameters of that furcation's parent and daughters change, so the other
+    blocks stay valid as built.
+    """
+    from vascmesh.errors import EditError, ModelError
+
+    try:
+        from vascmesh.model.fit import recut_outlets
+    except ImportError:  # pragma: no cover - a model without recut support
+        return model
+    for fid in range(len(pieces)):
+        piece = pieces[fid]
+        if piece.min_quality >= RECUT_BELOW or not hasattr(model, "_groups"):
+            continue
+        before, kept = piece.min_quality, None
+        for alpha in RECUT_OUTLET_RADII:
+            try:
+                trial_model = recut_outlets(model, fid, alpha)
+                # the furcation and any downstream one whose inlet cut had to move
+                changed = [k for k, f in enumerate(trial_model.furcations) if f is not model.furcations[k]]
+                trials = {k: _repaired_block(k, trial_model.furcations[k], template, density, timings, [])
+                          for k in changed}
+            except (EditError, ModelError, MeshError):
+                continue
+            others_ok = all(trials[k].n_bad == 0 and trials[k].min_quality >= min(RECUT_BELOW, pieces[k].min_quality)
+                            for k in changed if k != fid)
+            if others_ok and (trials[fid].n_bad, -trials[fid].min_quality) < (piece.n_bad, -piece.min_quality):
+                model, piece, kept = trial_model, trials[fid], alpha
+                for k in changed:
+                    pieces[k] = trials[k]
+            if piece.n_bad == 0 and piece.min_quality >= RECUT_TARGET:
+                break
+        if kept is not None:
+            repaired.append(f"furcation {fid}: outlets cut {kept:g} radii past the apex "
+                            f"(min scaled Jacobian {before:.3f} -> {piece.min_quality:.3f})")
+    return model
 
 
 def _assemble(template, vessels, pieces, swept, sweep_points, sweep_quality, quarters, outlet_of) -> HexMesh:

@@ -11,6 +11,7 @@ point stays free to follow its data.  Then each furcation is modelled upstream f
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -19,7 +20,7 @@ from vascmesh.errors import EditError, ModelError
 from vascmesh.model import spline
 from vascmesh.model.base import NetworkModel, VesselModel
 from vascmesh.model.furcation import CutConflict, Group, build_group, furcation_angles
-from vascmesh.model.geometry import Polyline, vessel_arc
+from vascmesh.model.geometry import Polyline, arc_at_t, vessel_arc
 
 DEFAULTS = {
     "penalty_order": 2,
@@ -276,6 +277,78 @@ def _rebuild_furcations(model: NetworkModel, vessel_ids) -> None:
                                                  warm_start=True)
         except CutConflict:
             model.warnings.append(f"furcation {fid}: parent vessel now too short for its cuts; cuts kept")
+
+
+def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) -> NetworkModel:
+    """A model whose furcation ``furcation`` has its outlets cut ``outlet_cut_radii``
+    daughter radii past its apexes; every other furcation and every vessel spline unchanged.
+
+    Longer outlet cuts give the furcation block room behind the apex: its separation
+    surface can then end on the true crease of the tubes instead of inside the lumen,
+    where the daughters' first cells would each get half of the 360 deg around the
+    separation edge (scaled Jacobian near 0; BraVa P1 furcations 27, 51, 74).  Only the
+    cut parameters change (``t_start`` of the daughters, ``t_end`` of the parent when
+    its inlet cut has to move for a bent tube); a downstream furcation is rebuilt only where
+    a daughter no longer holds its inlet cut (:attr:`NetworkModel.furcations` entries that
+    changed are new objects), so the rest of the model stays as fitted.
+
+    Parameters
+    ----------
+    model : the NetworkModel; left untouched (the new model shares its vessel splines).
+    furcation : furcation id.
+    outlet_cut_radii : outlet cut distance downstream of the apex, in daughter radii (> 0).
+
+    Returns
+    -------
+    NetworkModel, a new model object.
+
+    Raises
+    ------
+    EditError : unknown furcation or non-positive distance.
+    ModelError : a vessel too short for the cuts (of this furcation, or of a downstream
+        one whose inlet cut had to move).
+    """
+    groups = getattr(model, "_groups", None)
+    if groups is None or not 0 <= furcation < len(model.furcations):
+        raise EditError(f"furcation {furcation} does not exist (the model has {len(model.furcations)})")
+    if not outlet_cut_radii > 0:
+        raise EditError(f"outlet_cut_radii must be > 0, got {outlet_cut_radii}")
+    vessels = list(model.vessels)
+    new_groups = list(groups)
+    new_furcations = list(model.furcations)
+    warnings: list[str] = []
+    min_sweep = model.options["min_sweep_radii"]
+    # The furcation, then each downstream one whose parent lost the room for its inlet
+    # cut (that one's inlet cut moves downstream, as a fresh fit would place it).
+    todo = [furcation]
+    while todo:
+        fid = todo.pop()
+        group = copy.copy(groups[fid])
+        if fid == furcation:
+            group.outlet_cut_radii = float(outlet_cut_radii)
+        # only the vessels whose cut parameters build_group sets are copied
+        for v in [group.parent, *group.internal, *(d for d, _ in group.daughters)]:
+            vessels[v] = copy.copy(vessels[v])
+        try:
+            new_furcations[fid] = build_group(vessels, group, fid, model.options, warnings)
+        except CutConflict as exc:
+            raise ModelError(f"furcation {furcation}: outlet cuts {outlet_cut_radii:g} radii past the apex "
+                             f"leave vessel {group.parent} too short for the cuts of furcation {fid}") from exc
+        new_groups[fid] = group
+        for d, _ in group.daughters:
+            dv = vessels[d]
+            down = dv.downstream_furcation
+            if down < 0:
+                continue
+            room = float(arc_at_t(dv, dv.t_end) - arc_at_t(dv, dv.t_start))
+            if room < min_sweep * float(dv.evaluate(1.0)[0, 3]) - 1e-9:
+                todo.append(down)
+    new = copy.copy(model)
+    new.vessels = vessels
+    new.furcations = new_furcations
+    new._groups = new_groups
+    new.warnings = list(model.warnings) + warnings
+    return new
 
 
 def _check_vessel(model: NetworkModel, vessel: int) -> VesselModel:

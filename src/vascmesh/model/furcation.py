@@ -48,6 +48,9 @@ class Group:
     daughters: list = field(default_factory=list)  # [(vessel id, [internal vessel ids])]
     internal: list = field(default_factory=list)
     cuts: tuple | None = None  # (inlet arc mm, {daughter: outlet arc mm}) of the last build
+    # this furcation's own outlet cut distance in daughter radii (None: the model option);
+    # set by :func:`vascmesh.model.fit.recut_outlets` where the mesher needs longer cuts
+    outlet_cut_radii: float | None = None
 
 
 class CutConflict(Exception):
@@ -228,7 +231,7 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
     Raises CutConflict when the parent cannot hold the inlet cut.
     """
     beta = options["inlet_cut_radii"]
-    alpha = options["outlet_cut_radii"]
+    alpha = options["outlet_cut_radii"] if group.outlet_cut_radii is None else group.outlet_cut_radii
     min_sweep = options["min_sweep_radii"]
     pv = vessels[group.parent]
     L_p = pv.length_mm
