@@ -288,7 +288,7 @@ def _repaired_block(fid, furcation, template, density, timings, repaired) -> _Bl
     return piece
 
 
-#: blocks still under this minimum scaled Jacobian after the block repairs get a model
+#: bifurcation blocks still under this minimum scaled Jacobian after the block repairs get a model
 #: whose outlets are cut further past the apex (:func:`vascmesh.model.fit.recut_outlets`),
 #: distances tried in order (daughter radii), the first block reaching
 #: ``RECUT_TARGET`` kept, else the best.
@@ -317,7 +317,11 @@ def _recut_poor_blocks(model, pieces, template, density, timings, repaired):
         return model
     for fid in range(len(pieces)):
         piece = pieces[fid]
-        if piece.min_quality >= RECUT_BELOW or not hasattr(model, "_groups"):
+        # bifurcations only: the n-furcation blocks (vascmesh.mesh.nfurcation) have their
+        # own cut rule, and longer cuts there traded scaled Jacobian for OpenFOAM skewness
+        # (non-planar stress trifurcation: 0.23 -> 0.30 but max skewness 3.9 -> 4.04)
+        if (piece.min_quality >= RECUT_BELOW or not hasattr(model, "_groups")
+                or len(model.furcations[fid].daughters) != 2):
             continue
         before, kept = piece.min_quality, None
         for alpha in RECUT_OUTLET_RADII:
