@@ -4,7 +4,9 @@ Stages (each timed in ``mesh.timings``, CPU seconds):
 
 1. furcation blocks: each built, its cells checked (:func:`swept_scaled_jacobian` on its
    own sections) and, if some invert, rebuilt with the next repair of
-   :data:`FURCATION_REPAIRS` -- only that block is rebuilt and re-checked;
+   :data:`FURCATION_REPAIRS` -- only that block is rebuilt and re-checked; a bifurcation
+   block still under :data:`RECUT_BELOW` is rebuilt from a model with that furcation's
+   outlets cut further past the apex (:func:`_recut_poor_blocks`);
 2. vessel sections: parameters, centres, normals (repaired where consecutive sections
    cross inside the lumen, :func:`smooth_section_normals`), frames for all vessels in
    one batched rotation-minimizing propagation, twist absorption;
@@ -295,6 +297,9 @@ def _repaired_block(fid, furcation, template, density, timings, repaired) -> _Bl
 RECUT_BELOW = 0.25
 RECUT_TARGET = 0.3
 RECUT_OUTLET_RADII = (2.0, 3.0, 4.0, 4.5, 5.0)
+#: a recut construction is optimised (and compared) only from this unoptimised minimum
+#: (the last distance tried always is)
+RECUT_OPTIMISE_FROM = 0.15
 
 
 def _recut_poor_blocks(model, pieces, template, density, timings, repaired):
@@ -329,6 +334,15 @@ def _recut_poor_blocks(model, pieces, template, density, timings, repaired):
                 trial_model = recut_outlets(model, fid, alpha)
                 # the furcation and any downstream one whose inlet cut had to move
                 changed = [k for k, f in enumerate(trial_model.furcations) if f is not model.furcations[k]]
+                # The node optimisation (half the cost of a block) is spent only on a
+                # construction that can reach the goal: it lifts the minimum by ~0.05-0.1
+                # on these blocks (BraVa P1: 0.117 -> 0.21, 0.238 -> 0.31, 0.058 -> 0.16).
+                t0 = time.process_time()
+                rough = _BlockPiece(_furcation_block(trial_model.furcations[fid], template, density,
+                                                     {"optimise": False}), template)
+                timings["furcation blocks"] += time.process_time() - t0
+                if rough.min_quality < RECUT_OPTIMISE_FROM and alpha != RECUT_OUTLET_RADII[-1]:
+                    continue
                 trials = {k: _repaired_block(k, trial_model.furcations[k], template, density, timings, [])
                           for k in changed}
             except (EditError, ModelError, MeshError):

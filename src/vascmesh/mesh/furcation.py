@@ -37,6 +37,11 @@ Construction of a bifurcation (after Decroocq et al., MedIA 2023, section 3.2)
 Measured (benchmarks/bench_furcation.py, nodes=48, density=0.25, counts=(4, 4)): BraVa P1,
 78 bifurcations, every block valid (before: 9 blocks with 8,065 cells <= 0), 8 blocks
 under 0.25 (worst 0.02: thin wall cells at a sharp crease), median 0.47; ICA 0.50 / 0.50.
+Those 8 blocks have outlets cut close to the apex: the separation surface must end
+inside the lumen, where the daughters' first cells share the 360 deg around its edge.
+:func:`vascmesh.mesh.build.build` rebuilds them from a model whose outlets are cut 2-5
+radii past the apex at that furcation only (:func:`vascmesh.model.fit.recut_outlets`):
+all 8 reach 0.31-0.50, the whole mesh 0.267.
 
 n-furcations (degree >= 3) are built by :mod:`vascmesh.mesh.nfurcation`.
 
