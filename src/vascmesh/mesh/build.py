@@ -100,7 +100,10 @@ def build(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4),
     Returns
     -------
     HexMesh, with ``repaired`` listing the automatic repairs made, ``cell_quality`` the
-    scaled Jacobian of every cell and ``timings`` the CPU seconds of each stage.
+    scaled Jacobian of every cell and ``timings`` the CPU seconds of each stage. A
+    bifurcation whose block stays under :data:`RECUT_BELOW` is meshed with its outlets
+    cut further past the apex (listed in ``repaired``: "outlets cut A radii past the
+    apex"); the vessel splines are the model's and ``model`` itself is not modified.
 
     Raises
     ------
