@@ -188,16 +188,12 @@ def test_straight_tube_volume_patches_caps():
 
 def test_vtk_agrees_on_scaled_jacobian_of_a_swept_tube():
     vtk = pytest.importorskip("vtk")
-    from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    from vascmesh.export.vtk import to_vtk
+
     mesh = build(helix_tube(), nodes=16, density=0.5)
-    grid = vtk.vtkUnstructuredGrid()
-    pts = vtk.vtkPoints()
-    pts.SetData(numpy_to_vtk(mesh.points, deep=True))
-    grid.SetPoints(pts)
-    cells = np.c_[np.full(mesh.n_cells, 8), mesh.hexahedra].ravel().astype(np.int64)
-    arr = vtk.vtkCellArray()
-    arr.SetCells(mesh.n_cells, numpy_to_vtkIdTypeArray(cells, deep=True))
-    grid.SetCells(vtk.VTK_HEXAHEDRON, arr)
+    grid = to_vtk(mesh)
     q = vtk.vtkMeshQuality()
     q.SetInputData(grid)
     q.SetHexQualityMeasureToScaledJacobian()
