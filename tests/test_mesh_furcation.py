@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from _openfoam import assert_case_passes_checkmesh, require_openfoam
 from conftest import data_file
 from vascmesh.errors import ModelError
 from test_mesh_build import PolyVessel, cap_components, check_conforming
@@ -182,18 +183,9 @@ def test_block_optimisation_raises_the_minimum_and_keeps_the_shared_sections():
 def test_ica_defaults_pass_checkmesh(ica, tmp_path):
     """OpenFOAM's checkMesh -allGeometry -allTopology on ICA at the defaults (48 nodes):
     no ``***`` line (skewness was 5.4 before the block optimisation) and ``Mesh OK.``."""
-    from vascmesh.export import openfoam
-
-    if openfoam.openfoam_environment() is None:
-        pytest.skip("OpenFOAM is not installed (make openfoam)")
+    require_openfoam()
     _, mesh = ica
-    openfoam.write_case(mesh, tmp_path / "ica")
-    run = openfoam.run_openfoam("checkMesh", tmp_path / "ica", "-allGeometry", "-allTopology", timeout=300)
-    log = run.stdout + run.stderr
-    assert run.returncode == 0, log[-2000:]
-    assert not [line for line in log.splitlines() if "***" in line], log[-3000:]
-    assert "Mesh OK." in log
-    assert f"hexahedra:     {mesh.n_cells}" in log
+    assert_case_passes_checkmesh(mesh, tmp_path / "ica")
 
 
 @pytest.mark.slow

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _openfoam import assert_case_passes_checkmesh, require_openfoam
 from conftest import EXAMPLES
 from test_mesh_build import cap_components, check_conforming
 from test_mesh_furcation import Hermite4D, line_vessel
@@ -155,15 +156,6 @@ def test_stress_trifurcation_passes_checkmesh(name, tmp_path):
     defaults: no ``***`` line and ``Mesh OK.`` (max skewness 3.9 / 3.2 measured)."""
     import vascmesh.io as vio
     from vascmesh import model as vmodel
-    from vascmesh.export import openfoam
-
-    if openfoam.openfoam_environment() is None:
-        pytest.skip("OpenFOAM is not installed (make openfoam)")
+    require_openfoam()
     mesh = build(vmodel.fit(vio.read(EXAMPLES / f"{name}.txt")))
-    openfoam.write_case(mesh, tmp_path / "tri")
-    run = openfoam.run_openfoam("checkMesh", tmp_path / "tri", "-allGeometry", "-allTopology", timeout=300)
-    log = run.stdout + run.stderr
-    assert run.returncode == 0, log[-2000:]
-    assert not [line for line in log.splitlines() if "***" in line], log[-3000:]
-    assert "Mesh OK." in log
-    assert f"hexahedra:     {mesh.n_cells}" in log
+    assert_case_passes_checkmesh(mesh, tmp_path / "tri")

@@ -15,6 +15,7 @@ import pytest
 
 from conftest import EXAMPLES, data_file
 from test_openfoam_polymesh import tube_mesh
+from _openfoam import check_mesh, require_openfoam
 from vascmesh.export import openfoam
 
 pytestmark = pytest.mark.openfoam
@@ -24,19 +25,7 @@ NU = 3.3e-6  # m2/s, blood
 
 @pytest.fixture(scope="module")
 def foam():
-    if openfoam.openfoam_environment() is None:
-        pytest.skip("OpenFOAM is not installed (make openfoam)")
-    return openfoam.run_openfoam
-
-
-def check_mesh(foam, case: Path, *options: str) -> str:
-    run = foam("checkMesh", case, *options, timeout=300)
-    log = run.stdout + run.stderr
-    assert run.returncode == 0, log[-3000:]
-    bad = [line for line in log.splitlines() if "***" in line]
-    assert not bad, "\n".join(bad)
-    assert "Mesh OK." in log, log[-3000:]
-    return log
+    return require_openfoam()
 
 
 def checkmesh_patch_counts(log: str) -> dict[str, int]:
@@ -88,7 +77,7 @@ def test_checkmesh_straight_tube(foam, tmp_path, binary):
     mesh = tube_mesh(radius_mm=1.25, length_mm=10.0, n_circ=24, n_rings=3, n_axial=12,
                      axis=(0.3, -1.0, 0.6))
     openfoam.write_case(mesh, tmp_path / "tube", binary=binary)
-    log = check_mesh(foam, tmp_path / "tube", "-allGeometry", "-allTopology")
+    log = check_mesh(tmp_path / "tube", "-allGeometry", "-allTopology")
     assert f"hexahedra:     {mesh.n_cells}" in log
     assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
     boundary = (tmp_path / "tube/constant/polyMesh/boundary").read_text()
@@ -196,7 +185,7 @@ def test_checkmesh_real_networks(foam, shared_data, tmp_path, name):
         path = data_file(shared_data, REAL_INPUTS[name])
     mesh = built_mesh(path)
     openfoam.write_case(mesh, tmp_path / name)
-    log = check_mesh(foam, tmp_path / name, "-allGeometry", "-allTopology")
+    log = check_mesh(tmp_path / name, "-allGeometry", "-allTopology")
     assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
     assert f"hexahedra:     {mesh.n_cells}" in log
     boundary = (tmp_path / name / "constant/polyMesh/boundary").read_text()
@@ -222,7 +211,7 @@ def test_mesh_cli_writes_a_case_with_flow_extensions(foam, tmp_path):
     assert result.exit_code == 0, result.output[-2000:]
     summary = json.loads(result.stdout)
     assert str(case) in summary["output"]
-    log = check_mesh(foam, case, "-allGeometry", "-allTopology")
+    log = check_mesh(case, "-allGeometry", "-allTopology")
     assert checkmesh_patch_counts(log) == summary["boundary_faces"]
     assert f"hexahedra:     {summary['hexahedra']}" in log
     points, faces, _, _, patches, order = read_ascii_polymesh(case)
@@ -258,7 +247,7 @@ def test_ica_with_extensions_solved_conserves_mass(foam, shared_data, tmp_path):
     # (measured on this case: 1.9e-6 after 50 iterations, 2e-7 to 1.7e-6 after 150,
     # 7e-8 after 300).
     openfoam.write_case(mesh, case, inlet_velocity=0.1, end_time=300, non_orthogonal_correctors=1)
-    check_mesh(foam, case)
+    check_mesh(case)
     run = foam("simpleFoam", case, timeout=300)
     assert run.returncode == 0, run.stdout[-2000:]
     phi = read_last_time(case) / "phi"
@@ -284,11 +273,11 @@ def test_gmsh_export_converts_with_gmshtofoam(foam, tmp_path):
     written = gmsh.write(mesh, tmp_path / "tube.msh")
     run = foam("gmshToFoam", case, str(written[0]), timeout=120)
     assert run.returncode == 0, (run.stdout + run.stderr)[-2000:]
-    log = check_mesh(foam, case)
+    log = check_mesh(case)
     assert checkmesh_patch_counts(log) == mesh.patch_face_counts()
     assert f"hexahedra:     {mesh.n_cells}" in log
     # Same cells as our own polyMesh: gmshToFoam keeps mm, ours is in metres.
-    ref = check_mesh(foam, tmp_path / "ref")
+    ref = check_mesh(tmp_path / "ref")
     volume = float(re.search(r"Total volume = ([0-9.eE+-]+?)\.?\s", log).group(1))
     ref_volume = float(re.search(r"Total volume = ([0-9.eE+-]+?)\.?\s", ref).group(1))
     assert volume * 1e-9 == pytest.approx(ref_volume, rel=1e-8)
