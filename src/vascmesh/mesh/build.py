@@ -239,7 +239,7 @@ class _BlockPiece:
 OPTIMISE_BELOW = 0.5
 
 
-def _repaired_block(fid, furcation, template, density, timings, repaired) -> _BlockPiece:
+def _repaired_block(fid, furcation, template, density, timings, repaired, plain=None) -> _BlockPiece:
     """Build furcation ``fid``'s block; if cells invert, try :data:`FURCATION_REPAIRS` on
     this block alone and keep the best.
 
@@ -247,24 +247,45 @@ def _repaired_block(fid, furcation, template, density, timings, repaired) -> _Bl
     5-20x the construction, so the variants (the plain block, then the repairs when it
     has inverted cells) are built and ranked unoptimised -- (inverted cells, -min scaled
     Jacobian) ranks them as the optimised blocks rank -- and only the best one or two
-    are optimised.
+    are optimised. ``plain``: the plain block already built unoptimised (the recut pass
+    builds it to decide whether to go on), so it is not built again.
+
+    An unoptimised variant that is then optimised is optimised in place
+    (``optimise_furcation_block``), not constructed a second time: the same nodes as
+    ``furcation_block(..., optimise=True)`` (the construction is deterministic), one
+    construction less per optimised block.
     """
+    from vascmesh.mesh.furcation import optimise_furcation_block
+
     t0 = time.process_time()
+    unoptimised = {}  # id(params) -> the unoptimised block of those params, not yet optimised
 
     def make(params, optimise):
+        block = unoptimised.pop(id(params), None) if optimise else None
+        if block is not None:
+            optimise_furcation_block(block, furcation.tubes, template)
+            return _BlockPiece(block, template)
         options = dict(params) if optimise else {**params, "optimise": False}
-        return _BlockPiece(_furcation_block(furcation, template, density, options), template)
+        piece = _BlockPiece(_furcation_block(furcation, template, density, options), template)
+        if not optimise:
+            # the piece's points are a copy: optimising its block later leaves them as built
+            unoptimised[id(params)] = piece.block
+        return piece
 
     def rank(piece):
         return (piece.n_bad, -piece.min_quality)
 
-    try:
-        variants = [(make({}, False), None, {})]
-    except TypeError:  # a furcation module without the ``optimise`` option
-        variants = [(make({}, True), None, {})]
-        optimised = True
+    no_repair: dict = {}
+    optimised = False
+    if plain is not None:
+        variants = [(plain, None, no_repair)]
+        unoptimised[id(no_repair)] = plain.block
     else:
-        optimised = False
+        try:
+            variants = [(make(no_repair, False), None, no_repair)]
+        except TypeError:  # a furcation module without the ``optimise`` option
+            variants = [(make(no_repair, True), None, no_repair)]
+            optimised = True
     if variants[0][0].n_bad:
         for name, params in FURCATION_REPAIRS:
             try:
@@ -346,7 +367,8 @@ def _recut_poor_blocks(model, pieces, template, density, timings, repaired):
                 timings["furcation blocks"] += time.process_time() - t0
                 if rough.min_quality < RECUT_OPTIMISE_FROM and alpha != RECUT_OUTLET_RADII[-1]:
                     continue
-                trials = {k: _repaired_block(k, trial_model.furcations[k], template, density, timings, [])
+                trials = {k: _repaired_block(k, trial_model.furcations[k], template, density, timings, [],
+                                             plain=rough if k == fid else None)
                           for k in changed}
             except (EditError, ModelError, MeshError):
                 continue
@@ -399,23 +421,22 @@ def _assemble(template, vessels, pieces, swept, sweep_points, sweep_quality, qua
     cell_quality = np.empty(n_cells)
     wall = np.empty((int(sum(pair_counts)) * n_wall, 4), dtype=index)
     cursor = {"cell": 0, "wall": 0}
+    # The 8 nodes of a cell and the 4 of a wall face as columns of the pair of rows
+    # (a, b) side by side: one gather per sweep straight into the output arrays.
+    cell_columns = np.concatenate([quads, quads + n_nodes], axis=1)
+    wall_columns = np.stack([e0, e1, e1 + n_nodes, e0 + n_nodes], axis=1)
 
     def emit(rows, region, quality, first_section=0):
         """Cells and wall faces between consecutive rows (S, n_nodes) of global ids."""
         n_pairs = rows.shape[0] - 1
         c, w = cursor["cell"], cursor["wall"]
-        cells = hexahedra[c:c + n_pairs * n_q].reshape(n_pairs, n_q, 8)
-        cells[..., :4] = rows[:-1][:, quads]
-        cells[..., 4:] = rows[1:][:, quads]
+        pairs = np.concatenate([rows[:-1], rows[1:]], axis=1)
+        np.take(pairs, cell_columns, axis=1, out=hexahedra[c:c + n_pairs * n_q].reshape(n_pairs, n_q, 8))
         cell_region[c:c + n_pairs * n_q] = region
         cell_section[c:c + n_pairs * n_q] = np.repeat(np.arange(first_section, first_section + n_pairs,
                                                                 dtype=np.int32), n_q)
         cell_quality[c:c + n_pairs * n_q] = quality.reshape(-1)
-        faces = wall[w:w + n_pairs * n_wall].reshape(n_pairs, n_wall, 4)
-        faces[..., 0] = rows[:-1][:, e0]
-        faces[..., 1] = rows[:-1][:, e1]
-        faces[..., 2] = rows[1:][:, e1]
-        faces[..., 3] = rows[1:][:, e0]
+        np.take(pairs, wall_columns, axis=1, out=wall[w:w + n_pairs * n_wall].reshape(n_pairs, n_wall, 4))
         cursor["cell"] += n_pairs * n_q
         cursor["wall"] += n_pairs * n_wall
 

@@ -559,9 +559,17 @@ def furcation_block(inlet, outlets, tubes, vessels, template, density: float, ap
         block = _nfurcation(inlet, outlets, tubes, vessels, template, density,
                             apex=apex if degree == 2 else None, **options)
     if optimise:
-        centers, radii = _sphere_samples(_all_tubes(block, tubes))
-        optimise_block(block, template, centers, radii)
+        optimise_furcation_block(block, tubes, template)
     return block
+
+
+def optimise_furcation_block(block, tubes, template) -> None:
+    """Optimise, in place, a block built by :func:`furcation_block` with
+    ``optimise=False`` (the same nodes as building it with ``optimise=True``, without
+    constructing it again): :func:`optimise_block` with the wall held on the union of
+    spheres sampled along ``tubes`` and the tubes of its sub-blocks."""
+    centers, radii = _sphere_samples(_all_tubes(block, tubes))
+    optimise_block(block, template, centers, radii)
 
 
 def block_min_quality(block, template, fold_rows: int | None = None) -> tuple[int, float]:

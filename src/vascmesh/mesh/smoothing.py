@@ -172,10 +172,13 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
     corner_rows = corner_nodes.reshape(-1, 4)
     n_cells = cells.shape[0]
     # Squared local edge length per node (mean over its corners' three edges).
-    edge2 = np.zeros(n_points)
-    np.add.at(edge2, corner_nodes[..., 0].ravel(), sum(
-        np.einsum("hki,hki->hk", pts[corner_nodes[..., j]] - pts[corner_nodes[..., 0]],
-                  pts[corner_nodes[..., j]] - pts[corner_nodes[..., 0]]) for j in (1, 2, 3)).ravel() / 3)
+    origin = pts[corner_nodes[..., 0]]
+    edge2 = np.zeros(corner_nodes.shape[:2])
+    for j in (1, 2, 3):
+        d = pts[corner_nodes[..., j]] - origin
+        edge2 += np.einsum("hki,hki->hk", d, d)
+    # bincount, not np.add.at (an unbuffered scatter, ~10x slower): same sums, same order
+    edge2 = np.bincount(corner_nodes[..., 0].ravel(), weights=edge2.ravel() / 3, minlength=n_points)
     h = np.sqrt(edge2 / np.maximum(np.bincount(corner_nodes[..., 0].ravel(), minlength=n_points), 1))
     # Keep the wall nodes' offsets from ``project``'s surface (the sweeps put them on the
     # tubes in their normal planes, not exactly on the sphere envelope), so projecting only
