@@ -10,6 +10,13 @@ Prints a table of where the CPU time goes: read, model, the build's own stages
 assembly) and the VTU write; peak RSS from ``resource.getrusage`` (the whole
 process, so run one case per process for the BraVa figure: ``... brava``).
 ``--profile`` also prints the top of a cProfile of the build.
+
+Measured (BraVa P1, this 2-core shared machine, CPU s): before the issue-4 speed work
+49.1 total (furcation blocks 28.9, quality 5.7, assembly 5.1, write 6.0); after it
+38.1 (read 0.01, model 1.6, furcation blocks 19.8, vessel sections 0.2, vessel sweeps
+0.9, quality 4.8, assembly 4.6, other 0.2, write 5.9), peak RSS 2252 MB, the mesh
+bit-identical (min scaled Jacobian 0.267, 0 cells <= 0, 8 outlet recuts). The figures
+vary by ~10 % with the load of the machine.
 """
 
 from __future__ import annotations

@@ -386,6 +386,10 @@ def _recut_poor_blocks(model, pieces, template, density, timings, repaired):
     return model
 
 
+#: section pairs gathered at once by the assembly
+ASSEMBLY_CHUNK_PAIRS = 256
+
+
 def _assemble(template, vessels, pieces, swept, sweep_points, sweep_quality, quarters, outlet_of) -> HexMesh:
     """Global node ids, connectivity, regions, sections and patches, written once into
     preallocated arrays; ``sweep_points`` is emptied as the vessels' nodes are copied."""
@@ -430,13 +434,19 @@ def _assemble(template, vessels, pieces, swept, sweep_points, sweep_quality, qua
         """Cells and wall faces between consecutive rows (S, n_nodes) of global ids."""
         n_pairs = rows.shape[0] - 1
         c, w = cursor["cell"], cursor["wall"]
-        pairs = np.concatenate([rows[:-1], rows[1:]], axis=1)
-        np.take(pairs, cell_columns, axis=1, out=hexahedra[c:c + n_pairs * n_q].reshape(n_pairs, n_q, 8))
+        cells = hexahedra[c:c + n_pairs * n_q].reshape(n_pairs, n_q, 8)
+        faces = wall[w:w + n_pairs * n_wall].reshape(n_pairs, n_wall, 4)
+        # in chunks of section pairs: the side-by-side rows stay in cache (BraVa P1: the
+        # gathers 7x faster than in one piece)
+        for k0 in range(0, n_pairs, ASSEMBLY_CHUNK_PAIRS):
+            k1 = min(k0 + ASSEMBLY_CHUNK_PAIRS, n_pairs)
+            pairs = np.concatenate([rows[k0:k1], rows[k0 + 1:k1 + 1]], axis=1)
+            np.take(pairs, cell_columns, axis=1, out=cells[k0:k1])
+            np.take(pairs, wall_columns, axis=1, out=faces[k0:k1])
         cell_region[c:c + n_pairs * n_q] = region
         cell_section[c:c + n_pairs * n_q] = np.repeat(np.arange(first_section, first_section + n_pairs,
                                                                 dtype=np.int32), n_q)
         cell_quality[c:c + n_pairs * n_q] = quality.reshape(-1)
-        np.take(pairs, wall_columns, axis=1, out=wall[w:w + n_pairs * n_wall].reshape(n_pairs, n_wall, 4))
         cursor["cell"] += n_pairs * n_q
         cursor["wall"] += n_pairs * n_wall
 

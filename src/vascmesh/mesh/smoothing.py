@@ -167,6 +167,16 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
         on_wall[:] = False
     if not free.any():
         return pts
+    # From here on the region's nodes only, numbered in increasing global order (so every
+    # bincount and node list below sums and lists in the same order as over the whole
+    # block): the per-iteration masks and gradient sums cost the region, not the block.
+    region_nodes = np.flatnonzero(np.bincount(cells.ravel(), minlength=n_points))
+    local = np.full(n_points, -1, dtype=np.int64)
+    local[region_nodes] = np.arange(region_nodes.size)
+    block_pts, pts = pts, pts[region_nodes]
+    cells = local[cells]
+    free, on_wall = free[region_nodes], on_wall[region_nodes]
+    n_points = region_nodes.size
     # Every corner as (corner node, xi, eta, zeta) rows.
     corner_nodes = np.stack([cells[:, _CORNER], cells[:, _XI], cells[:, _ETA], cells[:, _ZETA]], axis=2)
     corner_rows = corner_nodes.reshape(-1, 4)
@@ -267,7 +277,8 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
         eta = step
         if failures > 4:
             break
-    return pts
+    block_pts[region_nodes] = pts
+    return block_pts
 
 
 def sphere_projector(centers: np.ndarray, radii: np.ndarray, candidates: int = 8):
