@@ -197,8 +197,12 @@ class _Tube:
         sweep. The nearest point always exists; Z is 0 except before the tube's start
         (points behind its first normal plane) and is taken back to 0 along the sweep.
         """
-        rel = points[:, None, :] - self.centers[None]  # (K, M, 3)
-        dist2 = np.einsum("kmi,kmi->km", rel, rel)
+        # (K, M) squared distances, one coordinate at a time (an inner axis of 3 is slow)
+        dist2 = np.zeros((points.shape[0], self.centers.shape[0]))
+        for i in range(3):
+            rel = points[:, i, None] - self.centers[None, :, i]
+            rel *= rel
+            dist2 += rel
         m = np.argmin(dist2, axis=1)
         # Refine on the segment pair around the sampled nearest point: the foot of the
         # perpendicular on each chord, clipped to it.
