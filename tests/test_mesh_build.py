@@ -291,6 +291,24 @@ def test_int32_connectivity_and_quality_of_the_assembled_cells():
     assert set(mesh.timings) >= {"furcation blocks", "vessel sections", "vessel sweeps", "quality", "assembly"}
 
 
+def test_chunked_assembly_is_independent_of_the_chunk_size(monkeypatch, examples):
+    """Cells and wall faces are gathered a few section pairs at a time; chunks of 3 pairs
+    (many boundaries, one inside each vessel and block) give the same mesh as the default."""
+    import importlib
+
+    import vascmesh.io as vio
+    from vascmesh import model as vmodel
+
+    build_module = importlib.import_module("vascmesh.mesh.build")  # the module, not the function
+
+    fitted = vmodel.fit(vio.read(examples / "ideal_bifurcation.txt"))
+    reference = build(fitted, nodes=16)
+    monkeypatch.setattr(build_module, "ASSEMBLY_CHUNK_PAIRS", 3)
+    chunked = build(fitted, nodes=16)
+    for name in ("points", "hexahedra", "cell_region", "cell_section", "boundary_faces", "boundary_patch"):
+        assert np.array_equal(getattr(chunked, name), getattr(reference, name)), name
+
+
 def test_sharp_bend_is_repaired_by_smoothing_the_section_normals():
     from vascmesh.mesh.vessel import section_clearance, smooth_section_normals
     model = bend_tube(radius_mm=1.0, bend_radius=0.8)
