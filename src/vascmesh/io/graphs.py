@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from vascmesh.errors import ReadError, WriteError
+from vascmesh.io._parse import first_non_number
 from vascmesh.io.repair import orient_from_inlets, with_loop_warning
 from vascmesh.network import Network
 
@@ -113,13 +114,11 @@ def _read_csv(path: Path, needed: dict[str, tuple[str, ...]]) -> tuple[dict[str,
         try:
             values = np.array(column, dtype=np.float64)
         except ValueError:
-            for k, token in enumerate(column):
-                try:
-                    float(token)
-                except ValueError:
-                    raise ReadError(path, f"not a number in column {names[c]!r}: {token!r}",
-                                    line=int(numbers[k])) from None
-            raise  # pragma: no cover
+            bad = first_non_number([token] for token in column)
+            if bad is None:  # pragma: no cover
+                raise
+            k, _, token = bad
+            raise ReadError(path, f"not a number in column {names[c]!r}: {token!r}", line=int(numbers[k])) from None
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
             raise ReadError(path, f"not a finite number (NaN or inf) in column {names[c]!r}: {column[bad[0]]!r}",

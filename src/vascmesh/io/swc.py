@@ -20,6 +20,7 @@ import numpy as np
 
 from vascmesh.errors import ReadError, WriteError
 from vascmesh.io._atomic import atomic_open
+from vascmesh.io._parse import first_non_number
 from vascmesh.io.repair import forest_depths, merge_coincident, repair_zero_radii
 from vascmesh.network import Network
 
@@ -60,11 +61,9 @@ def _parse_table(path, lines: list[str], numbers: np.ndarray, columns: int) -> n
         if len(parts) != columns:
             raise ReadError(path, f"expected {columns} columns, found {len(parts)}: {ln.strip()!r}",
                             line=int(numbers[k]))
-        for p in parts:
-            try:
-                float(p)
-            except ValueError:
-                raise ReadError(path, f"not a number: {p!r}", line=int(numbers[k])) from None
+        bad = first_non_number([parts])
+        if bad is not None:
+            raise ReadError(path, f"not a number: {bad[2]!r}", line=int(numbers[k]))
     raise ReadError(path, "could not parse the numbers")  # pragma: no cover
 
 

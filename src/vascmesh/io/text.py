@@ -45,6 +45,7 @@ import numpy as np
 
 from vascmesh.errors import ReadError, WriteError
 from vascmesh.io._atomic import atomic_open
+from vascmesh.io._parse import first_non_number
 from vascmesh.io.repair import forest_depths, merge_coincident, orient_network, repair_zero_radii
 from vascmesh.network import Network
 
@@ -94,14 +95,12 @@ def parse_numbers(path, rows: list[list[str]], numbers: np.ndarray, columns: tup
     try:
         table = np.array(padded, dtype=np.float64)
     except ValueError:
-        for k, row in enumerate(rows):  # slow path, only to name the culprit
-            for c, token in enumerate(row):
-                try:
-                    float(token)
-                except ValueError:
-                    raise ReadError(path, f"not a number in column {c + 1} ({names[c]}): {token!r}",
-                                    line=int(numbers[k])) from None
-        raise ReadError(path, "could not parse the numbers")  # pragma: no cover
+        bad = first_non_number(rows)
+        if bad is None:  # pragma: no cover
+            raise ReadError(path, "could not parse the numbers") from None
+        k, c, token = bad
+        raise ReadError(path, f"not a number in column {c + 1} ({names[c]}): {token!r}",
+                        line=int(numbers[k])) from None
     present = np.arange(width)[None, :] < counts[:, None]
     bad_cell = present & ~np.isfinite(table)
     if bad_cell.any():
