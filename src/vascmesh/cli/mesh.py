@@ -134,11 +134,7 @@ def mesh(
         progress.stage("checking quality")
         from vascmesh.mesh.quality import report
 
-        # build() leaves the scaled Jacobian it computed in cell_quality: reuse it unless the points moved
-        known = getattr(hexmesh, "cell_quality", None) if deform_record is None else None
-        if known is not None and np.shape(known) != (hexmesh.n_cells,):
-            known = None
-        quality = report(hexmesh, scaled_jacobian_values=known)
+        quality = report(hexmesh)  # reuses the scaled Jacobian build() computed
         seconds["mesh"] = time.perf_counter() - start
         if quality.n_nonpositive and not allow_invalid:
             raise MeshError(f"{output}: not written: {quality.n_nonpositive} cells have a scaled Jacobian <= 0 "

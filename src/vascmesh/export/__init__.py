@@ -58,9 +58,8 @@ def check_valid(mesh, path=None, allow_invalid: bool = False, scaled_jacobian=No
         ``regions`` lists the (kind, id) of the vessels / furcations holding them.
     """
     from vascmesh.mesh.quality import report
-    from vascmesh.mesh.quality import scaled_jacobian as compute
 
-    sj = compute(mesh.points, mesh.hexahedra) if scaled_jacobian is None else np.asarray(scaled_jacobian)
+    sj = mesh.scaled_jacobian() if scaled_jacobian is None else np.asarray(scaled_jacobian)
     if sj.shape != (mesh.n_cells,):
         raise MeshError(f"scaled_jacobian has shape {sj.shape}, expected ({mesh.n_cells},)")
     if not allow_invalid and (sj <= 0).any():

@@ -309,7 +309,7 @@ def deform_to_surface(mesh, surface, max_distance_mm: float, neighbours: int = 6
         displacement[others] = np.einsum("nk,nk,nkj->nj", weight, fraction, wall_disp[nearest])
         n_interior_moved = int(np.count_nonzero(np.linalg.norm(displacement[others], axis=1) > 0))
 
-    sj_before = scaled_jacobian(points0, mesh.hexahedra)
+    sj_before = mesh.scaled_jacobian()  # of the undeformed points (points0)
     was_valid = sj_before > 0
     scale = np.ones(mesh.n_points)
     backed_off = np.zeros(mesh.n_points, dtype=bool)

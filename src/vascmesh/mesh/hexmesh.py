@@ -21,8 +21,9 @@ Conventions (every producer and consumer relies on them)
 - ``boundary_patch`` (F,) int: index into ``patch_names`` (``"wall"``,
   ``"inlet_0"``, ``"outlet_0"``, ``"outlet_1"``, ...).
 - ``cell_quality`` (H,) float64, optional attribute set by ``vascmesh.mesh.build``: the
-  scaled Jacobian of every cell computed during the build (pass it to the writers'
-  ``scaled_jacobian=`` to avoid recomputing it).
+  scaled Jacobian of every cell computed during the build; :meth:`HexMesh.scaled_jacobian`,
+  the quality report and the writers reuse it (a HexMesh with moved points, e.g. from
+  ``deform_to_surface``, is a new object without it).
 - ``timings`` dict, optional attribute set by ``vascmesh.mesh.build``: CPU seconds of
   its stages (furcation blocks, vessel sections, vessel sweeps, quality, assembly).
 """
@@ -63,6 +64,16 @@ class HexMesh:
     def patch_faces(self, name: str) -> np.ndarray:
         """The boundary quads (outward) of one patch."""
         return self.boundary_faces[self.boundary_patch == self.patch_names.index(name)]
+
+    def scaled_jacobian(self) -> np.ndarray:
+        """(H,) scaled Jacobian of every cell: the values ``build`` computed (``cell_quality``)
+        when they are there for these cells, else computed now."""
+        known = getattr(self, "cell_quality", None)
+        if known is not None and np.shape(known) == (self.n_cells,):
+            return np.asarray(known, dtype=np.float64)
+        from vascmesh.mesh.quality import scaled_jacobian
+
+        return scaled_jacobian(self.points, self.hexahedra)
 
     def quality(self):
         """Scaled-Jacobian report; see :func:`vascmesh.mesh.quality.report`."""

@@ -252,7 +252,7 @@ def report(mesh, scaled_jacobian_values: np.ndarray | None = None, threshold: fl
     -------
     QualityReport.
     """
-    sj = (scaled_jacobian(mesh.points, mesh.hexahedra) if scaled_jacobian_values is None
+    sj = (mesh.scaled_jacobian() if scaled_jacobian_values is None
           else np.asarray(scaled_jacobian_values, dtype=np.float64))
     edges = np.linspace(-1.0, 1.0, bins + 1)
     counts, _ = np.histogram(np.clip(sj, -1.0, 1.0), bins=edges)
