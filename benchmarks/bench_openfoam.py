@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from test_openfoam_polymesh import tube_mesh  # noqa: E402
+from _tubes import tube_mesh  # noqa: E402
 
 from vascmesh.export import openfoam  # noqa: E402
 

@@ -1,7 +1,7 @@
 """Scaled Jacobian (Verdict definition) cross-checked against VTK's vtkMeshQuality, and the report.
 
-Also home of ``o_grid_tube``, a hand-made structured O-grid tube (HexMesh) with a
-known exact geometry, used by the export, deformation and CLI tests.
+Also home of ``o_grid_tube``, the hand-made O-grid tube of ``_tubes`` (exact geometry) with
+the argument names the export, deformation and CLI tests use.
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _tubes import tube_mesh
 from vascmesh.errors import MeshError
 from vascmesh.mesh.hexmesh import HexMesh
 from vascmesh.mesh.quality import (VERDICT_DBL_MAX, hexahedron_volumes, report,
@@ -18,61 +19,10 @@ UNIT_CUBE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
                       [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=float)
 
 
-def o_grid_section(nodes: int = 16, radius: float = 1.0, ring_layers: int = 3, core_fraction: float = 0.5):
-    """2-D O-grid of a disc: (points (n, 2), quads (q, 4) counter-clockwise, wall node indices (nodes,)).
-
-    A core of (nodes/4) x (nodes/4) quads (a square of half-side core_fraction*radius/sqrt2)
-    and ``ring_layers`` rings from the core boundary to the wall polygon.
-    """
-    m = nodes // 4
-    a = core_fraction * radius / np.sqrt(2.0)
-    ij = np.array(np.meshgrid(np.arange(m + 1), np.arange(m + 1), indexing="ij")).reshape(2, -1).T
-    core = -a + 2 * a * ij / m  # node (i, j) at index i*(m+1)+j
-    cid = lambda i, j: i * (m + 1) + j  # noqa: E731
-    perimeter = ([cid(m, j) for j in range(m)] + [cid(i, m) for i in range(m, 0, -1)]
-                 + [cid(0, j) for j in range(m, 0, -1)] + [cid(i, 0) for i in range(m)])
-    perimeter = np.array(perimeter)
-    theta = -np.pi / 4 + 2 * np.pi * np.arange(nodes) / nodes
-    wall = radius * np.c_[np.cos(theta), np.sin(theta)]
-    layers = [perimeter]
-    pts = [core]
-    n0 = core.shape[0]
-    for layer in range(1, ring_layers + 1):
-        t = layer / ring_layers
-        pts.append((1 - t) * core[perimeter] + t * wall)
-        layers.append(n0 + (layer - 1) * nodes + np.arange(nodes))
-    points = np.vstack(pts)
-    i, j = np.meshgrid(np.arange(m), np.arange(m), indexing="ij")
-    i, j = i.ravel(), j.ravel()
-    quads = [np.c_[cid(i, j), cid(i + 1, j), cid(i + 1, j + 1), cid(i, j + 1)]]
-    k = np.arange(nodes)
-    for inner, outer in zip(layers[:-1], layers[1:]):
-        quads.append(np.c_[inner[k], outer[k], outer[(k + 1) % nodes], inner[(k + 1) % nodes]])
-    return points, np.vstack(quads), layers[-1]
-
-
 def o_grid_tube(nodes: int = 16, radius: float = 1.0, length: float = 4.0, sections: int = 8,
                 ring_layers: int = 3) -> HexMesh:
-    """A straight O-grid tube along +z, as a HexMesh with wall / inlet_0 / outlet_0 patches."""
-    pts2, quads, wall = o_grid_section(nodes, radius, ring_layers)
-    n2 = pts2.shape[0]
-    z = np.linspace(0.0, length, sections + 1)
-    points = np.c_[np.tile(pts2, (sections + 1, 1)), np.repeat(z, n2)]
-    s = np.arange(sections)
-    hexahedra = np.concatenate([np.c_[quads + n2 * si, quads + n2 * (si + 1)] for si in s])
-    k = np.arange(nodes)
-    wall_faces = np.concatenate([np.c_[wall[k] + n2 * si, wall[(k + 1) % nodes] + n2 * si,
-                                       wall[(k + 1) % nodes] + n2 * (si + 1), wall[k] + n2 * (si + 1)]
-                                 for si in s])
-    inlet = quads[:, ::-1]
-    outlet = quads + n2 * sections
-    faces = np.vstack([wall_faces, inlet, outlet])
-    patch = np.repeat([0, 1, 2], [len(wall_faces), len(inlet), len(outlet)])
-    return HexMesh(points=points, hexahedra=hexahedra.astype(np.int64),
-                   cell_region=np.zeros(len(hexahedra), dtype=np.int64),
-                   cell_section=np.repeat(s, len(quads)),
-                   regions=[("vessel", 0)], boundary_faces=faces.astype(np.int64),
-                   boundary_patch=patch, patch_names=["wall", "inlet_0", "outlet_0"])
+    """A straight O-grid tube along +z (:func:`_tubes.tube_mesh`), patches wall / inlet_0 / outlet_0."""
+    return tube_mesh(radius_mm=radius, length_mm=length, n_circ=nodes, n_rings=ring_layers, n_axial=sections)
 
 
 def vtk_quality(points, hexahedra, measure="ScaledJacobian"):

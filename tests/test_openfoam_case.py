@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLES, data_file
-from test_openfoam_polymesh import tube_mesh
+from _tubes import tube_mesh
 from _openfoam import check_mesh, require_openfoam
 from vascmesh.export import openfoam
 
