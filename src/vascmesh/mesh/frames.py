@@ -19,16 +19,6 @@ import numpy as np
 from vascmesh.geometry import unit
 
 
-def perpendicular(normal: np.ndarray) -> np.ndarray:
-    """A unit vector perpendicular to each ``normal`` (..., 3), chosen stably (the
-    cross product with the coordinate axis least aligned with it)."""
-    n = unit(np.asarray(normal, dtype=np.float64))
-    axis = np.zeros_like(n)
-    idx = np.argmin(np.abs(n), axis=-1)
-    np.put_along_axis(axis, idx[..., None], 1.0, axis=-1)
-    return unit(np.cross(n, axis))
-
-
 def rotation_minimizing_frames(centers: np.ndarray, tangents: np.ndarray, counts: np.ndarray,
                                first: np.ndarray) -> np.ndarray:
     """Propagate a reference vector along many centerlines at once (double reflection).

@@ -56,8 +56,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vascmesh.errors import MeshError
-from vascmesh.geometry import unit
-from vascmesh.mesh.frames import perpendicular, rotate_about, rotation_minimizing_frames, signed_angle
+from vascmesh.geometry import any_perpendicular, unit
+from vascmesh.mesh.frames import rotate_about, rotation_minimizing_frames, signed_angle
 
 TUBE_SAMPLES = 129
 # Where the trunk ends (daughter centrelines this many mean radii apart). With the block
@@ -410,7 +410,7 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
     spread = mids[0] - mids[1]
     spread = spread - np.dot(spread, n0) * n0
     if np.linalg.norm(spread) < 1e-9 * max(r0, 1e-9):
-        spread = perpendicular(n0)
+        spread = any_perpendicular(n0)
     e2 = unit(spread)
     e1 = np.cross(e2, n0)
     inlet_pts = c0 + r0 * (xy[:, :1] * e1 + xy[:, 1:] * e2)

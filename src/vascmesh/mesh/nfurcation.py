@@ -43,8 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vascmesh.geometry import unit
-from vascmesh.mesh.frames import perpendicular
+from vascmesh.geometry import any_perpendicular, unit
 from vascmesh.mesh.furcation import BifurcationBlock, DaughterSweep, _sphere_samples, bifurcation_block
 
 # n-furcations: where the virtual tube of a group of daughters may end (tube parameters,
@@ -141,7 +140,7 @@ def _group_end(member_tubes, other_tubes, clearance: float = GROUP_END_CLEARANCE
         virtual = _GroupTube(member_tubes, end)
         c = virtual.evaluate(np.array([1.0]))[0]
         n = unit(virtual.evaluate(np.array([1.0]), derivative=1)[0, :3])
-        e1 = perpendicular(n)
+        e1 = any_perpendicular(n)
         e2 = np.cross(n, e1)
         ring = c[:3] + c[3] * (np.cos(angle)[:, None] * e1 + np.sin(angle)[:, None] * e2)
         depth = (np.linalg.norm(ring[:, None] - centers[None], axis=2) - radii[None]).min()
@@ -491,7 +490,7 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     split_n = unit(sum(unit(t.evaluate(np.array([tau_split]), 1)[0, :3]) for t in tubes))
     # Daughter azimuths around the split normal, seen from the split centre, by each tube's
     # point halfway from the split to its outlet.
-    u0 = perpendicular(split_n)
+    u0 = any_perpendicular(split_n)
     w0 = np.cross(split_n, u0)
     far = np.stack([t.evaluate(np.array([0.5 * (1 + tau_split)]))[0, :3] for t in tubes]) - split_c
     far = far - np.outer(far @ split_n, split_n)

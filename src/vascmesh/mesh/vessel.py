@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from vascmesh.errors import MeshError
-from vascmesh.mesh.frames import perpendicular, rotate_about, rotation_minimizing_frames, signed_angle
+from vascmesh.geometry import any_perpendicular
+from vascmesh.mesh.frames import rotate_about, rotation_minimizing_frames, signed_angle
 
 
 def section_parameters(vessel, density: float, t_start: float | None = None,
@@ -93,7 +94,7 @@ def vessel_frames(centers: list[np.ndarray], tangents: list[np.ndarray],
         n = counts[v]
         c_pad[v, :n], c_pad[v, n:] = centers[v], centers[v][-1]
         t_pad[v, :n], t_pad[v, n:] = tangents[v], tangents[v][-1]
-    first = np.array([perpendicular(tangents[v][0]) if first_e1[v] is None else first_e1[v]
+    first = np.array([any_perpendicular(tangents[v][0]) if first_e1[v] is None else first_e1[v]
                       for v in range(n_vessels)])
     e1_pad = rotation_minimizing_frames(c_pad, t_pad, counts, first)
     out, quarters, twist = [], np.zeros(n_vessels, dtype=np.int64), np.zeros(n_vessels)

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vascmesh.geometry import unit
 from vascmesh.model.base import FurcationModel, Section
 from vascmesh.model.geometry import HermiteTube, JoinedCurve, arc_at_t, curvature, sample_polyline, t_at_arc
 
@@ -57,10 +58,6 @@ class CutConflict(Exception):
     """The parent of a group is too short to hold its cuts (the group must merge upstream)."""
 
 
-def _unit(v):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
-
-
 def _section(curve, t) -> Section:
     e = curve.evaluate(t)[0]
     return Section(center=e[:3].copy(), normal=curve.tangent(t)[0].copy(), radius=float(e[3]))
@@ -73,7 +70,7 @@ def order_daughters(inlet: Section, directions: np.ndarray):
     consecutive daughters in the plane; otherwise degree apexes, cyclic by azimuth).
     """
     n = inlet.normal
-    d = _unit(directions)
+    d = unit(directions)
     degree = d.shape[0]
     if degree == 2:
         return np.arange(2), True
@@ -86,7 +83,7 @@ def order_daughters(inlet: Section, directions: np.ndarray):
         side = np.cross(normal_plane, n)
         angle = np.arctan2(d @ side, d @ n)
         return np.argsort(angle), True
-    ref = _unit(np.cross(n, np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])))
+    ref = unit(np.cross(n, np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])))
     w = np.cross(n, ref)
     azimuth = np.arctan2(d @ w, d @ ref)
     return np.argsort(azimuth), False
@@ -110,7 +107,7 @@ def apex_between(tube_i, tube_j, n: int = 200, n_other: int = 400):
         v = q - cc
         v = v - np.einsum("ij,ij->i", v, tan)[:, None] * tan
         ok = np.linalg.norm(v, axis=1) > 1e-9 * rr
-        wall = cc + rr[:, None] * _unit(v)
+        wall = cc + rr[:, None] * unit(v)
         dist, rj, _ = poly_j.nearest(wall)
         return wall, np.where(ok, dist - rj, 0.0)
 
@@ -135,7 +132,7 @@ def circle_points(section: Section, n: int = 48) -> np.ndarray:
     """Points (n, 3) on the boundary circle of a section."""
     nrm = section.normal
     ref = np.array([1.0, 0, 0]) if abs(nrm[0]) < 0.9 else np.array([0, 1.0, 0])
-    u = _unit(np.cross(nrm, ref))
+    u = unit(np.cross(nrm, ref))
     v = np.cross(nrm, u)
     a = np.linspace(0, 2 * np.pi, n, endpoint=False)
     return section.center + section.radius * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
@@ -410,7 +407,7 @@ def furcation_angles(furcation: FurcationModel, vessels) -> dict:
         v = furcation.outlets[k].center - start
         if np.linalg.norm(v) < 1e-9:
             v = furcation.outlets[k].normal
-        dirs.append(_unit(v))
+        dirs.append(unit(v))
     dirs = np.array(dirs)
     to_parent = np.degrees(np.arccos(np.clip(dirs @ n_in, -1, 1)))
     between = np.degrees(np.arccos(np.clip(dirs @ dirs.T, -1, 1)))
