@@ -1,11 +1,12 @@
-# vascmesh: `make demo` runs the main job on a bundled example, `make test` runs the suite.
+# vascmesh: `make gui` serves the browser application on a bundled example, `make demo` runs the
+# headless pipeline on it, `make test` runs the suite.
 # Both create .venv with the pinned packages of requirements.lock when it is missing.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test test-fast bench openfoam clean
+.PHONY: venv demo gui test test-fast bench openfoam chromium clean
 
 venv: $(STAMP)
 
@@ -20,10 +21,15 @@ openfoam:
 	@command -v checkMesh >/dev/null 2>&1 || test -x /usr/bin/checkMesh || \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq openfoam >/dev/null)
 
+# Debian's Chromium for the GUI's browser tests (Playwright drives it; never `playwright install`).
+chromium:
+	@command -v chromium >/dev/null 2>&1 || test -x /usr/bin/chromium || \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null)
+
 demo: venv
 	$(VENV)/bin/vascmesh demo --output demo-output
 
-test: venv openfoam
+test: venv openfoam chromium
 	$(PY) -m pytest -q
 
 test-fast: venv
