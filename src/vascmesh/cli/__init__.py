@@ -20,7 +20,7 @@ app = typer.Typer(
 )
 
 # One module per stage; each defines register(app).
-COMMAND_MODULES = ["info", "convert", "edit", "model", "mesh", "extract", "slice", "demo"]
+COMMAND_MODULES = ["info", "convert", "edit", "model", "mesh", "extract", "slice", "demo", "report"]
 
 
 def _register() -> None:
