@@ -126,8 +126,8 @@ CASES = [
     ("vtk-not-vtk", {"c.vtk": "hello\nworld\n"}, "c.vtk", "not a legacy VTK file", "c.vtk", 1, None),
     ("vtk-not-polydata", {"c.vtk": VTK_HEAD.replace("POLYDATA", "STRUCTURED_POINTS")}, "c.vtk",
      "must be POLYDATA", "c.vtk", 4, None),
-    ("vtk-truncated-points", {"c.vtk": VTK_HEAD + "POINTS 3 float\n0 0 0 1 0\n"}, "c.vtk", "VTK could not read",
-     "c.vtk", None, None),
+    ("vtk-truncated-points", {"c.vtk": VTK_HEAD + "POINTS 3 float\n0 0 0 1 0\n"}, "c.vtk", "POINTS: 9 values",
+     "c.vtk", 6, None),
     ("vtk-nan-point", {"c.vtk": GOOD_VTK.replace("1 0 0 2", "nan 0 0 2")}, "c.vtk", "not finite", "c.vtk", None,
      "point 1"),
     ("vtk-negative-radius", {"c.vtk": GOOD_VTK.replace("1 0.9 0.8", "1 -0.9 0.8")}, "c.vtk", "negative radius",
@@ -137,7 +137,7 @@ CASES = [
     ("vtk-no-radius", {"c.vtk": GOOD_VTK.split("POINT_DATA")[0]}, "c.vtk", "no a radius array|no radius",
      "c.vtk", None, "point data"),
     ("vtp-garbage", {"c.vtp": "<VTKFile type='PolyData'><PolyData><Piece NumberOfPoints='2'>"}, "c.vtp",
-     "VTK could not read|no points", "c.vtp", None, None),
+     "malformed XML", "c.vtp", 1, None),
     ("vtp-not-xml", {"c.vtp": "binary junk"}, "c.vtp", "not a VTK XML file", "c.vtp", 1, None),
 ]
 

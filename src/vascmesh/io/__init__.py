@@ -11,6 +11,8 @@ import importlib
 from pathlib import Path
 
 from vascmesh.errors import FormatError, ReadError
+from vascmesh.io._files import check_regular
+from vascmesh.io._parse import check_points
 
 # suffix -> module (relative to vascmesh.io) for centerline networks.
 _NETWORK_FORMATS = {
@@ -66,11 +68,17 @@ def read(path, units: str = "mm", inlet: int | None = None, **options):
         raise ReadError(path, "file does not exist")
     if path.is_dir():
         raise ReadError(path, "is a folder, not a file")
+    check_regular(path, ReadError)  # a FIFO or a device would block or never end
     module = _module(path, _NETWORK_FORMATS)
-    network = module.read(path, inlet=inlet, **options)
+    try:
+        network = module.read(path, inlet=inlet, **options)
+    except MemoryError:
+        raise ReadError(path, "not enough memory for what the file holds (see vascmesh.limits)") from None
     from vascmesh.io.units import apply_units
 
-    return apply_units(network, units, path)
+    network = apply_units(network, units, path)
+    check_points(path, network.positions, network.radii, element="point (mm)")
+    return network
 
 
 def write(obj, path, **options):

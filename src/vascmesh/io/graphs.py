@@ -48,9 +48,15 @@ from pathlib import Path
 
 import numpy as np
 
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from vascmesh import limits
 from vascmesh.errors import ReadError, WriteError
-from vascmesh.io._parse import first_non_number
-from vascmesh.io.repair import orient_from_inlets, with_loop_warning
+from vascmesh.io._files import read_bytes, read_text
+from vascmesh.io._parse import check_points, exact_integers, first_non_number
+from vascmesh.io.repair import orient_from_inlets, repair_zero_radii, with_loop_warning
+from vascmesh.io.text import same_case
 from vascmesh.network import Network
 
 RADIUS_COLUMNS = ("avgRadiusAvg", "radius", "avgRadius", "meanRadius", "radius_avg", "mean_radius")
@@ -67,7 +73,7 @@ def csv_pair(path) -> tuple[Path, Path]:
             at = low.rfind(mine)
             if at < 0:
                 continue
-            partner = path.with_name(name[:at] + other + name[at + len(mine):])
+            partner = path.with_name(name[:at] + same_case(name[at:at + len(mine)], other) + name[at + len(mine):])
             if mine == "edges" and not partner.exists():
                 continue  # try the other vertex word
             return (path, partner) if mine != "edges" else (partner, path)
@@ -79,10 +85,7 @@ def _read_csv(path: Path, needed: dict[str, tuple[str, ...]]) -> tuple[dict[str,
 
     ``needed`` maps a role to the accepted column names (first present wins).
     """
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise ReadError(path, f"cannot open: {exc.strerror}") from exc
+    text = read_text(path, ReadError)
     lines = text.splitlines()
     numbered = [(k, ln) for k, ln in enumerate(lines, start=1) if ln.strip()]
     if not numbered:
@@ -100,6 +103,9 @@ def _read_csv(path: Path, needed: dict[str, tuple[str, ...]]) -> tuple[dict[str,
     body = numbered[1:]
     if not body:
         raise ReadError(path, "no data row after the header", line=header_line)
+    message = limits.exceeds("max_points", len(body))
+    if message is not None:
+        raise ReadError(path, f"{len(body):,} data rows: {message}")
     numbers = np.fromiter((k for k, _ in body), dtype=np.int64, count=len(body))
     rows = [ln.split(sep) for _, ln in body]
     counts = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
@@ -124,14 +130,29 @@ def _read_csv(path: Path, needed: dict[str, tuple[str, ...]]) -> tuple[dict[str,
             raise ReadError(path, f"not a finite number (NaN or inf) in column {names[c]!r}: {column[bad[0]]!r}",
                             line=int(numbers[bad[0]]))
         out[role] = values
+        out[role + "_text"] = column
     return out, numbers
 
 
-def _as_ids(path, values: np.ndarray, numbers: np.ndarray, name: str) -> np.ndarray:
+def _as_ids(path, values: np.ndarray, numbers: np.ndarray, name: str, text=None) -> np.ndarray:
+    """Integer ids as exact int64 (re-parsed from ``text`` beyond 2^53; beyond int64 an error)."""
     bad = np.flatnonzero(values != np.round(values))
     if bad.size:
         raise ReadError(path, f"{name} must be an integer, found {values[bad[0]]:g}", line=int(numbers[bad[0]]))
-    return values.astype(np.int64)
+    rows = [[t] for t in text] if text is not None else [[f"{v:.0f}"] for v in values]
+    return exact_integers(path, values, rows, numbers, 0, name)
+
+
+def _check_voxel_size(path, voxel_size_mm) -> float:
+    try:
+        size = float(voxel_size_mm)
+    except (TypeError, ValueError):
+        raise ReadError(path, f"voxel_size_mm must be a number, got {voxel_size_mm!r}", element="voxel_size_mm") \
+            from None
+    if not np.isfinite(size) or size <= 0 or size > limits.current().max_coordinate_mm:
+        raise ReadError(path, f"voxel_size_mm must be a finite number > 0, got {voxel_size_mm!r}",
+                        element="voxel_size_mm")
+    return size
 
 
 def read_csv(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Network:
@@ -156,6 +177,7 @@ def read_csv(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
         radius, a duplicate vertex id, or an edge to a vertex that does not exist.
         The message gives the file and line.
     """
+    voxel_size_mm = _check_voxel_size(path, voxel_size_mm)
     vertices_path, edges_path = csv_pair(path)
     for p in (vertices_path, edges_path):
         if not p.exists():
@@ -165,7 +187,7 @@ def read_csv(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
     edges_table, edge_lines = _read_csv(edges_path, {
         "node1": ("node1id", "node1", "source", "n1"), "node2": ("node2id", "node2", "target", "n2"),
         "radius": RADIUS_COLUMNS})
-    ids = _as_ids(vertices_path, vertices["id"], vertex_lines, "id")
+    ids = _as_ids(vertices_path, vertices["id"], vertex_lines, "id", vertices["id_text"])
     order = np.argsort(ids, kind="stable")
     sorted_ids = ids[order]
     dup = np.flatnonzero(sorted_ids[1:] == sorted_ids[:-1])
@@ -173,8 +195,9 @@ def read_csv(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
         a, b = sorted(order[dup[0]:dup[0] + 2])
         raise ReadError(vertices_path, f"duplicate vertex id {ids[b]} (first on line {vertex_lines[a]})",
                         line=int(vertex_lines[b]))
-    ends = np.stack([_as_ids(edges_path, edges_table["node1"], edge_lines, "node1id"),
-                     _as_ids(edges_path, edges_table["node2"], edge_lines, "node2id")], axis=1)
+    ends = np.stack([_as_ids(edges_path, edges_table["node1"], edge_lines, "node1id", edges_table["node1_text"]),
+                     _as_ids(edges_path, edges_table["node2"], edge_lines, "node2id", edges_table["node2_text"])],
+                    axis=1)
     where = np.minimum(np.searchsorted(sorted_ids, ends), len(ids) - 1)
     found = sorted_ids[where] == ends
     if not found.all():
@@ -187,6 +210,8 @@ def read_csv(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
         raise ReadError(edges_path, f"negative radius {edge_radius[neg[0]]:g}", line=int(edge_lines[neg[0]]))
     edges = order[where]
     positions = np.stack([vertices["x"], vertices["y"], vertices["z"]], axis=1) * voxel_size_mm
+    check_points(vertices_path, positions, None, vertex_lines)
+    check_points(edges_path, np.zeros((edge_radius.shape[0], 3)), edge_radius * voxel_size_mm, edge_lines)
     warnings = [f"positions and radii taken as written x {voxel_size_mm:g} mm (VesselGraph tables are "
                 "usually in voxels: pass voxel_size_mm= to scale)"]
     inlet_index = None
@@ -225,6 +250,9 @@ def _undirected_network(path, positions, edges, edge_radius, inlet_index):
         network, old_to_new = network.subnetwork(~isolated)
         notes.append(f"dropped {int(isolated.sum())} isolated vertices (no edge)")
         inlet_index = None if inlet_index is None else int(old_to_new[inlet_index])
+    repaired = repair_zero_radii(network, None, path)
+    notes.extend(repaired.warnings[len(network.warnings):])
+    network = repaired
     directed, more = orient_from_inlets(network.positions, network.radii, network.edges, inlet_index)
     out = Network(network.positions, network.radii, directed)
     return out, notes + list(more) + list(with_loop_warning(out).warnings)
@@ -265,17 +293,20 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
     import xml.etree.ElementTree as ET
 
     path = Path(path)
+    voxel_size_mm = _check_voxel_size(path, voxel_size_mm)
+    data = read_bytes(path, ReadError, text=True)
+    if not data.strip():
+        raise ReadError(path, "empty file", line=1)
+    if b"<!ENTITY" in data:
+        # entity expansion is how an XML bomb inflates a few kB into gigabytes
+        raise ReadError(path, "XML entity declarations (<!ENTITY) are refused", line=data[:data.find(b"<!ENTITY")]
+                        .count(b"\n") + 1)
     try:
-        if path.stat().st_size == 0:
-            raise ReadError(path, "empty file", line=1)
-        tree = ET.parse(path)
+        root = ET.fromstring(data)
     except ET.ParseError as exc:
         line, column = exc.position
         reason = str(exc).split(": line ", 1)[0]
         raise ReadError(path, f"malformed XML, column {column}: {reason}", line=line) from None
-    except OSError as exc:
-        raise ReadError(path, f"cannot open: {exc.strerror}") from exc
-    root = tree.getroot()
     graph = root.find("graph") if root.tag == "gxl" else None
     if graph is None:
         raise ReadError(path, f"not a GXL graph (root element <{root.tag}>, expected <gxl><graph>)", element="<gxl>")
@@ -297,11 +328,15 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
             raise ReadError(path, f"position is not three numbers: {value}", element=f"node {nid}") from None
         if not np.isfinite(xyz).all():
             raise ReadError(path, f"position is not finite: {xyz}", element=f"node {nid}")
+        if np.abs(np.asarray(xyz) * voxel_size_mm).max() > limits.current().max_coordinate_mm:
+            raise ReadError(path, f"position {xyz} is beyond the limit max_coordinate_mm = "
+                                  f"{limits.current().max_coordinate_mm:g} ({limits.how_to_raise('max_coordinate_mm')})",
+                            element=f"node {nid}")
         index[nid] = len(positions)
         positions.append(xyz)
     if not positions:
         raise ReadError(path, "no <node> in the graph", element="<graph>")
-    edges, edge_radius = [], []
+    edges, edge_radius, edge_ids = [], [], []
     for edge in graph.iter("edge"):
         eid = edge.get("id", f"#{len(edges)}")
         ends = edge.get("from"), edge.get("to")
@@ -320,8 +355,13 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
             raise ReadError(path, f"radius is not finite: {r}", element=f"edge {eid}")
         if r < 0:
             raise ReadError(path, f"negative radius {r:g}", element=f"edge {eid}")
+        if r * voxel_size_mm > limits.current().max_radius_mm:
+            raise ReadError(path, f"radius {r:g} is beyond the limit max_radius_mm = "
+                                  f"{limits.current().max_radius_mm:g} ({limits.how_to_raise('max_radius_mm')})",
+                            element=f"edge {eid}")
         edges.append((index[ends[0]], index[ends[1]]))
         edge_radius.append(r)
+        edge_ids.append(f"edge {eid}")
     if not edges:
         raise ReadError(path, "no <edge> in the graph", element="<graph>")
     positions = np.asarray(positions) * voxel_size_mm
@@ -334,6 +374,40 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
             raise ReadError(path, f"inlet {inlet} is not a node index (0..{n - 1})", element="inlet")
         network, notes = _undirected_network(path, positions, edges, edge_radius, int(inlet))
         return Network(network.positions, network.radii, network.edges, tuple(warnings + notes), str(path))
+    return _directed_tree(path, positions, edges, edge_radius, edge_ids, warnings)
+
+
+def _directed_tree(path, positions, edges, edge_radius, edge_ids, warnings) -> Network:
+    """The directed GXL graph as a Network: self-loops dropped, parallel edges merged
+    (mean radius), r = 0 repaired, isolated nodes dropped (all reported); a directed
+    cycle (flow without a root) is an error naming one of its nodes."""
+    n = positions.shape[0]
+    warnings = list(warnings)
+    self_loop = edges[:, 0] == edges[:, 1]
+    if self_loop.any():
+        warnings.append(f"dropped {int(self_loop.sum())} self-loop edge(s) (an edge from a node to itself), "
+                        f"first {edge_ids[int(np.flatnonzero(self_loop)[0])]}")
+        keep = ~self_loop
+        edges, edge_radius, edge_ids = edges[keep], edge_radius[keep], [e for e, k in zip(edge_ids, keep) if k]
+    if edges.shape[0] == 0:
+        raise ReadError(path, "no edge joins two different nodes", element="<graph>")
+    unique, first, inverse = np.unique(edges, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if unique.shape[0] < edges.shape[0]:
+        warnings.append(f"merged {edges.shape[0] - unique.shape[0]} parallel edge(s) joining the same two nodes "
+                        "(radius: their mean)")
+        edge_radius = np.bincount(inverse, weights=edge_radius) / np.bincount(inverse)
+        order = np.argsort(first, kind="stable")
+        edges, edge_radius = unique[order], edge_radius[order]
+        edge_ids = [edge_ids[i] for i in np.sort(first)]
+    # a directed cycle: a strongly connected component of more than one node
+    graph = sparse.coo_matrix((np.ones(edges.shape[0]), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    count, component = csgraph.connected_components(graph, directed=True, connection="strong")
+    if count < n:
+        sizes = np.bincount(component)
+        node = int(np.flatnonzero(sizes[component] > 1)[0])
+        raise ReadError(path, f"directed cycle: following the flow from node {node} (file order) comes back to it; "
+                              "a VascuSynth tree has a root and no cycle", element=f"node #{node}")
     # Directed: radius of the segment ending at a node; roots take their largest outgoing segment.
     dst, src = edges[:, 1], edges[:, 0]
     in_sum = np.bincount(dst, weights=edge_radius, minlength=n)
@@ -346,6 +420,7 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
     if isolated.any():
         network, _ = network.subnetwork(~isolated)
         network = network.with_warnings(f"dropped {int(isolated.sum())} isolated nodes (no edge)")
+    network = repair_zero_radii(network, None, path)
     return with_loop_warning(network)
 
 

@@ -19,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 
 from vascmesh.errors import WriteError
-from vascmesh.io._atomic import atomic_path
+from vascmesh.io import _vtkfile
+from vascmesh.io._atomic import atomic_open
 
 KINDS = ("centerline", "control_polygon", "section", "apex", "tube")
 
@@ -69,47 +70,28 @@ def write(model, path, **options) -> None:
 
     Raises
     ------
-    WriteError : another suffix, or VTK failed to write.
+    WriteError : another suffix, or the file cannot be written (read-only folder,
+        full disk).  The file is written with numpy (:func:`vascmesh.io._vtkfile.write_vtp`):
+        VTK's XML writer crashed the process on a full disk.
     """
     from pathlib import Path
-
-    import vtk
-    from vtk.util import numpy_support as ns
 
     path = Path(path)
     if path.suffix.lower() != ".vtp":
         raise WriteError(f"{path}: a NetworkModel is written as .vtp (got {path.suffix!r})")
     pts, rad, verts, lines = _polydata(model)
-    poly = vtk.vtkPolyData()
-    vp = vtk.vtkPoints()
-    vp.SetData(ns.numpy_to_vtk(pts, deep=True))
-    poly.SetPoints(vp)
-    cells = {"verts": vtk.vtkCellArray(), "lines": vtk.vtkCellArray()}
-    # VTK orders cells verts first, then lines: build the cell arrays in that order.
+    # VTK numbers verts before lines: the cell arrays run in that order.
+    cells = {}
     meta = []
     for group, items in (("verts", verts), ("lines", lines)):
-        for kind, vessel, furcation, ids in items:
-            cells[group].InsertNextCell(len(ids), ids)
-            meta.append((kind, vessel, furcation))
-    poly.SetVerts(cells["verts"])
-    poly.SetLines(cells["lines"])
+        sizes = np.array([len(ids) for *_, ids in items], dtype=np.int64)
+        conn = np.concatenate([np.asarray(ids, dtype=np.int64) for *_, ids in items]) if items else \
+            np.zeros(0, np.int64)
+        cells[group] = (np.concatenate([[0], np.cumsum(sizes)]), conn) if items else None
+        meta.extend((kind, vessel, furcation) for kind, vessel, furcation, _ in items)
     meta = np.array(meta, dtype=np.int32).reshape(-1, 3)
-    for col, name in enumerate(("kind", "vessel", "furcation")):
-        arr = ns.numpy_to_vtk(meta[:, col].copy(), deep=True)
-        arr.SetName(name)
-        poly.GetCellData().AddArray(arr)
-    r = ns.numpy_to_vtk(rad, deep=True)
-    r.SetName("radius")
-    poly.GetPointData().AddArray(r)
-    names = vtk.vtkStringArray()
-    names.SetName("kind_names")
-    for k in KINDS:
-        names.InsertNextValue(k)
-    poly.GetFieldData().AddArray(names)
-    with atomic_path(path) as tmp:
-        writer = vtk.vtkXMLPolyDataWriter()
-        writer.SetFileName(str(tmp))
-        writer.SetInputData(poly)
-        writer.SetDataModeToBinary()
-        if writer.Write() != 1:
-            raise WriteError(f"{path}: VTK could not write the model")
+    cell_data = {name: meta[:, col].copy() for col, name in enumerate(("kind", "vessel", "furcation"))}
+    with atomic_open(path, "wb") as handle:
+        _vtkfile.write_vtp(handle, pts, lines=cells["lines"], verts=cells["verts"],
+                           point_data={"radius": np.asarray(rad, dtype=np.float64)}, cell_data=cell_data,
+                           string_fields={"kind_names": list(KINDS)})

@@ -15,31 +15,76 @@ from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
+from vascmesh.errors import ReadError
 from vascmesh.network import Network
 
 
 def merge_coincident(network: Network, rel_tol: float = 1e-6, abs_tol: float = 1e-9,
-                     what: str = "coincident points") -> Network:
-    """Merge points closer than ``max(abs_tol, rel_tol * radius)`` into one.
+                     what: str = "coincident points", on_loop: str = "raise", path=None,
+                     lines: np.ndarray | None = None) -> Network:
+    """Merge points closer than ``min`` of their tolerances ``max(abs_tol, rel_tol * radius)`` into one.
 
     The kept point is the lowest index of each group (the upstream one in file
     order) with its radius; edges are remapped, self-loops and duplicate edges
     dropped.  Returns the network unchanged when nothing coincides.
+
+    Exact duplicates are collapsed first (``np.unique``); the remaining candidates are
+    found per power-of-two band of tolerance, so one huge radius cannot widen the
+    search for every point, and the candidate count is checked (``count_neighbors``)
+    before any pair list is built: a file of 10^5 points within each other's
+    tolerance is refused instead of producing 10^10 pairs.
+
+    Parameters
+    ----------
+    on_loop : what to do when merging joins two points of the same connected piece
+        that no edge joins, i.e. closes a loop the file does not have: ``"raise"``
+        (a ReadError naming the points; for directed formats such as SWC, where the
+        merged network would be a directed cycle without inlet) or ``"warn"`` (merge
+        and report the loop; the caller orients undirected edges afterwards).
+    path, lines : the file and the 1-based line of each point, for the messages.
+
+    Raises
+    ------
+    ReadError : too many near-coincident points, or (``on_loop="raise"``) a merge
+        that closes a loop.
     """
     pos = network.positions
-    if network.n_points < 2:
+    n = network.n_points
+    if n < 2:
         return network
     tol = np.maximum(abs_tol, rel_tol * network.radii)
-    tree = cKDTree(pos)
-    pairs = tree.query_pairs(float(tol.max()), output_type="ndarray")
-    if pairs.size:
-        d = np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1)
-        pairs = pairs[d <= np.minimum(tol[pairs[:, 0]], tol[pairs[:, 1]])]
-    if pairs.size == 0:
+    # 1. exact duplicates: one group each, tolerance the largest of its members'
+    unique, inverse = np.unique(pos, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    m = unique.shape[0]
+    group_tol = np.zeros(m)
+    np.maximum.at(group_tol, inverse, tol)
+    # 2. distinct positions within tolerance, band by band
+    pairs = [np.zeros((0, 2), np.int64)]
+    if m > 1:
+        tree = cKDTree(unique)
+        band = np.floor(np.log2(group_tol)).astype(np.int64)
+        budget = 32 * m + 1_000_000
+        for level in np.unique(band):  # at most ~60 bands (tolerances are powers of two apart)
+            members = np.flatnonzero(band == level)
+            radius = float(2.0 ** (level + 1))
+            sub = cKDTree(unique[members])
+            candidates = int(sub.count_neighbors(tree, radius)) - members.size
+            if candidates > budget:
+                raise ReadError(path, f"{candidates:,} pairs of points lie within the merge tolerance "
+                                      f"({radius:.3g}) of each other: too many near-coincident points to merge "
+                                      "(a degenerate file)")
+            found = sub.sparse_distance_matrix(tree, radius, output_type="ndarray")
+            i = members[found["i"]]
+            j = found["j"].astype(np.int64)
+            keep = (i != j) & (found["v"] <= np.minimum(group_tol[i], group_tol[j]))
+            pairs.append(np.stack([i[keep], j[keep]], axis=1))
+    pairs = np.concatenate(pairs)
+    if m == n and pairs.size == 0:
         return network
-    n = network.n_points
-    graph = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, label = csgraph.connected_components(graph, directed=False)
+    graph = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    _, group_label = csgraph.connected_components(graph, directed=False)
+    label = group_label[inverse]
     # Representative: the smallest index in each group; new indices in order of representatives.
     rep = np.full(label.max() + 1, n, dtype=np.int64)
     np.minimum.at(rep, label, np.arange(n))
@@ -51,8 +96,45 @@ def merge_coincident(network: Network, rel_tol: float = 1e-6, abs_tol: float = 1
     edges = edges[edges[:, 0] != edges[:, 1]]
     edges = _unique_rows(edges)
     merged = n - int(keep.sum())
-    message = f"merged {merged} {what} (closer than {float(tol.max()):.3g} mm) into their twins"
+    tol_shown = float(tol[~keep].max()) if merged else float(tol.max())
+    message = f"merged {merged} {what} (closer than {tol_shown:.3g} mm) into their twins"
+    closed = _cycle_rank(edges, int(keep.sum())) - _cycle_rank(network.edges, n)
+    if closed > 0:
+        a, b = _loop_pair(network, label)
+        name = (lambda k: f"line {int(lines[k])}") if lines is not None else (lambda k: f"point {k}")
+        detail = (f"{name(a)} and {name(b)} coincide but no edge joins them: merging them closes "
+                  f"{closed} loop(s)")
+        if on_loop == "raise":
+            raise ReadError(path, f"{detail}, which the file does not have (its flow would have no inlet); "
+                                  "move one of the points or read with repair=False")
+        message += f"; {detail}"
     return Network(pos[keep], network.radii[keep], edges, network.warnings + (message,), network.source)
+
+
+def _cycle_rank(edges: np.ndarray, n: int) -> int:
+    """Independent cycles of the simple undirected graph: E - N + components."""
+    und = _unique_rows(np.sort(edges, axis=1)) if edges.size else edges.reshape(0, 2)
+    und = und[und[:, 0] != und[:, 1]]
+    graph = sparse.coo_matrix((np.ones(len(und)), (und[:, 0], und[:, 1])), shape=(n, n))
+    components, _ = csgraph.connected_components(graph, directed=False)
+    return int(len(und) - n + components)
+
+
+def _loop_pair(network: Network, label: np.ndarray) -> tuple[int, int]:
+    """Two points of one merge group that lie in the same piece of the file and share no edge."""
+    n = network.n_points
+    e = network.edges
+    graph = sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, piece = csgraph.connected_components(graph, directed=False)
+    order = np.lexsort((np.arange(n), piece, label))
+    same = (label[order][1:] == label[order][:-1]) & (piece[order][1:] == piece[order][:-1])
+    adjacent = {(int(a), int(b)) for a, b in np.sort(e, axis=1)} if e.shape[0] < 1_000_000 else set()
+    for k in np.flatnonzero(same)[:1000]:
+        a, b = sorted((int(order[k]), int(order[k + 1])))
+        if (a, b) not in adjacent:
+            return a, b
+    k = int(np.flatnonzero(same)[0]) if same.any() else 0
+    return int(order[k]), int(order[min(k + 1, n - 1)])
 
 
 def _unique_rows(edges: np.ndarray) -> np.ndarray:
@@ -146,7 +228,7 @@ def orient_network(network: Network, inlet_xyz=None, source=None) -> Network:
         inlet_index = int(cKDTree(network.positions).query(np.asarray(inlet_xyz, dtype=float))[1])
     directed, notes = orient_from_inlets(network.positions, network.radii, network.edges, inlet_index)
     out = Network(network.positions, network.radii, directed, network.warnings + tuple(notes),
-                  network.source if source is None else str(source))
+                  network.source if source is None else str(source), network.point_ids, network.id_name)
     return with_loop_warning(out)
 
 

@@ -7,19 +7,24 @@ polygon of each triangle is kept in ``face_polygon`` (F,) for users who need it.
 
 STL is parsed here with numpy (both flavours), so that the raw, unmerged vertex
 count (three per facet) is known: ROSA's pre-processing report (Table I of Shi,
-Guo et al.) counts vertices before and after merging duplicates.  The other
-formats go through VTK's own readers, which keep the file's point list as is.
+Guo et al.) counts vertices before and after merging duplicates.  PLY, OBJ and the
+VTK formats (:mod:`vascmesh.io._vtkfile`) are parsed here too, not by VTK's readers,
+which crash the process on hostile counts and indices: every count is checked against
+the file's length and :mod:`vascmesh.limits` before anything is allocated, and every
+vertex index against the vertex count.
 """
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from vascmesh import limits
 from vascmesh.errors import ReadError
+from vascmesh.io import _vtkfile
+from vascmesh.io._files import read_bytes, read_text
 from vascmesh.io.units import TO_MM
 
 SURFACE_SUFFIXES = (".stl", ".vtp", ".vtk", ".ply", ".obj")
@@ -60,8 +65,8 @@ class Surface:
         return self.faces.shape[0]
 
 
-def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    data = path.read_bytes()
+def _read_stl(path: Path, warnings: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    data = read_bytes(path, ReadError)
     if len(data) == 0:
         raise ReadError(path, "empty file")
     if len(data) >= 84:
@@ -69,103 +74,366 @@ def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
         if 84 + 50 * n_tri == len(data):
             if n_tri == 0:
                 raise ReadError(path, "binary STL with no triangles")
+            message = limits.exceeds("max_cells", n_tri)
+            if message is not None:
+                raise ReadError(path, f"{n_tri:,} triangles: {message}")
             record = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
             tri = np.frombuffer(data, dtype=record, count=n_tri, offset=84)["v"].astype(np.float64)
             points = tri.reshape(-1, 3)
             return points, np.arange(points.shape[0], dtype=np.int64).reshape(-1, 3)
+    if len(data) > limits.current().max_text_bytes:
+        raise ReadError(path, f"ascii STL of {len(data):,} bytes: "
+                              f"{limits.exceeds('max_text_bytes', len(data))}")
     text = data.decode("ascii", errors="replace")
     if not text.lstrip().lower().startswith("solid"):
         raise ReadError(path, "neither a binary STL (size does not match the triangle count) "
                               "nor an ascii STL (does not start with 'solid')")
-    numbers = re.findall(r"^\s*vertex\s+(\S+)\s+(\S+)\s+(\S+)", text, flags=re.MULTILINE | re.IGNORECASE)
-    if not numbers:
+    return _ascii_stl(path, text, warnings)
+
+
+def _ascii_stl(path: Path, text: str, warnings: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Parse an ascii STL, checking its structure: every facet has exactly three vertices
+    (a facet of 4 and one of 2 must not become two triangles straddling both)."""
+    lines = text.splitlines()
+    first = [ln.split(None, 1)[0].lower() if ln.strip() else "" for ln in lines]
+    kind = np.array([{"facet": 1, "vertex": 2, "endfacet": 3, "endsolid": 4, "solid": 5}.get(w, 0) for w in first],
+                    dtype=np.int8)
+    vertex_lines = np.flatnonzero(kind == 2)
+    if vertex_lines.size == 0:
         raise ReadError(path, "ascii STL with no 'vertex' line")
+    rows = [lines[i].split()[1:4] for i in vertex_lines]
     try:
-        points = np.array(numbers, dtype=np.float64)
+        points = np.array(rows, dtype=np.float64)
     except ValueError:
-        for k, row in enumerate(numbers):
+        for k, row in enumerate(rows):
             try:
+                if len(row) != 3:
+                    raise ValueError
                 [float(v) for v in row]
             except ValueError:
-                line = _nth_vertex_line(text, k)
-                raise ReadError(path, f"vertex is not three numbers: {' '.join(row)!r}", line=line) from None
-        raise
-    if points.shape[0] % 3:
-        raise ReadError(path, f"{points.shape[0]} vertex lines: not a multiple of 3 (facets must be triangles)")
+                raise ReadError(path, f"vertex is not three numbers: {' '.join(row)!r}",
+                                line=int(vertex_lines[k]) + 1) from None
+        raise ReadError(path, "vertex lines are not three numbers") from None
+    facet_of_line = np.cumsum(kind == 1) - 1  # facet index each line belongs to
+    n_facets = int((kind == 1).sum())
+    if int(facet_of_line[vertex_lines[0]]) < 0:
+        raise ReadError(path, "'vertex' line before any 'facet'", line=int(vertex_lines[0]) + 1)
+    per_facet = np.bincount(facet_of_line[vertex_lines], minlength=n_facets)
+    ends = np.bincount(facet_of_line[kind == 3][facet_of_line[kind == 3] >= 0], minlength=n_facets)
+    bad = np.flatnonzero(per_facet != 3)
+    if bad.size:
+        k = int(bad[0])
+        line = int(np.flatnonzero(kind == 1)[k]) + 1
+        raise ReadError(path, f"facet {k} has {int(per_facet[k])} vertices; STL facets are triangles "
+                              f"(3 vertices){' - the file is truncated' if k == n_facets - 1 and ends[k] == 0 else ''}",
+                        line=line)
+    unclosed = np.flatnonzero(ends[:n_facets] == 0)
+    if unclosed.size:
+        k = int(unclosed[0])
+        line = int(np.flatnonzero(kind == 1)[k]) + 1
+        raise ReadError(path, f"facet {k} has no 'endfacet' (the file is truncated or malformed)", line=line)
+    if not (kind == 4).any():
+        warnings.append("ascii STL without 'endsolid': the file may be truncated")
     return points, np.arange(points.shape[0], dtype=np.int64).reshape(-1, 3)
 
 
-def _nth_vertex_line(text: str, k: int) -> int:
-    count = -1
-    for number, line in enumerate(text.splitlines(), start=1):
-        if line.strip().lower().startswith("vertex"):
-            count += 1
-            if count == k:
-                return number
-    return 0
+# ----------------------------------------------------------------------------- PLY
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 
 
-class _VtkErrors:
-    """Collects the messages VTK readers emit instead of raising."""
+def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PLY (ascii, binary little / big endian): vertex x, y, z and face vertex index lists.
 
-    def __init__(self, reader):
-        self.messages: list[str] = []
-        reader.AddObserver("ErrorEvent", self)
-
-    def __call__(self, caller, event, calldata=None):
-        self.messages.append(str(calldata) if calldata else event)
-
-
-def _read_vtk_family(path: Path, suffix: str):
-    # Only the VTK modules needed: ``import vtk`` loads every module (1.5 s, most of the
-    # run time on a 10 k-vertex VTP).
-    from vtkmodules.util.numpy_support import vtk_to_numpy
-    from vtkmodules.vtkCommonDataModel import vtkPolyData
-    from vtkmodules.vtkFiltersGeometry import vtkGeometryFilter
-
-    from vascmesh.io._vtk import captured_vtk_errors
-
-    if suffix == ".vtp":
-        from vtkmodules.vtkIOXML import vtkXMLPolyDataReader as reader_type
-    elif suffix == ".vtk":
-        from vtkmodules.vtkIOLegacy import vtkGenericDataObjectReader as reader_type
-    elif suffix == ".ply":
-        from vtkmodules.vtkIOPLY import vtkPLYReader as reader_type
-    else:
-        from vtkmodules.vtkIOGeometry import vtkOBJReader as reader_type
-    reader = reader_type()
-    if path.stat().st_size == 0:
+    Every count in the header is checked against the bytes that follow before anything
+    is allocated; face indices are checked against the vertex count.
+    """
+    data = read_bytes(path, ReadError)
+    if not data.strip():
         raise ReadError(path, "empty file")
-    errors = _VtkErrors(reader)
-    reader.SetFileName(str(path))
-    # VTK reports bad files as messages, not exceptions: collect them without touching
-    # the global warning display (turning it off hid other readers' errors)
-    with captured_vtk_errors() as (_, sink):
-        reader.Update()
-        window_text = sink.GetOutput()
-    output = reader.GetOutput() if suffix != ".vtk" else reader.GetOutputDataObject(0)
-    messages = errors.messages + ([window_text] if window_text and "ERROR" in window_text.upper() else [])
-    if messages or output is None:
-        first = messages[0].strip().splitlines()[-1] if messages else "no data"
-        raise ReadError(path, f"not a readable {suffix[1:].upper()} surface: {first}")
-    if not isinstance(output, vtkPolyData):
-        geometry = vtkGeometryFilter()
-        geometry.SetInputData(output)
-        geometry.Update()
-        output = geometry.GetOutput()
-    if output.GetNumberOfPoints() == 0:
-        raise ReadError(path, "no points (empty or unreadable surface)")
-    points = vtk_to_numpy(output.GetPoints().GetData()).astype(np.float64)
-    polys = output.GetPolys()
-    if polys is None or polys.GetNumberOfCells() == 0:
-        raise ReadError(path, "no polygons: a surface needs triangles or quads "
-                              f"({output.GetNumberOfLines()} lines, {output.GetNumberOfVerts()} vertices found)")
-    offsets = vtk_to_numpy(polys.GetOffsetsArray()).astype(np.int64)
-    connectivity = vtk_to_numpy(polys.GetConnectivityArray()).astype(np.int64)
-    strips = output.GetStrips()
-    if strips is not None and strips.GetNumberOfCells():
-        raise ReadError(path, "triangle strips are not supported; triangulate the surface first")
+    if not data.startswith(b"ply"):
+        raise ReadError(path, "not a PLY file (the first line must be 'ply')", line=1)
+    end = data.find(b"end_header", 0, 1 << 20)
+    if end < 0:
+        raise ReadError(path, "no 'end_header' in the first MiB (truncated or not a PLY file)")
+    newline = data.find(b"\n", end)
+    body_start = len(data) if newline < 0 else newline + 1
+    header = data[:end].decode("ascii", errors="replace").splitlines()
+    fmt, elements = None, []
+    for number, line in enumerate(header, start=1):
+        words = line.split()
+        if not words or words[0] in ("comment", "obj_info", "ply"):
+            continue
+        if words[0] == "format":
+            if len(words) < 2 or words[1] not in ("ascii", "binary_little_endian", "binary_big_endian"):
+                raise ReadError(path, f"unknown PLY format {line.strip()!r}", line=number)
+            fmt = words[1]
+        elif words[0] == "element":
+            if len(words) != 3:
+                raise ReadError(path, f"expected 'element NAME COUNT', found {line.strip()!r}", line=number)
+            try:
+                count = int(words[2])
+            except ValueError:
+                raise ReadError(path, f"element count {words[2]!r} is not an integer", line=number) from None
+            if count < 0:
+                raise ReadError(path, f"negative element count {count}", line=number)
+            elements.append((words[1], count, [], number))
+        elif words[0] == "property":
+            if not elements:
+                raise ReadError(path, "property before any element", line=number)
+            if len(words) == 5 and words[1] == "list":
+                if words[2] not in _PLY_TYPES or words[3] not in _PLY_TYPES:
+                    raise ReadError(path, f"unknown PLY type in {line.strip()!r}", line=number)
+                elements[-1][2].append((words[4], words[2], words[3]))
+            elif len(words) == 3 and words[1] in _PLY_TYPES:
+                elements[-1][2].append((words[2], words[1], None))
+            else:
+                raise ReadError(path, f"malformed property {line.strip()!r}", line=number)
+        else:
+            raise ReadError(path, f"unknown PLY header line {line.strip()[:60]!r}", line=number)
+    if fmt is None:
+        raise ReadError(path, "PLY header without a 'format' line")
+    names = [e[0] for e in elements]
+    if "vertex" not in names:
+        raise ReadError(path, "no 'element vertex'")
+    for name, count, _, number in elements:
+        message = limits.exceeds("max_points" if name == "vertex" else "max_cells", count)
+        if message is not None:
+            raise ReadError(path, f"element {name}: {message}", line=number)
+    if fmt == "ascii":
+        return _ply_ascii(path, data[body_start:], elements)
+    return _ply_binary(path, data, body_start, elements, "<" if fmt == "binary_little_endian" else ">")
+
+
+def _ply_vertex_columns(path, props, number) -> list[int]:
+    by_name = [p[0] for p in props]
+    for axis in ("x", "y", "z"):
+        if axis not in by_name:
+            raise ReadError(path, f"element vertex has no property {axis!r}", line=number)
+    if any(p[2] is not None for p in props):
+        raise ReadError(path, "element vertex with a list property is not supported", line=number)
+    return [by_name.index(a) for a in ("x", "y", "z")]
+
+
+def _ply_face_property(path, props, number) -> int:
+    for k, (name, _, item) in enumerate(props):
+        if item is not None and name in ("vertex_indices", "vertex_index"):
+            return k
+    raise ReadError(path, "element face has no 'vertex_indices' list property", line=number)
+
+
+def _ply_ascii(path, body: bytes, elements):
+    lines = body.split(b"\n")
+    at = 0
+    points = offsets = connectivity = None
+    for name, count, props, number in elements:
+        if count > len(lines) - at:
+            raise ReadError(path, f"element {name}: {count:,} records announced, the file has "
+                                  f"{max(len(lines) - at, 0):,} lines left (truncated, or a wrong count)", line=number)
+        rows = lines[at:at + count]
+        at += count
+        if name == "vertex":
+            columns = _ply_vertex_columns(path, props, number)
+            tokens = b" ".join(rows).split()
+            if len(tokens) != count * len(props):
+                raise ReadError(path, f"vertex records hold {len(tokens):,} values, expected {count:,} x "
+                                      f"{len(props)}", line=number)
+            try:
+                table = np.array(tokens).astype(np.float64).reshape(count, len(props)) if count else \
+                    np.zeros((0, len(props)))
+            except ValueError:
+                raise ReadError(path, "a vertex value is not a number", line=number) from None
+            points = table[:, columns]
+        elif name == "face":
+            k = _ply_face_property(path, props, number)
+            split = [r.split() for r in rows]
+            try:
+                parsed = [_ascii_face(r, props, k) for r in split]
+            except (ValueError, IndexError):
+                raise ReadError(path, "a face record is malformed (count and indices must be integers)",
+                                line=number) from None
+            sizes = np.fromiter((len(f) for f in parsed), dtype=np.int64, count=len(parsed))
+            offsets = np.concatenate([[0], np.cumsum(sizes)])
+            connectivity = np.fromiter((i for f in parsed for i in f), dtype=np.int64, count=int(offsets[-1]))
+    if points is None:
+        raise ReadError(path, "no vertex records")
+    if offsets is None:
+        offsets, connectivity = np.zeros(1, np.int64), np.zeros(0, np.int64)
     return points, offsets, connectivity
+
+
+def _ascii_face(tokens, props, k) -> list[int]:
+    """The vertex indices of one ascii face record (list property ``k``)."""
+    at = 0
+    out = None
+    for j, (_, _, item) in enumerate(props):
+        if item is None:
+            at += 1
+            continue
+        n = int(tokens[at])
+        if n < 0 or at + 1 + n > len(tokens):
+            raise ValueError
+        if j == k:
+            out = [int(t) for t in tokens[at + 1:at + 1 + n]]
+        at += 1 + n
+    if at != len(tokens):
+        raise ValueError
+    return out
+
+
+def _ply_binary(path, data: bytes, start: int, elements, endian: str):
+    at = start
+    points = offsets = connectivity = None
+    for name, count, props, number in elements:
+        scalar = all(p[2] is None for p in props)
+        if scalar:
+            record = np.dtype([(f"p{j}", endian + _PLY_TYPES[p[1]]) for j, p in enumerate(props)])
+            need = count * record.itemsize
+            if at + need > len(data):
+                raise ReadError(path, f"element {name}: {count:,} records of {record.itemsize} bytes need {need:,} "
+                                      f"bytes, {len(data) - at:,} are left (truncated, or a wrong count)",
+                                line=number)
+            table = np.frombuffer(data, dtype=record, count=count, offset=at)
+            at += need
+            if name == "vertex":
+                columns = _ply_vertex_columns(path, props, number)
+                points = np.stack([table[f"p{c}"].astype(np.float64) for c in columns], axis=1) if count else \
+                    np.zeros((0, 3))
+            continue
+        if name == "vertex":
+            _ply_vertex_columns(path, props, number)
+        k = _ply_face_property(path, props, number) if name == "face" else None
+        offsets_e, conn_e, at = _ply_list_records(path, data, at, count, props, k, endian, name, number)
+        if name == "face":
+            offsets, connectivity = offsets_e, conn_e
+    if points is None:
+        raise ReadError(path, "no vertex records")
+    if offsets is None:
+        offsets, connectivity = np.zeros(1, np.int64), np.zeros(0, np.int64)
+    return points, offsets, connectivity
+
+
+def _ply_list_records(path, data, at, count, props, k, endian, name, number):
+    """Records of an element with list properties.  Fast path: one list property after
+    the scalars, every record with the same length (all triangles / all quads), checked on
+    every record; otherwise record by record (each record takes >= 1 byte of the file)."""
+    sizes = [np.dtype(_PLY_TYPES[p[1]]).itemsize for p in props]
+    lists = [j for j, p in enumerate(props) if p[2] is not None]
+    if count > len(data) - at:
+        raise ReadError(path, f"element {name}: {count:,} records announced, {len(data) - at:,} bytes are left "
+                              "(truncated, or a wrong count)", line=number)
+    if count == 0:
+        return np.zeros(1, np.int64), np.zeros(0, np.int64), at
+    if len(lists) == 1:
+        j = lists[0]
+        before = sum(sizes[:j])
+        after = sum(sizes[j + 1:])
+        count_type = np.dtype(endian + _PLY_TYPES[props[j][1]])
+        item_type = np.dtype(endian + _PLY_TYPES[props[j][2]])
+        if at + before + count_type.itemsize <= len(data):
+            n0 = int(np.frombuffer(data, count_type, count=1, offset=at + before)[0])
+            stride = before + count_type.itemsize + max(n0, 0) * item_type.itemsize + after
+            if n0 >= 0 and at + count * stride <= len(data):
+                block = np.frombuffer(data, np.uint8, count=count * stride, offset=at).reshape(count, stride)
+                counts = block[:, before:before + count_type.itemsize].copy().view(count_type).reshape(-1)
+                if (counts == n0).all():
+                    items = block[:, before + count_type.itemsize:stride - after].copy().view(item_type)
+                    conn = items.reshape(-1).astype(np.int64)
+                    return np.arange(count + 1, dtype=np.int64) * n0, conn, at + count * stride
+    offsets, conn = [0], []
+    for _ in range(count):  # bounded: each record takes at least one byte (checked above)
+        for j, p in enumerate(props):
+            if p[2] is None:
+                at += sizes[j]
+                continue
+            count_type = np.dtype(endian + _PLY_TYPES[p[1]])
+            item_type = np.dtype(endian + _PLY_TYPES[p[2]])
+            if at + count_type.itemsize > len(data):
+                raise ReadError(path, f"element {name}: truncated record", line=number)
+            n = int(np.frombuffer(data, count_type, count=1, offset=at)[0])
+            at += count_type.itemsize
+            if n < 0 or at + n * item_type.itemsize > len(data):
+                raise ReadError(path, f"element {name}: a list of {n} items runs past the end of the file "
+                                      "(truncated, or a wrong count)", line=number)
+            if j == k:
+                conn.append(np.frombuffer(data, item_type, count=n, offset=at).astype(np.int64))
+                offsets.append(offsets[-1] + n)
+            at += n * item_type.itemsize
+        if at > len(data):
+            raise ReadError(path, f"element {name}: truncated record", line=number)
+    connectivity = np.concatenate(conn) if conn else np.zeros(0, np.int64)
+    return np.asarray(offsets, dtype=np.int64), connectivity, at
+
+
+# ----------------------------------------------------------------------------- OBJ
+def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wavefront OBJ: ``v x y z`` vertices and ``f`` faces (``i``, ``i/t``, ``i//n``, ``i/t/n``;
+    negative indices count back from the last vertex).  Texture and normal indices are
+    ignored, so one that does not exist cannot matter."""
+    text = read_text(path, ReadError)
+    lines = text.splitlines()
+    heads = [ln.split(None, 1)[0] if ln.strip() else "" for ln in lines]
+    v_lines = [i for i, h in enumerate(heads) if h == "v"]
+    f_lines = [i for i, h in enumerate(heads) if h == "f"]
+    if not v_lines:
+        raise ReadError(path, "no vertex ('v') line")
+    rows = [lines[i].split()[1:4] for i in v_lines]
+    try:
+        points = np.array(rows, dtype=np.float64)
+        if points.shape != (len(v_lines), 3):
+            raise ValueError
+    except ValueError:
+        k = next(k for k, r in enumerate(rows) if len(r) != 3 or not all(_is_float(t) for t in r))
+        raise ReadError(path, f"vertex is not three numbers: {' '.join(rows[k])!r}", line=v_lines[k] + 1) from None
+    message = limits.exceeds("max_points", points.shape[0])
+    if message is not None:
+        raise ReadError(path, message)
+    # vertices defined before each face line (relative indices count back from there)
+    seen = np.searchsorted(np.asarray(v_lines), np.asarray(f_lines, dtype=np.int64)) if f_lines else np.zeros(0)
+    offsets, conn = [0], []
+    for k, i in enumerate(f_lines):
+        tokens = lines[i].split()[1:]
+        try:
+            ids = [int(t.split("/", 1)[0]) for t in tokens]
+        except ValueError:
+            raise ReadError(path, f"face indices are not integers: {lines[i].strip()[:60]!r}", line=i + 1) from None
+        for value in ids:
+            if value == 0 or value > seen[k] or value < -seen[k]:
+                raise ReadError(path, f"face refers to vertex {value}, but {int(seen[k])} vertices are defined "
+                                      "before it", line=i + 1)
+        conn.extend(v - 1 if v > 0 else int(seen[k]) + v for v in ids)
+        offsets.append(offsets[-1] + len(ids))
+    return points, np.asarray(offsets, dtype=np.int64), np.asarray(conn, dtype=np.int64)
+
+
+def _is_float(token: str) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
+# ------------------------------------------------------------------------ VTP / VTK
+def _read_vtk_family(path: Path, suffix: str):
+    """Polygons of a ``.vtp`` / ``.vtk`` file (parsed by :mod:`vascmesh.io._vtkfile`)."""
+    data = read_bytes(path, ReadError)
+    if not data.strip():
+        raise ReadError(path, "empty file")
+    try:
+        dataset = _vtkfile.read(path, data, suffix)
+    except ReadError as exc:
+        raise ReadError(path, f"not a readable {suffix[1:].upper()} surface: {exc.reason}", line=exc.line,
+                        element=exc.element) from None
+    if dataset.points.shape[0] == 0:
+        raise ReadError(path, "no points (empty or unreadable surface)")
+    if dataset.strips.n:
+        raise ReadError(path, "triangle strips are not supported; triangulate the surface first")
+    if dataset.polys.n == 0:
+        raise ReadError(path, "no polygons: a surface needs triangles or quads "
+                              f"({dataset.lines.n} lines, {dataset.verts.n} vertices found)")
+    return dataset.points, dataset.polys.offsets, dataset.polys.connectivity
 
 
 def _fan_triangulate(path, offsets: np.ndarray, connectivity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -206,19 +474,22 @@ def read_surface(path, units: str = "mm") -> Surface:
     path = Path(path)
     if units not in TO_MM:
         raise ReadError(path, f"unknown units {units!r} (use one of {', '.join(TO_MM)})")
-    if not path.exists():
-        raise ReadError(path, "file does not exist")
-    if path.is_dir():
-        raise ReadError(path, "is a folder, not a file")
     suffix = path.suffix.lower()
     if suffix not in SURFACE_SUFFIXES:
         raise ReadError(path, f"unknown surface suffix {suffix!r} (known: {', '.join(SURFACE_SUFFIXES)})")
     warnings: list[str] = []
     if suffix == ".stl":
-        points, faces = _read_stl(path)
+        points, faces = _read_stl(path, warnings)
         polygon = None
     else:
-        points, offsets, connectivity = _read_vtk_family(path, suffix)
+        if suffix == ".ply":
+            points, offsets, connectivity = _read_ply(path)
+        elif suffix == ".obj":
+            points, offsets, connectivity = _read_obj(path)
+        else:
+            points, offsets, connectivity = _read_vtk_family(path, suffix)
+        if offsets.shape[0] <= 1:
+            raise ReadError(path, "no polygons: a surface needs triangles or quads")
         if connectivity.size and (connectivity.max() >= points.shape[0] or connectivity.min() < 0):
             raise ReadError(path, "a polygon refers to a vertex that does not exist")
         faces, polygon = _fan_triangulate(path, offsets, connectivity)
@@ -232,4 +503,10 @@ def read_surface(path, units: str = "mm") -> Surface:
     if scale != 1.0:
         points = points * scale
         warnings.append(f"converted from {units} to mm (x{scale:g})")
+    top = limits.current().max_coordinate_mm
+    far = np.abs(points).max(axis=1) > top if points.size else np.zeros(0, bool)
+    if far.any():
+        k = int(np.flatnonzero(far)[0])
+        raise ReadError(path, f"coordinate {np.abs(points[k]).max():.6g} mm is beyond the limit max_coordinate_mm = "
+                              f"{top:g} ({limits.how_to_raise('max_coordinate_mm')})", element=f"vertex {k}")
     return Surface(points, faces, str(path), tuple(warnings), polygon)

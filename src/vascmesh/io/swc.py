@@ -8,7 +8,11 @@ Conventions
 - The ``type`` column is read and ignored; written as 3 (1 for roots).
 - Written files use 1-based consecutive ids in topological order (parents first).
 - Repairs (reported in ``network.warnings``): coincident duplicate points (BraVa
-  ``records`` files repeat every furcation point), zero-length edges, r = 0.
+  ``records`` files repeat every furcation point), zero-length edges, r = 0.  A
+  point that coincides with a point it is not joined to (merging them would close a
+  loop: a directed cycle without inlet) is an error naming both lines.
+- ids and parents are read exactly as 64-bit integers: beyond +-(2^63 - 1) is an
+  error, never a wrapped value.
 """
 
 from __future__ import annotations
@@ -18,18 +22,17 @@ import warnings
 
 import numpy as np
 
+from vascmesh import limits
 from vascmesh.errors import ReadError, WriteError
 from vascmesh.io._atomic import atomic_open
-from vascmesh.io._parse import first_non_number
+from vascmesh.io._files import read_text
+from vascmesh.io._parse import check_points, exact_integers, first_non_number
 from vascmesh.io.repair import forest_depths, merge_coincident, repair_zero_radii
 from vascmesh.network import Network
 
 
 def _data_lines(path) -> tuple[list[str], np.ndarray]:
-    try:
-        text = open(path, encoding="utf-8", errors="replace").read()
-    except OSError as exc:
-        raise ReadError(path, f"cannot open: {exc.strerror}") from exc
+    text = read_text(path, ReadError)
     lines = text.splitlines()
     keep = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
     if not keep:
@@ -82,17 +85,21 @@ def read(path, inlet=None, repair: bool = True) -> Network:
         negative radius, non-integer or duplicate id, missing parent, cycle.
     """
     lines, numbers = _data_lines(path)
+    message = limits.exceeds("max_points", len(lines))
+    if message is not None:
+        raise ReadError(path, f"{len(lines):,} data lines: {message}")
     table = _parse_table(path, lines, numbers, 7)
     ids_f, parents_f = table[:, 0], table[:, 6]
     bad = np.flatnonzero((ids_f != np.round(ids_f)) | (parents_f != np.round(parents_f)))
     if bad.size:
         raise ReadError(path, "id and parent must be integers", line=int(numbers[bad[0]]))
-    ids = ids_f.astype(np.int64)
-    parents = parents_f.astype(np.int64)
+    ids = exact_integers(path, ids_f, lines, numbers, 0, "id")
+    parents = exact_integers(path, parents_f, lines, numbers, 6, "parent")
     radii = table[:, 5]
     neg = np.flatnonzero(radii < 0)
     if neg.size:
         raise ReadError(path, f"negative radius {radii[neg[0]]:g}", line=int(numbers[neg[0]]))
+    check_points(path, table[:, 2:5], radii, numbers)
 
     order = np.argsort(ids, kind="stable")
     sorted_ids = ids[order]
@@ -116,10 +123,12 @@ def read(path, inlet=None, repair: bool = True) -> Network:
 
     children = np.flatnonzero(has_parent)
     edges = np.stack([parent_index[children], children], axis=1)
-    network = Network(table[:, 2:5], radii, edges, (), str(path))
+    network = Network(table[:, 2:5], radii, edges, (), str(path), point_ids=ids, id_name="SWC id")
     if repair:
         network = repair_zero_radii(network, numbers, path)
-        network = merge_coincident(network, what="coincident duplicate points")
+        # SWC is directed: a merge that closes a loop would leave a cycle without inlet
+        network = merge_coincident(network, what="coincident duplicate points", on_loop="raise", path=path,
+                                   lines=numbers)
     return network
 
 

@@ -43,9 +43,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vascmesh import limits
 from vascmesh.errors import ReadError, WriteError
 from vascmesh.io._atomic import atomic_open
-from vascmesh.io._parse import first_non_number
+from vascmesh.io._files import read_text
+from vascmesh.io._parse import check_points, exact_integers, first_non_number
 from vascmesh.io.repair import forest_depths, merge_coincident, orient_network, repair_zero_radii
 from vascmesh.network import Network
 
@@ -59,10 +61,7 @@ def read_rows(path, what: str) -> tuple[list[list[str]], np.ndarray]:
     Blank lines and ``#`` comments are skipped.  Raises ReadError for a missing or
     empty file (``what`` names the expected content in the message).
     """
-    try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise ReadError(path, f"cannot open: {exc.strerror}") from exc
+    text = read_text(path, ReadError)
     rows, numbers = [], []
     for k, line in enumerate(text.splitlines(), start=1):
         tokens = line.split("#", 1)[0].split()
@@ -110,10 +109,16 @@ def parse_numbers(path, rows: list[list[str]], numbers: np.ndarray, columns: tup
     return table
 
 
-def _integers(path, values: np.ndarray, numbers: np.ndarray, name: str) -> np.ndarray:
+def _integers(path, values: np.ndarray, numbers: np.ndarray, name: str, rows=None, column: int = 0) -> np.ndarray:
+    """Integer column as int64 (exactly, from the text, when ``rows`` is given and values pass 2^53)."""
     bad = np.flatnonzero(values != np.round(values))
     if bad.size:
         raise ReadError(path, f"{name} must be an integer, found {values[bad[0]]:g}", line=int(numbers[bad[0]]))
+    if rows is not None:
+        return exact_integers(path, values, rows, numbers, column, name)
+    big = np.flatnonzero(np.abs(values) >= 2.0**53)
+    if big.size:
+        raise ReadError(path, f"{name} {values[big[0]]:g} is too large", line=int(numbers[big[0]]))
     return values.astype(np.int64)
 
 
@@ -208,10 +213,15 @@ def read_ideal(path) -> Network:
     """
     rows, numbers = read_rows(path, "branch")
     table = parse_numbers(path, rows, numbers, (6, 7), IDEAL_COLUMNS)
-    ids = _integers(path, table[:, 0], numbers, "id")
+    ids = _integers(path, table[:, 0], numbers, "id", rows, 0)
+    big = np.flatnonzero(table[:, 3] > limits.current().max_points)
+    if big.size:
+        raise ReadError(path, f"n_points {table[big[0], 3]:g}: {limits.exceeds('max_points', table[big[0], 3])}",
+                        line=int(numbers[big[0]]))
     n_points = _integers(path, table[:, 3], numbers, "n_points")
-    parents = _integers(path, table[:, 5], numbers, "parent_id")
+    parents = _integers(path, table[:, 5], numbers, "parent_id", rows, 5)
     length, radius, angle = table[:, 1], table[:, 2], table[:, 4]
+    check_points(path, np.stack([length, np.zeros_like(length), np.zeros_like(length)], axis=1), radius, numbers)
     azimuth = np.nan_to_num(table[:, 6], nan=0.0)
     for values, name in ((length, "length"), (radius, "radius")):
         bad = np.flatnonzero(values <= 0)
@@ -223,46 +233,82 @@ def read_ideal(path) -> Network:
                         line=int(numbers[bad[0]]))
     parent_row, order = _parents_first(path, ids, parents, numbers)
 
-    n_branches = len(ids)
-    direction = np.zeros((n_branches, 3))
-    normal = np.zeros((n_branches, 3))
-    start = np.zeros((n_branches, 3))
-    end_point = np.full(n_branches, -1, dtype=np.int64)  # index of each branch's last point
     new_count = np.where(parent_row < 0, n_points, n_points - 1)
-    first_new = np.zeros(n_branches, dtype=np.int64)
-    first_new[order] = np.concatenate([[0], np.cumsum(new_count[order])[:-1]])
     total = int(new_count.sum())
-    positions = np.empty((total, 3))
-    radii = np.empty(total)
-    edge_src = np.empty(total - 1, dtype=np.int64)
-    edge_dst = np.empty(total - 1, dtype=np.int64)
-    n_edges = 0
-    # One pass per branch (the frames depend on the parent's): branches are few.
-    for b in order:
-        parent = parent_row[b]
-        k = np.arange(new_count[b])
-        if parent < 0:
-            p, u = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
-            origin = np.zeros(3)
-            s = k / (n_points[b] - 1)
-            upstream = None
-        else:
-            p, u = child_frame(direction[parent], normal[parent], angle[b], azimuth[b])
-            origin = positions[end_point[parent]]
-            s = (k + 1) / (n_points[b] - 1)
-            upstream = end_point[parent]
-        direction[b], normal[b], start[b] = p, u, origin
-        idx = first_new[b] + k
-        positions[idx] = origin + np.outer(s * length[b], p)
-        radii[idx] = radius[b]
-        chain = np.concatenate([[upstream], idx]) if upstream is not None else idx
-        m = len(chain) - 1
-        edge_src[n_edges:n_edges + m] = chain[:-1]
-        edge_dst[n_edges:n_edges + m] = chain[1:]
-        n_edges += m
-        end_point[b] = idx[-1]
-    edges = np.stack([edge_src[:n_edges], edge_dst[:n_edges]], axis=1)
+    message = limits.exceeds("max_points", total)
+    if message is not None:
+        raise ReadError(path, f"the branches ask for {total:,} points in all: {message}")
+    frames = _branch_frames(parent_row, angle, azimuth)
+    direction = frames[:, :, 0]
+    # end of each branch: the sum of length x direction over the branch and its ancestors
+    ends = _sum_over_ancestors(parent_row, length[:, None] * direction)
+    check_points(path, ends, None, numbers)
+    starts = np.zeros_like(ends)
+    child = parent_row >= 0
+    starts[child] = ends[parent_row[child]]
+    # points numbered branch after branch in ``order`` (parents first), as the file's tree
+    first_new = np.zeros(len(ids), dtype=np.int64)
+    first_new[order] = np.concatenate([[0], np.cumsum(new_count[order])[:-1]])
+    owner = np.repeat(order, new_count[order])
+    k = np.arange(total) - first_new[owner]
+    s = np.where(parent_row[owner] < 0, k, k + 1) / (n_points[owner] - 1)
+    positions = starts[owner] + (s * length[owner])[:, None] * direction[owner]
+    radii = radius[owner].astype(np.float64)
+    end_point = first_new + new_count - 1
+    # every point but the root's first has one upstream edge: the previous point of its
+    # branch, or its parent's end point for the first new point of a child
+    upstream = np.arange(total) - 1
+    first_of_child = (k == 0) & (parent_row[owner] >= 0)
+    upstream[first_of_child] = end_point[parent_row[owner[first_of_child]]]
+    has_edge = ~((k == 0) & (parent_row[owner] < 0))
+    edges = np.stack([upstream[has_edge], np.arange(total)[has_edge]], axis=1)
     return Network(positions, radii, edges, (), str(path))
+
+
+def _local_frames(angle_deg: np.ndarray, azimuth_deg: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) frame of each daughter in its parent's frame: columns d, u, w (the
+    convention of :func:`child_frame`, written in the parent's (p, u, w) coordinates)."""
+    a, phi = np.radians(angle_deg), np.radians(azimuth_deg)
+    ca, sa, cp, sp = np.cos(a), np.sin(a), np.cos(phi), np.sin(phi)
+    d = np.stack([ca, sa * cp, sa * sp], axis=1)
+    # u rotated by a about (cos(phi) w - sin(phi) u) (Rodrigues, in local coordinates)
+    u = np.stack([-cp * sa, ca + sp**2 * (1 - ca), -sp * cp * (1 - ca)], axis=1)
+    flat = angle_deg == 0.0
+    u[flat] = np.stack([np.zeros(int(flat.sum())), cp[flat], sp[flat]], axis=1)  # u rotated by phi about p
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    u -= np.einsum("ij,ij->i", u, d)[:, None] * d
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return np.stack([d, u, np.cross(d, u)], axis=2)
+
+
+def _branch_frames(parent_row: np.ndarray, angle: np.ndarray, azimuth: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) world frame (columns: direction, normal, binormal) of every branch.
+
+    A branch's frame is its parent's frame times its local frame; the products along
+    every ancestor chain are formed by pointer doubling (log2(depth) vectorised steps),
+    so a file of 10^5 branches costs no Python loop over its branches.
+    """
+    n = parent_row.shape[0]
+    local = _local_frames(angle, azimuth)
+    local[parent_row < 0] = np.eye(3)  # the root runs along +x with normal +y
+    product = np.concatenate([local, np.eye(3)[None]])  # index n: identity sentinel
+    ancestor = np.append(np.where(parent_row < 0, n, parent_row), n)
+    for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 1):
+        product = np.einsum("bij,bjk->bik", product[ancestor], product)
+        ancestor = ancestor[ancestor]
+    return product[:n]
+
+
+def _sum_over_ancestors(parent_row: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Sum of ``values`` over each row's ancestors and itself (pointer doubling)."""
+    n = parent_row.shape[0]
+    total = np.concatenate([values, np.zeros((1,) + values.shape[1:])])
+    ancestor = np.append(np.where(parent_row < 0, n, parent_row), n)
+    for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 1):
+        total = total + total[ancestor]
+        total[n] = 0.0
+        ancestor = ancestor[ancestor]
+    return total[:n]
 
 
 # --------------------------------------------------------------- node/edge pair
@@ -273,9 +319,14 @@ def pair_paths(path) -> tuple[Path, Path]:
     low = name.lower()
     for mine, other in (("_nds.txt", "_edg.txt"), ("_edg.txt", "_nds.txt")):
         if low.endswith(mine):
-            partner = path.with_name(name[: -len(mine)] + other)
+            partner = path.with_name(name[: -len(mine)] + same_case(name[-len(mine):], other))
             return (path, partner) if mine == "_nds.txt" else (partner, path)
     raise ReadError(path, "not a node/edge pair file (the name must end in _nds.txt or _edg.txt)")
+
+
+def same_case(model: str, word: str) -> str:
+    """``word`` with the letter case of ``model`` character by character (``_NDS.TXT`` -> ``_EDG.TXT``)."""
+    return "".join(w.upper() if m.isupper() else w.lower() for m, w in zip(model, word)) + word[len(model):]
 
 
 def read_pair(path, inlet: int | None = None) -> Network:
@@ -307,9 +358,14 @@ def read_pair(path, inlet: int | None = None) -> Network:
     neg = np.flatnonzero(nodes[:, 3] < 0)
     if neg.size:
         raise ReadError(nodes_path, f"negative radius {nodes[neg[0], 3]:g}", line=int(node_lines[neg[0]]))
+    check_points(nodes_path, nodes[:, :3], nodes[:, 3], node_lines)
     rows, edge_lines = read_rows(edges_path, "edge (i j)")
     table = parse_numbers(edges_path, rows, edge_lines, (2,), ("i", "j"))
     n = nodes.shape[0]
+    big = np.flatnonzero((np.abs(table) >= n + 1).any(axis=1))
+    if big.size:  # before any integer conversion: 1e30 must not wrap into a valid index
+        raise ReadError(edges_path, f"point index out of range 0..{n - 1} (the node file has {n} points): "
+                                    f"{' '.join(rows[big[0]])}", line=int(edge_lines[big[0]]))
     flat = _integers(edges_path, table.ravel(), np.repeat(edge_lines, 2), "a point index")
     edges = flat.reshape(-1, 2)
     bad = np.flatnonzero(((edges < 0) | (edges >= n)).any(axis=1))
@@ -324,7 +380,9 @@ def read_pair(path, inlet: int | None = None) -> Network:
     network = Network(nodes[:, :3], nodes[:, 3], edges, (), str(nodes_path))
     network = repair_zero_radii(network, node_lines, nodes_path)
     inlet_xyz = network.positions[int(inlet)] if inlet is not None else None
-    network = merge_coincident(network, what="coincident points")
+    # undirected: a loop the merge closes is reported, then oriented from the inlet
+    network = merge_coincident(network, what="coincident points", on_loop="warn", path=nodes_path,
+                               lines=node_lines)
     return orient_network(network, inlet_xyz, nodes_path)
 
 

@@ -34,6 +34,9 @@ Conventions
   ``MaximumInscribedSphereRadius`` (mm), cell array ``BranchIds``.  ``.vtp`` is VTK
   XML (binary, appended); ``.vtk`` is legacy binary polydata, file version 4.2,
   which ParaView and VMTK (VTK 8 and 9) both open.
+- Parsing and writing are numpy code (:mod:`vascmesh.io._vtkfile`), not VTK's readers
+  and writers: those crash the process on hostile counts and offsets, and every count
+  here is checked against the file's length and :mod:`vascmesh.limits` first.
 - Units: none are stored; the dispatcher :func:`vascmesh.io.read` converts and
   warns about implausible scales (metres, centimetres).
 """
@@ -44,9 +47,11 @@ from pathlib import Path
 
 import numpy as np
 
-from vascmesh.errors import ReadError, WriteError
-from vascmesh.io._atomic import atomic_path
-from vascmesh.io._vtk import captured_vtk_errors
+from vascmesh.errors import ReadError
+from vascmesh.io import _vtkfile
+from vascmesh.io._atomic import atomic_open
+from vascmesh.io._files import read_bytes
+from vascmesh.io._parse import check_points
 from vascmesh.io.repair import merge_coincident, orient_network, repair_zero_radii
 from vascmesh.network import Network
 
@@ -55,65 +60,15 @@ FLOW_DIRECTED = "vascmesh_flow_directed"
 
 
 # ---------------------------------------------------------------------- reading
-def _first_error(messages: list[str]) -> str:
-    text = " ".join(messages)
-    # VTK messages look like "ERROR: In file.cxx, line 123\nvtkReader (0x..): what is wrong"
-    for chunk in text.split("\n"):
-        chunk = chunk.strip()
-        if chunk.startswith("vtk") and "):" in chunk:
-            return chunk.split("):", 1)[1].strip()
-    return " ".join(text.split())[:300]
-
-
-def _load_polydata(path: Path):
-    """Read the file with VTK's reader for its suffix; ReadError on any VTK complaint."""
-    import vtk
-
-    try:
-        size = path.stat().st_size
-        with open(path, "rb") as handle:
-            head = handle.read(256)
-    except OSError as exc:
-        raise ReadError(path, f"cannot open: {exc.strerror}") from exc
-    if size == 0 or not head.strip():
+def _load(path: Path) -> _vtkfile.VtkData:
+    """Parse the file (:mod:`vascmesh.io._vtkfile`: every count checked before allocating)."""
+    data = read_bytes(path, ReadError)
+    if not data.strip():
         raise ReadError(path, "empty file", line=1)
-    xml = path.suffix.lower() == ".vtp"
-    if xml:
-        if not head.lstrip().startswith(b"<"):
-            raise ReadError(path, "not a VTK XML file (expected '<?xml' or '<VTKFile')", line=1)
-        reader = vtk.vtkXMLPolyDataReader()
-    else:
-        if not head.startswith(b"# vtk DataFile"):
-            raise ReadError(path, "not a legacy VTK file (expected '# vtk DataFile Version' on line 1)", line=1)
-        lines = head.split(b"\n")
-        if len(lines) < 4:
-            raise ReadError(path, "truncated header (needs 4 lines)", line=len(lines))
-        dataset = lines[3].strip().upper()
-        if not dataset.startswith(b"DATASET"):
-            raise ReadError(path, f"expected 'DATASET POLYDATA', found {lines[3].strip().decode(errors='replace')!r}",
-                            line=4)
-        if dataset.split()[-1:] not in ([b"POLYDATA"], [b"UNSTRUCTURED_GRID"]):
-            raise ReadError(path, f"{dataset.decode(errors='replace')}: centerlines must be POLYDATA "
-                                  "(or an UNSTRUCTURED_GRID of lines)", line=4)
-        reader = vtk.vtkGenericDataObjectReader()
-        reader.ReadAllScalarsOn()
-        reader.ReadAllFieldsOn()
-        reader.ReadAllVectorsOn()
-    reader.SetFileName(str(path))
-    with captured_vtk_errors() as (messages, sink):
-        reader.Update()
-        errors = sink.GetOutput()
-    output = reader.GetOutput() if xml else reader.GetOutputDataObject(0)
-    if errors and "ERROR" in errors.upper():
-        raise ReadError(path, f"VTK could not read the file: {_first_error([errors])}")
-    if output is None or output.GetNumberOfPoints() == 0:
+    dataset = _vtkfile.read(path, data, ".vtp" if path.suffix.lower() == ".vtp" else ".vtk")
+    if dataset.points.shape[0] == 0:
         raise ReadError(path, "no points in the file")
-    if output.IsA("vtkUnstructuredGrid"):
-        geometry = vtk.vtkGeometryFilter()
-        geometry.SetInputData(output)
-        geometry.Update()
-        output = geometry.GetOutput()
-    return output
+    return dataset
 
 
 def _radius_like(name: str | None) -> bool:
@@ -121,51 +76,40 @@ def _radius_like(name: str | None) -> bool:
     return "radius" in low or "radii" in low
 
 
-def _arrays(data) -> list:
-    out = []
-    for i in range(data.GetNumberOfArrays()):
-        array = data.GetAbstractArray(i)
-        if array is not None and array.IsA("vtkDataArray"):
-            out.append(array)
-    return out
+def _one_component(arrays: dict) -> list[tuple[str, np.ndarray]]:
+    return [(name, a.reshape(-1)) for name, a in arrays.items() if a.ndim == 1 or a.shape[1] == 1]
 
 
-def _pick(arrays, name=None):
-    one = [a for a in arrays if a.GetNumberOfComponents() == 1]
+def _pick(arrays: dict, name=None):
+    one = _one_component(arrays)
     if name is not None:
-        return next((a for a in one if a.GetName() == name), None)
-    exact = [a for a in one if a.GetName() == RADIUS_ARRAY]
+        return next(((n, a) for n, a in one if n == name), None)
+    exact = [(n, a) for n, a in one if n == RADIUS_ARRAY]
     if exact:
         return exact[0]
-    return next((a for a in one if _radius_like(a.GetName())), None)
+    return next(((n, a) for n, a in one if _radius_like(n)), None)
 
 
-def _radius_source(path: Path, polydata, radius_array: str | None):
+def _radius_source(path: Path, dataset, radius_array: str | None):
     """(values, 'point' | 'cell', array name, note) for the radius, by the rules of the module docstring."""
-    from vtk.util.numpy_support import vtk_to_numpy
-
-    point_arrays = _arrays(polydata.GetPointData())
-    cell_arrays = _arrays(polydata.GetCellData())
-    field_arrays = _arrays(polydata.GetFieldData())
-    n_points, n_cells = polydata.GetNumberOfPoints(), polydata.GetNumberOfCells()
-    names = [("point", a.GetName()) for a in point_arrays] + [("cell", a.GetName()) for a in cell_arrays] + \
-            [("field", a.GetName()) for a in field_arrays]
-    for name in ([radius_array] if radius_array is not None else [None]):
-        array = _pick(point_arrays, name)
-        if array is not None:
-            return vtk_to_numpy(array).astype(np.float64), "point", array.GetName(), None
-        array = _pick(cell_arrays, name)
-        if array is not None:
-            return vtk_to_numpy(array).astype(np.float64), "cell", array.GetName(), None
-        array = _pick(field_arrays, name)
-        if array is not None and array.GetNumberOfTuples() in (n_points, n_cells):
-            where = "point" if array.GetNumberOfTuples() == n_points else "cell"
-            return vtk_to_numpy(array).astype(np.float64), where, array.GetName(), None
-    one_point = [a for a in point_arrays if a.GetNumberOfComponents() == 1]
+    n_points, n_cells = dataset.points.shape[0], dataset.n_cells
+    names = [("point", n) for n in dataset.point_data] + [("cell", n) for n in dataset.cell_data] + \
+            [("field", n) for n in dataset.field_data]
+    found = _pick(dataset.point_data, radius_array)
+    if found is not None:
+        return found[1].astype(np.float64), "point", found[0], None
+    found = _pick(dataset.cell_data, radius_array)
+    if found is not None:
+        return found[1].astype(np.float64), "cell", found[0], None
+    found = _pick(dataset.field_data, radius_array)
+    if found is not None and found[1].shape[0] in (n_points, n_cells):
+        where = "point" if found[1].shape[0] == n_points else "cell"
+        return found[1].astype(np.float64), where, found[0], None
+    one_point = _one_component(dataset.point_data)
     if radius_array is None and len(one_point) == 1:
-        array = one_point[0]
-        note = f"no radius array by name: took the only point array {array.GetName()!r} as the radius"
-        return vtk_to_numpy(array).astype(np.float64), "point", array.GetName(), note
+        name, values = one_point[0]
+        note = f"no radius array by name: took the only point array {name!r} as the radius"
+        return values.astype(np.float64), "point", name, note
     listed = ", ".join(f"{kind} {name!r}" for kind, name in names) or "none"
     wanted = f"array {radius_array!r}" if radius_array is not None else "a radius array"
     raise ReadError(path, f"no {wanted} (expected point data {RADIUS_ARRAY!r} or a name containing "
@@ -173,22 +117,16 @@ def _radius_source(path: Path, polydata, radius_array: str | None):
                     element="point data")
 
 
-def _line_edges(polydata) -> tuple[np.ndarray, np.ndarray]:
+def _line_edges(dataset) -> tuple[np.ndarray, np.ndarray]:
     """Edges (E, 2) between consecutive points of every line cell, and the cell of each edge."""
-    from vtk.util.numpy_support import vtk_to_numpy
-
-    lines = polydata.GetLines()
-    if lines is None or lines.GetNumberOfCells() == 0:
+    lines = dataset.lines
+    if lines.n == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
-    offsets = vtk_to_numpy(lines.GetOffsetsArray()).astype(np.int64)
-    connectivity = vtk_to_numpy(lines.GetConnectivityArray()).astype(np.int64)
-    sizes = np.diff(offsets)
-    cell_of = np.repeat(np.arange(len(sizes)), sizes)
+    connectivity = lines.connectivity
+    cell_of = np.repeat(lines.cell_ids, lines.sizes)
     same_cell = cell_of[:-1] == cell_of[1:]
     edges = np.stack([connectivity[:-1][same_cell], connectivity[1:][same_cell]], axis=1)
-    # Line cells come after vertex cells in a polydata's cell numbering.
-    first_line = polydata.GetNumberOfVerts()
-    return edges, cell_of[:-1][same_cell] + first_line
+    return edges, cell_of[:-1][same_cell]
 
 
 def read(path, inlet: int | None = None, radius_array: str | None = None, merge_rel_tol: float = 1e-6) -> Network:
@@ -213,22 +151,21 @@ def read(path, inlet: int | None = None, radius_array: str | None = None, merge_
         NaN/inf coordinates or radii, negative radius; the message names the
         point, cell or array at fault.
     """
-    from vtk.util.numpy_support import vtk_to_numpy
-
     path = Path(path)
-    polydata = _load_polydata(path)
-    positions = vtk_to_numpy(polydata.GetPoints().GetData()).astype(np.float64).reshape(-1, 3)
+    dataset = _load(path)
+    positions = dataset.points
     n = positions.shape[0]
     bad = np.flatnonzero(~np.isfinite(positions).all(axis=1))
     if bad.size:
         raise ReadError(path, f"coordinates are not finite (NaN or inf): {positions[bad[0]].tolist()}",
                         element=f"point {int(bad[0])}")
-    edges, edge_cell = _line_edges(polydata)
+    check_points(path, positions, None)
+    edges, edge_cell = _line_edges(dataset)
     if edges.shape[0] == 0:
         raise ReadError(path, "no line or polyline cell with two points or more", element="LINES")
-    values, where, name, note = _radius_source(path, polydata, radius_array)
+    values, where, name, note = _radius_source(path, dataset, radius_array)
     warnings = [note] if note else []
-    count = n if where == "point" else polydata.GetNumberOfCells()
+    count = n if where == "point" else dataset.n_cells
     if values.shape[0] != count:
         raise ReadError(path, f"{values.shape[0]} values for {count} {where}s", element=f"{where} array {name!r}")
     bad = np.flatnonzero(~np.isfinite(values))
@@ -237,6 +174,7 @@ def read(path, inlet: int | None = None, radius_array: str | None = None, merge_
     bad = np.flatnonzero(values < 0)
     if bad.size:
         raise ReadError(path, f"negative radius {values[bad[0]]:g}", element=f"{where} {int(bad[0])} ({name})")
+    check_points(path, np.zeros((values.shape[0], 3)), values, element=f"{where} ({name})")
     if where == "point":
         radii = values
     else:
@@ -262,45 +200,21 @@ def read(path, inlet: int | None = None, radius_array: str | None = None, merge_
         network = network.with_warnings(f"dropped {int((~used).sum())} points that no line cell uses")
     network = repair_zero_radii(network, None, path)
     what = "coincident points"
-    if polydata.GetNumberOfLines() > 1:
+    if dataset.lines.n > 1:
         what += " (a shared trunk repeated once per centerline, as vmtkcenterlines writes)"
-    network = merge_coincident(network, rel_tol=merge_rel_tol, what=what)
-
-    flow_directed = polydata.GetFieldData().GetArray(FLOW_DIRECTED)
-    if flow_directed is not None and inlet is None and flow_directed.GetValue(0) == 1:
+    flow_directed = dataset.field_data.get(FLOW_DIRECTED)
+    keep_direction = (flow_directed is not None and inlet is None and flow_directed.size > 0
+                      and float(flow_directed.reshape(-1)[0]) == 1)
+    # Undirected polylines are oriented after merging, so a loop the merge closes is
+    # reported (and oriented from the inlet); a flow-directed file must stay a valid flow.
+    network = merge_coincident(network, rel_tol=merge_rel_tol, what=what,
+                               on_loop="raise" if keep_direction else "warn", path=path)
+    if keep_direction:
         return network
     return orient_network(network, inlet_xyz, path)
 
 
 # ---------------------------------------------------------------------- writing
-def _to_polydata(network: Network):
-    import vtk
-    from vtk.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
-
-    topo = network.topology()
-    points = vtk.vtkPoints()
-    points.SetData(numpy_to_vtk(np.ascontiguousarray(network.positions, dtype=np.float64), deep=True))
-    cells = vtk.vtkCellArray()
-    offsets = numpy_to_vtkIdTypeArray(np.ascontiguousarray(topo.branch_offsets, dtype=np.int64), deep=True)
-    connectivity = numpy_to_vtkIdTypeArray(np.ascontiguousarray(topo.branch_points, dtype=np.int64), deep=True)
-    cells.SetData(offsets, connectivity)
-    polydata = vtk.vtkPolyData()
-    polydata.SetPoints(points)
-    polydata.SetLines(cells)
-    radius = numpy_to_vtk(np.ascontiguousarray(network.radii, dtype=np.float64), deep=True)
-    radius.SetName(RADIUS_ARRAY)
-    polydata.GetPointData().AddArray(radius)
-    polydata.GetPointData().SetActiveScalars(RADIUS_ARRAY)
-    branch_ids = numpy_to_vtk(np.arange(topo.n_branches, dtype=np.int32), deep=True)
-    branch_ids.SetName("BranchIds")
-    polydata.GetCellData().AddArray(branch_ids)
-    marker = vtk.vtkIntArray()
-    marker.SetName(FLOW_DIRECTED)
-    marker.InsertNextValue(1)
-    polydata.GetFieldData().AddArray(marker)
-    return polydata
-
-
 def write(network: Network, path) -> None:
     """Write ``network`` as VTK polylines, one per branch, with a ``MaximumInscribedSphereRadius`` point array.
 
@@ -311,25 +225,20 @@ def write(network: Network, path) -> None:
 
     Raises
     ------
-    WriteError : the folder does not exist or VTK fails to write.
+    WriteError : the folder does not exist, or the file cannot be written (read-only
+        folder, full disk).
     """
-    import vtk
-
     path = Path(path)
-    polydata = _to_polydata(network)
-    if path.suffix.lower() == ".vtp":
-        writer = vtk.vtkXMLPolyDataWriter()
-        writer.SetDataModeToAppended()
-    else:
-        writer = vtk.vtkPolyDataWriter()
-        writer.SetFileTypeToBinary()
-        # Version 4.2 (not VTK 9's default 5.1) so that older VMTK / ParaView builds open it.
-        writer.SetFileVersion(42)
-    writer.SetInputData(polydata)
-    with atomic_path(path) as tmp:
-        writer.SetFileName(str(tmp))
-        with captured_vtk_errors() as (_, sink):
-            ok = writer.Write()
-            errors = sink.GetOutput()
-        if ok != 1 or (errors and "ERROR" in errors.upper()):
-            raise WriteError(f"{path}: VTK could not write the file: {_first_error([errors or ''])}")
+    topo = network.topology()
+    lines = (np.asarray(topo.branch_offsets, dtype=np.int64), np.asarray(topo.branch_points, dtype=np.int64))
+    point_data = {RADIUS_ARRAY: np.asarray(network.radii, dtype=np.float64)}
+    cell_data = {"BranchIds": np.arange(topo.n_branches, dtype=np.int32)}
+    field_data = {FLOW_DIRECTED: np.ones(1, dtype=np.int32)}
+    with atomic_open(path, "wb") as handle:
+        if path.suffix.lower() == ".vtp":
+            _vtkfile.write_vtp(handle, network.positions, lines=lines, point_data=point_data, cell_data=cell_data,
+                               field_data=field_data)
+        else:
+            # Version 4.2 (not VTK 9's default 5.1) so that older VMTK / ParaView builds open it.
+            _vtkfile.write_legacy(handle, network.positions, lines=lines, point_data=point_data,
+                                  cell_data=cell_data, field_data=field_data)
