@@ -59,6 +59,9 @@ class EditResult:
     topology_changed : whether branches/key points may differ from the old network
         (a viewer then rebuilds its branch list).
     description : one line saying what was done, for histories and logs.
+    branch_map : (B_old,) new branch id of every old branch, -1 where it was removed
+        (a branch merged with its parent or daughter maps to the merged branch);
+        ``None`` when branch ids are unchanged (geometric edits).
     """
 
     network: Network
@@ -67,6 +70,7 @@ class EditResult:
     old_to_new: np.ndarray | None = None
     topology_changed: bool = False
     description: str = ""
+    branch_map: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------- validation
@@ -187,15 +191,27 @@ def _one_diameter_vectors(net: Network, topo, arc: _BranchArcLength, branches: n
     return daughter, parent
 
 
+def _branch_map(topo, new: Network, old_to_new: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """New branch id of each old branch (-1 where removed): the new branch that ends where
+    the old one ended (a furcation left with one daughter joins parent and daughter, and
+    both map to the joined branch)."""
+    out = np.full(topo.n_branches, -1, dtype=np.int64)
+    end = old_to_new[topo.branch_end[kept]]
+    out[kept] = new.topology().branch_of_point[end]
+    return out
+
+
 def _rebuild(net: Network, topo, keep_point: np.ndarray, keep_branch: np.ndarray, description: str):
     """The network made of the kept points and the edges of the kept branches."""
     old_to_new = np.full(net.n_points, -1, dtype=np.int64)
     old_to_new[keep_point] = np.arange(int(keep_point.sum()))
     pairs, branch_of_pair = _branch_pairs(topo)
     edges = old_to_new[pairs[keep_branch[branch_of_pair]]]
-    new = Network(net.positions[keep_point], net.radii[keep_point], edges, net.warnings, net.source)
+    new = Network(net.positions[keep_point], net.radii[keep_point], edges, net.warnings, net.source,
+                  net.file_ids[keep_point], net.id_name)
     return EditResult(new, changed_points=_EMPTY, removed_points=np.flatnonzero(~keep_point),
-                      old_to_new=old_to_new, topology_changed=True, description=description)
+                      old_to_new=old_to_new, topology_changed=True, description=description,
+                      branch_map=_branch_map(topo, new, old_to_new, np.flatnonzero(keep_branch)))
 
 
 # ----------------------------------------------------------------- the edits
@@ -326,10 +342,12 @@ def resample(net: Network, spacing_mm: float) -> EditResult:
 
     positions = np.concatenate([net.positions[keep], xyz])
     radii = np.concatenate([net.radii[keep], r])
-    new = Network(positions, radii, edges, net.warnings, net.source)
+    ids = np.concatenate([net.file_ids[keep], np.full(xyz.shape[0], -1, dtype=np.int64)])
+    new = Network(positions, radii, edges, net.warnings, net.source, ids, net.id_name)
     return EditResult(new, changed_points=new_index, removed_points=bp[interior],
                       old_to_new=old_to_new, topology_changed=True,
-                      description=f"resample every branch at {spacing:g} mm")
+                      description=f"resample every branch at {spacing:g} mm",
+                      branch_map=_branch_map(topo, new, old_to_new, np.arange(topo.n_branches)))
 
 
 def crop(net: Network, branches) -> EditResult:

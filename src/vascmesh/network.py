@@ -41,6 +41,10 @@ class Network:
         (in the flow direction, from the inlet towards the outlets).
     warnings : repairs and doubts reported by the reader or the last edits.
     source : the file the network was read from, if any.
+    point_ids : (N,) int array, the id of each point in its file (SWC ids, VMTK point
+        ids, graph vertex ids...), used in every message a user reads; None = the
+        0-based point index.  Points made by vascmesh (resampling, model samples) get -1.
+    id_name : how the file calls those ids in messages ("SWC id", "point", ...).
 
     Examples
     --------
@@ -55,6 +59,8 @@ class Network:
     edges: np.ndarray
     warnings: tuple[str, ...] = ()
     source: str | None = None
+    point_ids: np.ndarray | None = None
+    id_name: str = "point"
     _shared_topology: object = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
@@ -69,6 +75,11 @@ class Network:
         object.__setattr__(self, "radii", radii)
         object.__setattr__(self, "edges", edges)
         object.__setattr__(self, "warnings", tuple(self.warnings))
+        if self.point_ids is not None:
+            ids = _frozen(self.point_ids, np.int64).reshape(-1)
+            if ids.shape[0] != positions.shape[0]:
+                raise EditError(f"{positions.shape[0]} positions but {ids.shape[0]} point ids")
+            object.__setattr__(self, "point_ids", ids)
 
     # ------------------------------------------------------------------ views
     @property
@@ -89,6 +100,32 @@ class Network:
             f"{len(topo.furcations)} furcations, {len(topo.inlets)} inlets, "
             f"{len(topo.outlets)} outlets, {topo.n_trees} trees)"
         )
+
+    @property
+    def file_ids(self) -> np.ndarray:
+        """(N,) the file id of every point (:attr:`point_ids`, or the 0-based index)."""
+        return self.point_ids if self.point_ids is not None else np.arange(self.n_points)
+
+    def describe_points(self, points, limit: int = 6) -> str:
+        """``"SWC ids 12, 40, 41"``: points (indices) named by their file ids for messages."""
+        points = np.atleast_1d(np.asarray(points, dtype=np.int64))
+        ids = self.file_ids[points]
+        names = [str(int(i)) if i >= 0 else "(added)" for i in ids[:limit]]
+        more = f" and {points.size - limit} more" if points.size > limit else ""
+        plural = "s" if points.size != 1 else ""
+        return f"{self.id_name}{plural} {', '.join(names)}{more}"
+
+    def index_of_id(self, file_id: int) -> int:
+        """The point index of file id ``file_id``.
+
+        Raises
+        ------
+        EditError : no point has that id.
+        """
+        hits = np.flatnonzero(self.file_ids == int(file_id))
+        if hits.size == 0:
+            raise EditError(f"no point has {self.id_name} {file_id}")
+        return int(hits[0])
 
     def topology(self):
         """The derived topology (cached): inlets, outlets, furcations, branches, trees, loops."""
@@ -115,20 +152,25 @@ class Network:
         return float(self.edge_lengths_mm.sum())
 
     # ------------------------------------------------------------- new networks
-    def replace(self, positions=None, radii=None, edges=None, warnings=None, source=None) -> "Network":
+    def replace(self, positions=None, radii=None, edges=None, warnings=None, source=None,
+                point_ids=None) -> "Network":
         """A new Network with some arrays replaced.
 
         When ``edges`` is not replaced (and the point count is unchanged) the new
         network shares this one's topology, so branch ids stay stable under
-        geometric edits.
+        geometric edits.  The point ids are kept while the point count is.
         """
         same_graph = edges is None and (positions is None or len(positions) == self.n_points)
+        n_new = self.n_points if positions is None else len(positions)
+        if point_ids is None and n_new == self.n_points:
+            point_ids = self.point_ids
         return Network(
             self.positions if positions is None else positions,
             self.radii if radii is None else radii,
             self.edges if edges is None else edges,
             self.warnings if warnings is None else tuple(warnings),
             self.source if source is None else source,
+            point_ids, self.id_name,
             _shared_topology=self._topology if same_graph else None,
         )
 
@@ -145,7 +187,10 @@ class Network:
         old_to_new[keep] = np.arange(int(keep.sum()))
         e = old_to_new[self.edges]
         e = e[(e >= 0).all(axis=1)]
-        net = Network(self.positions[keep], self.radii[keep], e, self.warnings, self.source)
+        ids = None if self.point_ids is None else self.point_ids[keep]
+        net = Network(self.positions[keep], self.radii[keep], e, self.warnings, self.source, ids, self.id_name)
+        if self.point_ids is None:
+            net = net.replace(point_ids=np.flatnonzero(keep))
         return net, old_to_new
 
     def to_networkx(self):

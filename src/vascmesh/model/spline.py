@@ -11,8 +11,10 @@ by x, y, z) and the radius (lambda_r).  Some control points may be fixed (juncti
 constraints: position and tangent at a furcation make the network C1); the problem is
 then solved for the free ones only (elimination of the equality constraints).
 
-lambda is chosen by AIC = m log(SSE / m) + 2 tr(H), H = N_F (G + lambda Q)^-1 N_F^T,
-searched on a log scale.  The search needs no linear solve per lambda: with the
+lambda is chosen by AIC = m log(SSE / m) + 2 tr(H), H = N_F (G + lambda Q)^-1 N_F^T, for the
+radius with Hurvich and Tsai's small-sample correction (AICc, + 2 tr(H) (tr(H) + 1) /
+(m - tr(H) - 1), which sparse vessels of 10-20 quantised radii need), searched on a log
+scale; the space fit is then held within a tolerance of the data (see aic_search).  The search needs no linear solve per lambda: with the
 Demmler-Reinsch basis (the generalized eigenvectors V of Q v = mu G v, V^T G V = I)
 the fit and the trace for *every* lambda are diagonal, tr(H) = sum 1 / (1 + lambda mu)
 and P(lambda) = V diag(1 / (1 + lambda mu)) V^T (b - lambda e).  That one K x K
@@ -24,7 +26,7 @@ replaces the n_lambda solves of a grid search.  The final fit at the chosen lamb
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import linalg
@@ -81,6 +83,11 @@ class PSplineProblem:
     # curvature x radius of the unbounded fit and how far (in radii) the bound moved
     # the model away from the data (see limit_curvature); None = no bound asked.
     curvature: dict | None = None
+    # Set by fit_pspline: which AIC choices sit at an end of their (extended) grid,
+    # {"lambda_s" | "lambda_r": ("low" | "high", lambda)}, and whether the radius floor
+    # (RADIUS_FLOOR_FRACTION of the smallest data radius) was needed.
+    aic_edge: dict = field(default_factory=dict)
+    radius_floor_active: bool = False
 
     @property
     def n_control(self) -> int:
@@ -122,34 +129,82 @@ def _to_banded(A: np.ndarray, bandwidth: int) -> np.ndarray:
     return ab
 
 
-def aic_search(NF, G, Q, b, e, y, n_lambda: int = 49, decades: tuple = (-4.0, 5.0)):
-    """Choose lambda by AIC over a log grid; returns (lambda, aic, edf).
+def aic_search(NF, G, Q, b, e, y, n_lambda: int = 49, decades: tuple = (-4.0, 5.0), max_extend: int = 3,
+               resolution: float = 0.0, tolerance: np.ndarray | None = None, small_sample: bool = False):
+    """Choose lambda by AIC over a log grid; returns (lambda, aic, edf, edge).
 
-    The grid is relative to trace(G) / trace(Q) so it is scale free.  Its floor (1e-4) keeps
-    the penalty alive in knot spans that hold no data (sparse files such as BraVa), where a
-    vanishing lambda lets control points swing far off (negative radii) at no SSE cost.
+    The grid is relative to trace(G) / trace(Q) so it is scale free.  Its floor (1e-4)
+    keeps the penalty alive in knot spans that hold no data (sparse files such as BraVa),
+    where a vanishing lambda lets control points swing far off at no SSE cost.  When the
+    minimum falls on the low end of the grid, the grid is extended by two decades there (at
+    most ``max_extend`` times: no new eigen-solve, the shrink factors are re-evaluated);
+    ``edge`` is then ``"low"`` if the minimum still sits there, ``"high"`` when it sits on
+    the top end (the fit is then the penalty's null space, a straight line: data with no
+    resolvable variation), else None; the caller reports it.
+
+    ``resolution`` (mm) is the precision of the data: a residual below it earns no more
+    likelihood (the mean squared residual is floored at ``resolution**2`` per column), so
+    quantised data (BraVa radii are multiples of a voxel) are not interpolated for an
+    ever smaller SSE.
+
+    ``small_sample``: use AICc, AIC's small-sample correction (the radius: its quantised
+    values are otherwise interpolated); the space fit keeps plain AIC, where AICc prefers
+    the penalty's null space on short vessels, whose clamped parametrisation then misses
+    the data along the line.
+
+    ``tolerance`` (m,) mm: a fidelity cap.  When the AIC choice leaves more than 5 % of the
+    data points further than their tolerance from the fit (at their own parameter, an
+    upper bound of the distance to the curve), lambda is lowered along the grid to the
+    largest value that keeps 95 % within it (or the closest fit the grid has).  AIC
+    treats a tracer's scatter of half a lumen radius (BraVa) as noise to smooth away, but
+    a mesh must sit on the lumen the data show: this is the smoothing-spline tolerance
+    criterion of Reinsch (1967) applied on top of AIC.
     """
     m = y.shape[0]
     kf = G.shape[0]
     trq = np.trace(Q)
     if kf == 0 or trq <= 0:
-        return 0.0, np.nan, float(kf)
+        return 0.0, np.nan, float(kf), None
     scale = np.trace(G) / trq
-    lambdas = scale * np.logspace(decades[0], decades[1], n_lambda)
     # G may be singular when a knot span holds no data; a tiny ridge keeps eigh well posed.
     ridge = 1e-10 * max(np.trace(G) / kf, 1e-300)
     mu, V = linalg.eigh(Q, G + ridge * np.eye(kf))
     mu = np.clip(mu, 0.0, None)
-    shrink = 1.0 / (1.0 + lambdas[:, None] * mu[None, :])  # (L, kf)
     beta, eta = V.T @ b, V.T @ e
-    coef = (beta[None] - lambdas[:, None, None] * eta[None]) * shrink[:, :, None]
-    fitted = np.einsum("mk,lkd->lmd", NF @ V, coef)
-    sse = ((fitted - y[None]) ** 2).sum(axis=(1, 2))
-    edf = shrink.sum(axis=1)
-    floor = 1e-12 * (np.mean(y**2) + 1e-12) * y.shape[1]
-    aic = m * np.log(sse / m + floor) + 2.0 * edf
-    best = int(np.argmin(aic))
-    return float(lambdas[best]), float(aic[best]), float(edf[best])
+    NV = NF @ V
+    floor = (1e-12 * (np.mean(y**2) + 1e-12) + resolution**2) * y.shape[1]
+    lo, hi = decades
+    step = (hi - lo) / (n_lambda - 1)
+    for extension in range(max_extend + 1):
+        count = int(round((hi - lo) / step)) + 1
+        lambdas = scale * np.logspace(lo, hi, count)
+        shrink = 1.0 / (1.0 + lambdas[:, None] * mu[None, :])  # (L, kf)
+        coef = (beta[None] - lambdas[:, None, None] * eta[None]) * shrink[:, :, None]
+        fitted = np.einsum("mk,lkd->lmd", NV, coef)
+        sse = ((fitted - y[None]) ** 2).sum(axis=(1, 2))
+        edf = shrink.sum(axis=1)
+        aic = m * np.log(sse / m + floor) + 2.0 * edf
+        if small_sample:
+            # AICc (Hurvich & Tsai 1989): a vessel has ~10-20 data points for up to 14
+            # control points (BraVa), where plain AIC picks near-interpolation of
+            # quantised radii (lambda at the grid floor).
+            slack = m - edf - 1.0
+            aic = aic + np.where(slack > 0, 2.0 * edf * (edf + 1.0) / np.maximum(slack, 1e-12), np.inf)
+        best = int(np.argmin(aic))
+        edge = "low" if best == 0 else "high" if best == count - 1 else None
+        if tolerance is not None:
+            ratio = np.sqrt(((fitted - y[None]) ** 2).sum(axis=2)) / np.maximum(tolerance, 1e-300)[None]
+            q95 = np.percentile(ratio, 95, axis=1)
+            if q95[best] > 1.0:
+                ok = np.flatnonzero(q95[: best + 1] <= 1.0)
+                best = int(ok[-1]) if ok.size else int(np.argmin(q95[: best + 1]))
+                edge = None  # the fidelity cap chose, not the end of the grid
+        # At the top end the fit is already the penalty's null space (a straight line for
+        # order 2): a larger lambda changes nothing, only the low end is extended.
+        if edge != "low" or extension == max_extend:
+            break
+        lo -= 2.0
+    return float(lambdas[best]), float(aic[best]), float(edf[best]), edge
 
 
 def solve_fixed_lambda(G, Q, b, e, lam: float) -> np.ndarray:
@@ -158,7 +213,9 @@ def solve_fixed_lambda(G, Q, b, e, lam: float) -> np.ndarray:
     if kf == 0:
         return np.zeros((0, b.shape[1]))
     A = G + lam * Q
-    A = A + (1e-12 * np.trace(A) / kf) * np.eye(kf)  # guard empty knot spans
+    # guard empty knot spans; relative to G only (relative to lam Q it would pull every
+    # control point toward 0 at large lambda: a 5 % radius bias at lambda ~ 1e10)
+    A = A + (1e-12 * max(np.trace(G), 1e-300) / kf) * np.eye(kf)
     return linalg.solveh_banded(_to_banded(A, DEGREE), b - lam * e, check_finite=False)
 
 
@@ -191,6 +248,8 @@ def fit_pspline(problem: PSplineProblem, lambda_s: float | None = None, lambda_r
     P = np.zeros((K, 4))
     lambdas = [0.0, 0.0]
     problem.curvature = None
+    problem.aic_edge = {}
+    problem.radius_floor_active = False
     # Radius first: the curvature bound on the space fit is relative to the model radius.
     for slot, cols, lam in ((1, slice(3, 4), lambda_r), (0, slice(0, 3), lambda_s)):
         N, D, free_idx, fixed_idx, fv = _free_split(problem, cols)
@@ -198,14 +257,64 @@ def fit_pspline(problem: PSplineProblem, lambda_s: float | None = None, lambda_r
             P[fixed_idx, cols] = fv
         NF, G, Q, b, e, y = _normal_pieces(N, D, free_idx, fixed_idx, fv, problem.data[:, cols])
         if lam is None:
-            lam = aic_search(NF, G, Q, b, e, y)[0]
+            tolerance = FIDELITY_RADII * np.maximum(problem.data[:, 3], 1e-9) if slot == 0 else None
+            # the radius is quantised (a voxel) in most files; positions are not
+            resolution = _resolution(problem) if slot == 1 else 0.0
+            lam, _, _, edge = aic_search(NF, G, Q, b, e, y, resolution=resolution, tolerance=tolerance,
+                                         small_sample=slot == 1)
+            if edge is not None:
+                problem.aic_edge["lambda_s" if slot == 0 else "lambda_r"] = (edge, float(lam))
         P[free_idx, cols] = solve_fixed_lambda(G, Q, b, e, lam)
+        if slot == 1:
+            P[free_idx, 3] = _positive_radius(problem, NF, D[:, free_idx], D[:, fixed_idx], fv, y, lam,
+                                              P[free_idx, 3])
         lambdas[slot] = float(lam)
     if max_curvature_radius is not None and problem.n_control > len(problem.fixed):
         pieces = _free_split(problem, slice(0, 3))
         P, problem.curvature = _bounded_fit(problem, P, lambdas[0], float(max_curvature_radius),
                                             tolerance_radii, pieces)
     return P, lambdas[0], lambdas[1]
+
+
+#: the space fit keeps 95 % of the data points within this many local radii (see aic_search)
+FIDELITY_RADII = 0.2
+#: the precision of a centerline, as a fraction of its median radius (see aic_search)
+RESOLUTION_RADII = 0.02
+
+
+def _resolution(problem: PSplineProblem) -> float:
+    positive = problem.data[:, 3][problem.data[:, 3] > 0]
+    return RESOLUTION_RADII * (float(np.median(positive)) if positive.size else 0.0)
+
+
+#: the radius control points stay at or above this fraction of the vessel's smallest data
+#: radius, so the model radius (a convex combination of them) is positive by construction
+RADIUS_FLOOR_FRACTION = 0.5
+
+
+def _positive_radius(problem: PSplineProblem, NF, DF, DC, fixed_val, y, lam, p_free):
+    """The radius control points, re-solved with a lower bound when the free fit dips under
+    ``RADIUS_FLOOR_FRACTION`` x the smallest data radius.
+
+    A clamped B-spline lies in the convex hull of its control points, so control points
+    >= floor give r(u) >= floor everywhere.  The bounded problem is the same penalized
+    least squares ||N p - y||^2 + lam ||D p||^2 as a stacked bounded linear least squares
+    (``scipy.optimize.lsq_linear``, K <= 80 unknowns), solved only for the few vessels
+    that need it (sparse data beside a thick parent: the free fit overshoots to r < 0).
+    """
+    positive = problem.data[:, 3][problem.data[:, 3] > 0]
+    floor = RADIUS_FLOOR_FRACTION * (float(positive.min()) if positive.size else 1.0)
+    p_free = np.asarray(p_free, dtype=float).reshape(-1)
+    if p_free.size == 0 or p_free.min() >= floor:
+        return p_free
+    from scipy.optimize import lsq_linear
+
+    root = np.sqrt(max(float(lam), 0.0))
+    A = np.vstack([NF, root * DF])
+    rhs = np.concatenate([y.reshape(-1), -root * (DC @ fixed_val).reshape(-1) if DC.size else np.zeros(DF.shape[0])])
+    solution = lsq_linear(A, rhs, bounds=(floor, np.inf), method="bvls")
+    problem.radius_floor_active = True
+    return np.maximum(solution.x, floor)
 
 
 def _data_distance(problem: PSplineProblem, P: np.ndarray) -> np.ndarray:
