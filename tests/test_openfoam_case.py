@@ -246,7 +246,7 @@ def test_ica_with_extensions_solved_conserves_mass(foam, shared_data, tmp_path):
     # conservative up to the pressure solve's residual, and the imbalance falls with it
     # (measured on this case: 1.9e-6 after 50 iterations, 2e-7 to 1.7e-6 after 150,
     # 7e-8 after 300).
-    openfoam.write_case(mesh, case, inlet_velocity=0.1, end_time=300, non_orthogonal_correctors=1)
+    openfoam.write_case(mesh, case, inlet_velocity=0.1, iterations=300, non_orthogonal_correctors=1)
     check_mesh(case)
     run = foam("simpleFoam", case, timeout=300)
     assert run.returncode == 0, run.stdout[-2000:]

@@ -244,8 +244,9 @@ class CaseOptions:
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise WriteError(f"unknown case option(s) {unknown} (known: {sorted(known)})")
-        if "flow_rate" in overrides and overrides["flow_rate"] is not None and "inlet_velocity" not in overrides:
-            overrides["inlet_velocity"] = None
+        inflow = ("flow_rate", "total_flow_rate", "inlet_velocity")
+        if any(overrides.get(n) is not None for n in inflow):  # a new inflow replaces the old one
+            overrides = {**{n: None for n in inflow}, **overrides}
         return dataclasses.replace(self, **overrides)
 
 
