@@ -86,9 +86,17 @@ def _polyline_resample(xyz, r, spacing_r):
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] <= 0:
         return xyz[:1], r[:1]
-    step = spacing_r * max(float(np.median(r)), 1e-6)
-    k = max(int(np.ceil(s[-1] / step)), 1)
-    t = np.linspace(0, s[-1], k + 1)
+    # steps of ``spacing_r`` local radii, u(s) = int ds / (spacing_r r(s)) counting the steps; the
+    # local radius is the skeleton's loop radius, median-filtered over 4 median radii of arc (single
+    # loops near a junction or an oblique end are noisy) and kept within [0.5, 1] x the branch's
+    # median (never coarser than the median: the loops of a junction band enclose two vessels)
+    med = max(float(np.median(r)), 1e-6)
+    window = np.abs(s[:, None] - s[None, :]) <= 2.0 * med
+    local = np.array([np.median(r[w]) for w in window]) if s.size <= 2000 else np.full(s.size, med)
+    rr = np.clip(local, 0.5 * med, med)
+    u = np.concatenate([[0.0], np.cumsum(seg * 0.5 * (1 / rr[1:] + 1 / rr[:-1]))]) / spacing_r
+    k = max(int(np.ceil(u[-1])), 1)
+    t = np.interp(np.linspace(0, u[-1], k + 1), u, s)
     out = np.stack([np.interp(t, s, xyz[:, j]) for j in range(3)], 1)
     return out, np.interp(t, s, r)
 
@@ -141,6 +149,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     from vascmesh.extract.curves import laplacian_smooth, linearity
     from vascmesh.extract.sections import SectionCutter, refine
     from vascmesh.extract.skeleton import geodesic_distance, reeb_skeleton
+    from vascmesh.extract.walk import follow_branch, gap_planes
 
     t0 = time.perf_counter()
     surf = _as_surface(surface, units)
@@ -226,8 +235,31 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         psi[valid] = linearity(cloud, 2.0 * sec.radius[valid])
     lobes = sec.lobe_ratio >= lobe_max
     trusted = round_ & stay & ~lobes & (fill >= fill_min) & (psi >= linearity_threshold)
-    chain_trusted = [_continuous(np.flatnonzero(owner == c)[1:-1], trusted, centre, sec.normal, sec.radius)
-                     for c in range(len(chains))]
+    barrier = valid & lobes & (fill < fill_min)
+    branch = [follow_branch(np.flatnonzero(owner == c)[1:-1], trusted, centre, sec.normal, sec.radius, barrier)
+              for c in range(len(chains))]
+    # gaps inside a branch (sections skipped by the walk: a bulge ROSA could not orient, a mesh
+    # defect): cut again with planes interpolated between the kept sections on either side
+    gap = [gap_planes(np.flatnonzero(owner == c)[1:-1], branch[c].kept, centre, sec.normal, sec.radius)
+           for c in range(len(chains))]
+    gap_ids = np.concatenate([g[0] for g in gap])
+    if gap_ids.size:
+        again = refine(cutter, np.concatenate([g[1] for g in gap]), np.concatenate([g[2] for g in gap]),
+                       np.concatenate([g[3] for g in gap]), iterations=2, fixed_normal=True)
+        guess = np.concatenate([g[1] for g in gap])
+        guess_r = np.concatenate([g[3] for g in gap])
+        ok = (again.valid & (np.abs(again.radius / np.maximum(again.mean_distance, 1e-300) - 1) < 0.08)
+              & (again.inscribed >= fill_min * again.radius) & (again.lobe_ratio < lobe_max)
+              & (np.linalg.norm(np.nan_to_num(again.centroid) - guess, axis=1) < 0.5 * guess_r))
+        for name in ("centroid", "radius", "mean_distance", "normal", "rosa_point", "valid", "inscribed",
+                     "lobe_ratio", "aspect"):
+            getattr(sec, name)[gap_ids[ok]] = getattr(again, name)[ok]
+        centre[gap_ids[ok]] = again.centroid[ok]
+        trusted[gap_ids[ok]] = True
+        recut = set(gap_ids[ok].tolist())
+        for c in range(len(chains)):
+            branch[c].kept = sorted(branch[c].kept + [j for j in branch[c].gaps if j in recut])
+    chain_trusted = [b.kept for b in branch]
     radius_from_cut = open_end.copy()
 
     # --- root (inlet end) of the skeleton tree, and each node's hop count from it
@@ -254,10 +286,16 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
                                  unweighted=True, indices=root_node)
 
     # --- furcations at the junction centre.  Where the upstream branch's sections stop being
-    # tube sections, its ridge of inscribed-sphere centres splits (the sphere starts touching
-    # the crotch): the furcation is its last trustworthy section centre.
+    # tube sections because two lobes form (lobed, elongated or unfilled sections beyond its last
+    # kept one), its ridge of inscribed-sphere centres splits (the sphere starts touching the
+    # crotch): the furcation is its last kept section centre, refined towards the point where
+    # the branches' axes converge when the two agree.  Where the trunk's sections stop for
+    # another reason (an aneurysm or a bulge at the junction: the cuts beyond are open, huge or
+    # round), the last kept section says nothing about the junction: the furcation is where
+    # the branches' axes converge.
+    chain_samples = [np.flatnonzero(owner == c) for c in range(len(chains))]
     for node in np.flatnonzero(keep & (deg >= 3)).tolist():
-        placed = False
+        split = False
         for c, path in enumerate(chains):
             if node not in (path[0], path[-1]) or not chain_trusted[c]:
                 continue
@@ -266,21 +304,29 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
             if not hops[neighbour] < hops[node]:
                 continue
             j = chain_trusted[c][-1] if towards else chain_trusted[c][0]
+            ids = chain_samples[c]
+            beyond = ids[ids > j][:2] if towards else ids[ids < j][::-1][:2]
+            split = bool(np.any(sec.valid[beyond] & ((sec.lobe_ratio[beyond] >= lobe_max) | (fill[beyond] < fill_min)
+                                                     | (sec.aspect[beyond] > _SPLIT_ASPECT))))
             if np.linalg.norm(centre[j] - positions[node]) < 4.0 * max(radii[node], sec.radius[j]):
                 positions[node] = centre[j]
                 radii[node] = sec.radius[j]
                 radius_from_cut[node] = True
                 chain_trusted[c].remove(j)
-                placed = True
+            else:
+                split = False
             break
-        # closest point to the incident branches' axis lines (their last three trusted
-        # sections): where straight vessels meet.  With the ridge split found, it refines
-        # the point only when the two agree (within _LINE_AGREE r).
+        # closest point to the incident branches' axis lines, each from its three round kept
+        # sections nearest the junction (an elongated section near a junction, e.g. in a carotid
+        # bulb, is cut obliquely and its normal is not the vessel's axis)
         p_list, d_list = [], []
         for c, path in enumerate(chains):
-            ids = chain_trusted[c]
-            if len(ids) < 2 or node not in (path[0], path[-1]):
+            ids = np.asarray(chain_trusted[c], dtype=np.int64)
+            if ids.size < 2 or node not in (path[0], path[-1]):
                 continue
+            round_ids = ids[sec.aspect[ids] <= _LINE_ASPECT]
+            if round_ids.size >= 2:
+                ids = round_ids
             end = ids[-3:] if path[-1] == node else ids[:3]
             p_list.append(centre[end].mean(0))
             d_list.append(sec.normal[end].mean(0))
@@ -288,7 +334,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
             d = np.array(d_list)
             d /= np.linalg.norm(d, axis=1, keepdims=True)
             guess = _closest_point_to_lines(np.array(p_list), d, positions[node], 1.0 / radii[node] ** 2)
-            if np.linalg.norm(guess - positions[node]) < (_LINE_AGREE if placed else 3.0) * radii[node]:
+            if np.linalg.norm(guess - positions[node]) < (_LINE_AGREE if split else 3.0) * radii[node]:
                 positions[node] = guess
     for node in np.flatnonzero(keep & (deg == 1) & ~open_end).tolist():
         # Closed end: the band centroid lies on the cap but off the axis; the end point is
@@ -360,48 +406,9 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     return net.with_warnings(*prep.warnings) if prep.warnings else net
 
 
-_LINE_AGREE = 1.0  # radii; measured: Y bifurcation furcation 0.17 r -> 0.04 r from the true one
-
-
-def _continuous(ids, trusted, centre, normal, radius, max_turn_deg=40.0, max_radius_jump=0.15, max_side_step=0.35):
-    """The trustworthy samples of a chain that continue its middle part.
-
-    Near a furcation the ROSA iteration can slide a sample into the daughter next
-    to it, whose section is also round: such a sample is recognised by a jump
-    from the samples before it along the chain: its centre steps sideways (more
-    than ``max_side_step`` radii across the previous plane normal), its plane
-    turns (more than ``max_turn_deg`` from the previous sample's: mesh noise
-    tilts single normals by ~10 degrees, while a carotid siphon turns ~33 degrees
-    per 0.5 r step, so the mean of several earlier normals, which lags on a
-    tight bend, is not the reference) or its radius jumps.  The limits grow with
-    the number of sample steps between the two (untrusted samples skipped).
-    Starting from the trustworthy sample nearest the chain's middle, the walk
-    towards each end stops at the first jump; what lies beyond belongs to
-    another branch.
-    """
-    good = ids[trusted[ids]]
-    if good.size == 0:
-        return []
-    mid = int(np.argmin(np.abs(good - ids.mean())))
-    max_turn = np.radians(max_turn_deg)
-    keep = [good[mid]]
-    for step in (1, -1):
-        accepted = [good[mid]]
-        k = mid + step
-        while 0 <= k < good.size:
-            j, prev = good[k], accepted[-1]
-            step_mm = centre[j] - centre[prev]
-            side = np.linalg.norm(step_mm - (step_mm @ normal[prev]) * normal[prev]) / radius[prev]
-            # the limits are per sample step: an untrusted sample skipped doubles them
-            gap = abs(int(j) - int(prev))
-            if (abs(float(normal[j] @ normal[prev])) < np.cos(min(max_turn * gap, np.pi / 2))
-                    or abs(radius[j] / radius[prev] - 1) > max_radius_jump
-                    or side > max_side_step * gap):
-                break
-            accepted.append(j)
-            k += step
-        keep += accepted[1:]
-    return sorted(int(j) for j in keep)
+_LINE_AGREE = 0.5  # radii; measured: Y bifurcation furcation 0.17 r -> 0.04 r from the true one
+_SPLIT_ASPECT = 1.3  # a section this elongated just beyond the trunk's last kept one: two lobes are forming
+_LINE_ASPECT = 1.15  # sections rounder than this give a branch's axis line at a junction
 
 
 def _mls_branch(start, centres, end, radius, spacing, bandwidth_r=1.0):

@@ -45,6 +45,7 @@ class Sections:
     valid: np.ndarray  # (Q,) a closed contour winds around the centre
     inscribed: np.ndarray = None  # (Q,) in-plane distance from the centroid to the contour, mm
     lobe_ratio: np.ndarray = None  # (Q,) largest off-centre inscribed circle / the centre's (> 1: lobes)
+    aspect: np.ndarray = None  # (Q,) in-plane elongation of the contour (long / short inertia axis, 1: circle)
 
 
 class SectionCutter:
@@ -130,7 +131,8 @@ class SectionCutter:
         n_q = centres.shape[0]
         reach = np.broadcast_to(np.asarray(reach, float), (n_q,))
         out = Sections(np.full((n_q, 3), np.nan), np.zeros(n_q), np.zeros(n_q), normals.copy(),
-                       np.full((n_q, 3), np.nan), np.zeros(n_q, dtype=bool), np.zeros(n_q), np.zeros(n_q))
+                       np.full((n_q, 3), np.nan), np.zeros(n_q, dtype=bool), np.zeros(n_q), np.zeros(n_q),
+                       np.zeros(n_q))
         qid, sample = self._near_samples(centres, reach + self.max_cover)
         if sample.size == 0 and self.big.size == 0:
             return out
@@ -237,7 +239,13 @@ class SectionCutter:
         mean_distance = np.bincount(q_sel, weights=seg_len * dist, minlength=n_q) / np.maximum(length, 1e-300)
         # ROSA plane normal: smallest-eigenvalue eigenvector of sum w n n^T (eq. 2)
         f = fn[sel]
-        cov = per_query_sum(f[:, :, None] * f[:, None, :] * seg_len[:, None, None])
+        # centred (a variance, as in Tagliasacchi et al.): where the radius changes along the vessel
+        # the wall normals lie on a cone about the axis, whose mean is along the axis; uncentred,
+        # the axis stops being the smallest-eigenvalue direction once |dr/ds| > 0.7
+        # (a short dilation or stenosis), centred it stays the direction of no spread
+        f_sum = per_query_sum(f * seg_len[:, None])
+        cov = (per_query_sum(f[:, :, None] * f[:, None, :] * seg_len[:, None, None])
+               - f_sum[:, :, None] * f_sum[:, None, :] / np.maximum(length, 1e-300)[:, None, None])
         cov[~valid] = np.eye(3)
         _, vec = np.linalg.eigh(cov)
         new_n = vec[:, :, 0]
@@ -264,7 +272,10 @@ class SectionCutter:
         w = seg_len[:, None] * (mid[sel] - ca)
         spread = per_query_sum(w[:, :, None] * (mid[sel] - ca)[:, None, :])
         spread[~valid] = np.eye(3)
-        long_axis = np.linalg.eigh(spread)[1][:, :, 2]
+        spread_val, spread_vec = np.linalg.eigh(spread)
+        long_axis = spread_vec[:, :, 2]
+        # in-plane elongation of the contour (1 on a circle; grows as a junction's section forms two lobes)
+        out.aspect = np.where(valid, np.sqrt(np.maximum(spread_val[:, 2], 0) / np.maximum(spread_val[:, 1], 1e-300)), 0.0)
         radius_q = np.sqrt(np.abs(a_q) / np.pi)
         best = np.zeros(n_q)
         pa_sel = pa[sel]
@@ -286,7 +297,7 @@ class SectionCutter:
 
 
 def refine(cutter: SectionCutter, centres, normals, radius_guess, iterations: int = 3,
-           tolerance: float = 1e-3) -> Sections:
+           tolerance: float = 1e-3, fixed_normal: bool = False) -> Sections:
     """Iterate cut -> centroid, ROSA normal; the section converges to one perpendicular to the axis.
 
     Parameters
@@ -298,6 +309,8 @@ def refine(cutter: SectionCutter, centres, normals, radius_guess, iterations: in
     tolerance : a section whose update moves its centre and radius by less than this
         fraction of its radius, and tilts its plane by less than this many radians,
         has converged: it is not cut again (its last cut is the final one).
+    fixed_normal : keep the planes' normals (only the centre moves to the section centroid);
+        the returned ``normal`` is then the given one.
 
     Returns
     -------
@@ -311,7 +324,7 @@ def refine(cutter: SectionCutter, centres, normals, radius_guess, iterations: in
     for _ in range(iterations):
         moved = result.valid
         new_c = np.where(moved[:, None], result.centroid, c)
-        new_n = np.where(moved[:, None], result.normal, n)
+        new_n = n if fixed_normal else np.where(moved[:, None], result.normal, n)
         new_r = np.where(moved, result.radius, r)
         scale = np.maximum(new_r, 1e-300)
         active = moved & ((np.linalg.norm(new_c - c, axis=1) > tolerance * scale)
@@ -322,6 +335,8 @@ def refine(cutter: SectionCutter, centres, normals, radius_guess, iterations: in
             break
         again = cutter.cut(c[active], n[active], 2.5 * r[active])
         for name in ("centroid", "radius", "mean_distance", "normal", "rosa_point", "valid", "inscribed",
-                     "lobe_ratio"):
+                     "lobe_ratio", "aspect"):
             getattr(result, name)[active] = getattr(again, name)
+    if fixed_normal:
+        result.normal = n
     return result

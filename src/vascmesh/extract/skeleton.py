@@ -111,7 +111,16 @@ def reeb_skeleton(points, faces, edges, g, h) -> ReebSkeleton:
     seg_a, seg_b = seg_a[good], seg_b[good]
 
     loop_graph = sparse.coo_matrix((np.ones(seg_a.shape[0]), (seg_a, seg_b)), shape=(n_q, n_q))
-    n_loops, loop_of_q = csgraph.connected_components(loop_graph, directed=False)
+    n_comp, comp_of_q = csgraph.connected_components(loop_graph, directed=False)
+    # A contour that reaches an open rim is an arc, not a ring around a vessel: the level cuts the
+    # wedge between an oblique rim and the levels.  Its two sides belong to one end band (joined
+    # below), and it is no skeleton node (its "radius", length / 2 pi, would be a fraction of the vessel's).
+    q_degree = np.bincount(seg_a, minlength=n_q) + np.bincount(seg_b, minlength=n_q)
+    is_arc = np.bincount(comp_of_q[q_degree < 2], minlength=n_comp) > 0
+    closed_id = np.cumsum(~is_arc) - 1
+    n_loops = int((~is_arc).sum())
+    on_arc = is_arc[comp_of_q]
+    loop_of_q = np.where(on_arc, -1, closed_id[comp_of_q])
 
     # Bands: vertices, plus a lower and an upper side of every crossing point.
     low = n + np.arange(n_q)
@@ -126,8 +135,8 @@ def reeb_skeleton(points, faces, edges, g, h) -> ReebSkeleton:
     nxt = np.flatnonzero(~is_last)
     rows.append(up[nxt])
     cols.append(low[nxt + 1])
-    rows += [low[seg_a], up[seg_a]]
-    cols += [low[seg_b], up[seg_b]]
+    rows += [low[seg_a], up[seg_a], low[on_arc]]
+    cols += [low[seg_b], up[seg_b], up[on_arc]]
     r = np.concatenate(rows)
     c = np.concatenate(cols)
     total = n + 2 * n_q
@@ -138,14 +147,17 @@ def reeb_skeleton(points, faces, edges, g, h) -> ReebSkeleton:
     below = band_of[low]
     above = band_of[up]
     # unique (loop, band) pairs through 1-D keys (np.unique(axis=0) sorts rows: 10x slower)
-    pair_key = np.unique(np.concatenate([loop_of_q * n_bands + below, loop_of_q * n_bands + above]))
+    ring = ~on_arc
+    pair_key = np.unique(np.concatenate([loop_of_q[ring] * n_bands + below[ring],
+                                         loop_of_q[ring] * n_bands + above[ring]]))
     pairs = np.stack([pair_key // n_bands, n_loops + pair_key % n_bands], 1)
     n_nodes = n_loops + n_bands
 
     # Node geometry: loop centroid (segment-length weighted) and perimeter radius.
-    seg_len = np.linalg.norm(q_pos[seg_b] - q_pos[seg_a], axis=1)
-    mid = 0.5 * (q_pos[seg_a] + q_pos[seg_b])
-    seg_loop = loop_of_q[seg_a]
+    on_ring = ~on_arc[seg_a]
+    seg_len = np.linalg.norm(q_pos[seg_b[on_ring]] - q_pos[seg_a[on_ring]], axis=1)
+    mid = 0.5 * (q_pos[seg_a[on_ring]] + q_pos[seg_b[on_ring]])
+    seg_loop = loop_of_q[seg_a[on_ring]]
     perim = np.bincount(seg_loop, weights=seg_len, minlength=n_loops)
     loop_c = np.stack([np.bincount(seg_loop, weights=seg_len * mid[:, k], minlength=n_loops) for k in range(3)], 1)
     loop_c /= np.maximum(perim, 1e-300)[:, None]
