@@ -69,14 +69,14 @@ def richardson(values: list[float], cells: list[int]) -> tuple[float, float] | N
     return f1 + (f1 - f2) / (r21 ** order - 1), order
 
 
-def run(series, folder: Path, velocity: float, extensions: float, iterations: int) -> list[dict]:
+def run(source: Path, series, folder: Path, velocity: float, extensions: float, iterations: int) -> list[dict]:
     from vascmesh.export import openfoam
     from vascmesh.export.foam_report import case_report
     from vascmesh.io import read
     from vascmesh.mesh import build
     from vascmesh.model import add_flow_extensions, fit
 
-    model = add_flow_extensions(fit(read(ICA)), extensions)
+    model = add_flow_extensions(fit(read(source)), extensions)
     rows = []
     for text in series:
         nodes, density, counts = parse_resolution(text)
@@ -144,23 +144,24 @@ def main(argv=None) -> int:
     parser.add_argument("--extensions", type=float, default=5.0, help="flow extensions, radii")
     parser.add_argument("--iterations", type=int, default=4000, help="most SIMPLE iterations")
     parser.add_argument("--keep", type=Path, default=None, help="keep the cases in this folder")
+    parser.add_argument("--input", type=Path, default=ICA, help="centerline file (default: the vascularmd ICA)")
     args = parser.parse_args(argv)
     from vascmesh.export.openfoam import openfoam_environment
 
-    if not ICA.exists():
-        print(f"skipped: {ICA} is not there (../shared/data)")
+    if not args.input.exists():
+        print(f"skipped: {args.input} is not there (../shared/data)")
         return 0
     if openfoam_environment() is None:
         print("skipped: OpenFOAM is not installed (make openfoam)")
         return 0
-    print(f"ICA convergence: {ICA.name}, {args.velocity:g} m/s mean parabolic inflow, p = 0 outlets, "
+    print(f"ICA convergence: {args.input.name}, {args.velocity:g} m/s mean parabolic inflow, p = 0 outlets, "
           f"extensions {args.extensions:g} radii")
     if args.keep is not None:
         args.keep.mkdir(parents=True, exist_ok=True)
-        rows = run(args.series, args.keep, args.velocity, args.extensions, args.iterations)
+        rows = run(args.input, args.series, args.keep, args.velocity, args.extensions, args.iterations)
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            rows = run(args.series, Path(tmp), args.velocity, args.extensions, args.iterations)
+            rows = run(args.input, args.series, Path(tmp), args.velocity, args.extensions, args.iterations)
     summarise(rows)
     return 0
 

@@ -14,7 +14,10 @@ from typing import Optional
 
 import typer
 
+from vascmesh.cli._case_options import case_option_declarations, case_options_from_cli
 from vascmesh.cli._common import parse_floats, print_json
+
+_CASE = case_option_declarations()
 
 
 def _peak_memory_mb() -> float:
@@ -75,6 +78,21 @@ def mesh(
     units: str = typer.Option("mm", help="Length unit of IN: mm, cm or m."),
     msh_version: str = typer.Option("2.2", "--msh-version", help="Gmsh format version for .msh: 2.2 or 4.1."),
     json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+    # CFD case and solver formats (vascmesh.cli._case_options builds the CaseOptions)
+    solver: str = _CASE["solver"], inflow: str = _CASE["inflow"], velocity: Optional[str] = _CASE["velocity"],
+    flow_rate: Optional[str] = _CASE["flow_rate"], total_flow_rate: Optional[float] = _CASE["total_flow_rate"],
+    inlet_split: str = _CASE["inlet_split"], flow_unit: str = _CASE["flow_unit"],
+    viscosity: float = _CASE["viscosity"], fluid_density: float = _CASE["density"],
+    rheology: str = _CASE["rheology"], carreau: Optional[str] = _CASE["carreau"],
+    outlets: str = _CASE["outlets"], outlet_pressure: float = _CASE["outlet_pressure"],
+    waveform: Optional[Path] = _CASE["waveform"], cycles: float = _CASE["cycles"],
+    time_step: Optional[float] = _CASE["time_step"], iterations: int = _CASE["iterations"],
+    write_every: int = _CASE["write_every"], low_wss: float = _CASE["low_wss"],
+    fluent: Optional[Path] = typer.Option(None, "--fluent", help="Also write a Fluent mesh (.msh, metres)."),
+    svfsi: Optional[Path] = typer.Option(None, "--svfsi", help="Also write an svFSI / svMultiPhysics "
+                                         "mesh-complete folder (mm)."),
+    scale: float = typer.Option(1.0, "--scale", help="Factor on .msh (Gmsh) coordinates: 1e-3 writes metres "
+                                "(for gmshToFoam)."),
 ) -> None:
     """Mesh a centerline network with structured hexahedra and write it (never silently invalid)."""
     import numpy as np
@@ -82,6 +100,12 @@ def mesh(
     from vascmesh import io
     from vascmesh.errors import MeshError
 
+    case_options = case_options_from_cli(
+        openfoam, extensions, solver=solver, inflow=inflow, velocity=velocity, flow_rate=flow_rate,
+        total_flow_rate=total_flow_rate, inlet_split=inlet_split, flow_unit=flow_unit, viscosity=viscosity,
+        density=fluid_density, rheology=rheology, carreau=carreau, outlets=outlets,
+        outlet_pressure=outlet_pressure, waveform=waveform, cycles=cycles, time_step=time_step,
+        iterations=iterations, write_every=write_every, low_wss=low_wss)
     layer_values = tuple(parse_floats(layers, 3, "--layers"))
     count_values = tuple(int(c) for c in parse_floats(counts, 2, "--counts"))
     if deform_to is not None and max_distance is None:
@@ -146,7 +170,7 @@ def mesh(
         progress.stage(f"writing {output.name}")
         from vascmesh.export import write_mesh
 
-        options = {"version": msh_version} if output.suffix.lower() == ".msh" else {}
+        options = {"version": msh_version, "scale": scale} if output.suffix.lower() == ".msh" else {}
         written = write_mesh(hexmesh, output, allow_invalid=allow_invalid,
                              scaled_jacobian=quality.scaled_jacobian, **options)
         if surface is not None:
@@ -155,8 +179,12 @@ def mesh(
         if openfoam is not None:
             from vascmesh.export.openfoam import write_case
 
-            write_case(hexmesh, openfoam)
+            write_case(hexmesh, openfoam, case_options)
             written.append(openfoam)
+        for target, kind in ((fluent, "fluent"), (svfsi, "svfsi")):
+            if target is not None:
+                written += write_mesh(hexmesh, target, allow_invalid=allow_invalid,
+                                      scaled_jacobian=quality.scaled_jacobian, format=kind)
         seconds["write"] = time.perf_counter() - start
 
     record = {

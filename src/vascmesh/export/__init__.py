@@ -13,6 +13,12 @@ suffix    what is written                                 module
 ``.vtp``  the wall surface (quads with ``patch``), VTK XML :mod:`.surface`
 ========  ==============================================  =====================
 
+Formats that a suffix cannot name are picked with ``format=``: ``"fluent"`` (a
+Fluent ASCII mesh, :mod:`.fluent`; Fluent's meshes are ``.msh`` too) and
+``"svfsi"`` (an svFSI / svMultiPhysics ``mesh-complete`` folder, :mod:`.svfsi`);
+``format="gmsh"``, ``"vtu"``, ... force the others. OpenFOAM cases are written
+by :func:`vascmesh.export.openfoam.write_case`.
+
 Every writer goes through :func:`vascmesh.io._atomic.atomic_path` (a failure
 leaves no half-written file) and refuses a mesh with inverted or degenerate
 cells (scaled Jacobian <= 0) unless ``allow_invalid=True``: a mesh is never
@@ -35,6 +41,16 @@ _MESH_FORMATS = {
     ".msh": ("gmsh", "write"),
     ".stl": ("surface", "write_surface"),
     ".vtp": ("surface", "write_surface"),
+}
+# format name -> (module, function), for write_mesh(..., format=NAME)
+_NAMED_FORMATS = {
+    "vtu": ("vtk", "write_vtu"),
+    "vtk": ("vtk", "write_legacy"),
+    "gmsh": ("gmsh", "write"),
+    "stl": ("surface", "write_surface"),
+    "vtp": ("surface", "write_surface"),
+    "fluent": ("fluent", "write"),
+    "svfsi": ("svfsi", "write"),
 }
 
 
@@ -72,8 +88,9 @@ def check_valid(mesh, path=None, allow_invalid: bool = False, scaled_jacobian=No
     return sj
 
 
-def write_mesh(mesh, path, allow_invalid: bool = False, scaled_jacobian=None, **options):
-    """Write a HexMesh; the suffix of ``path`` picks the format (see the module table).
+def write_mesh(mesh, path, allow_invalid: bool = False, scaled_jacobian=None, format: str | None = None,
+               **options):
+    """Write a HexMesh; the suffix of ``path`` (or ``format``) picks the format (module table).
 
     Parameters
     ----------
@@ -81,7 +98,10 @@ def write_mesh(mesh, path, allow_invalid: bool = False, scaled_jacobian=None, **
     path : target file; folder must exist.
     allow_invalid : write even when cells have scaled Jacobian <= 0.
     scaled_jacobian : (H,) precomputed scaled Jacobian (saves recomputing it).
-    **options : format options: ``.msh``: ``version="2.2"|"4.1"``; ``.vtu`` / ``.vtk``:
+    format : a format name (``"fluent"``, ``"svfsi"``, ``"gmsh"``, ``"vtu"``, ``"vtk"``,
+        ``"stl"``, ``"vtp"``) instead of the suffix.
+    **options : format options: ``.msh``: ``version="2.2"|"4.1"``, ``scale`` (factor on the
+        coordinates, 1e-3 for metres); ``fluent`` / ``svfsi``: ``scale``; ``.vtu`` / ``.vtk``:
         ``boundary=True`` (also write ``<stem>_boundary.<suffix>``); ``.stl`` / ``.vtp``:
         ``caps=False`` (add the inlet / outlet caps to close the surface).
 
@@ -97,11 +117,16 @@ def write_mesh(mesh, path, allow_invalid: bool = False, scaled_jacobian=None, **
     """
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix not in _MESH_FORMATS:
+    if format is not None:
+        if format not in _NAMED_FORMATS:
+            raise FormatError(f"{path}: unknown mesh format {format!r} (known: {', '.join(sorted(_NAMED_FORMATS))})")
+        module_name, function = _NAMED_FORMATS[format]
+    elif suffix not in _MESH_FORMATS:
         known = ", ".join(sorted(_MESH_FORMATS))
         raise FormatError(f"{path}: unknown mesh suffix {suffix!r} (known: {known})")
+    else:
+        module_name, function = _MESH_FORMATS[suffix]
     sj = check_valid(mesh, path, allow_invalid, scaled_jacobian)
-    module_name, function = _MESH_FORMATS[suffix]
     module = importlib.import_module(f"vascmesh.export.{module_name}")
     return getattr(module, function)(mesh, path, scaled_jacobian=sj, **options)
 

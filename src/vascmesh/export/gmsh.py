@@ -11,7 +11,14 @@ Layout (both versions)
 This is what ``gmshToFoam`` (OpenFOAM) needs to create one boundary patch per
 physical surface (MSH 2.2 is the version it reads everywhere) and what meshio
 maps to ``cell_data["gmsh:physical"]`` and ``field_data`` (name -> [tag, dim]).
-Coordinates are written in mm with 17 significant digits (exact round trip).
+Coordinates are written in mm (times ``scale``: 1e-3 writes metres) with 17
+significant digits (exact round trip).
+
+Units: MSH files carry no unit, and ``gmshToFoam`` keeps the numbers as they are,
+so a mm file gives a case 1000 times too large. Each file therefore starts with a
+``$Comments`` section (Gmsh, meshio and gmshToFoam skip sections they do not know)
+saying its unit and the OpenFOAM command that converts it:
+``transformPoints -scale '(0.001 0.001 0.001)'`` (v1912 syntax) for a mm file.
 
 The text is produced chunk by chunk with one C-level ``%`` formatting call per
 chunk: no Python loop over nodes or cells.
@@ -55,14 +62,36 @@ def _physical_names(mesh) -> str:
     return "$PhysicalNames\n" + f"{len(lines)}\n" + "\n".join(lines) + "\n$EndPhysicalNames\n"
 
 
-def _write_22(handle, mesh) -> None:
+def _scaled(points, scale: float) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    return points if scale == 1.0 else points * scale  # no copy of a large mesh at scale 1
+
+
+def unit_note(scale: float) -> str:
+    """The ``$Comments`` section naming the unit of coordinates written as mm x ``scale``."""
+    if scale == 1.0:
+        unit = "millimetres"
+    elif scale == 1e-3:
+        unit = "metres"
+    else:
+        unit = f"millimetres x {scale:g}"
+    lines = [f"vascmesh: coordinates in {unit} (mm x {scale:g})."]
+    if scale != 1e-3:
+        factor = 1e-3 / scale
+        lines.append(f"For OpenFOAM (SI): gmshToFoam, then transformPoints -scale "
+                     f"'({factor:g} {factor:g} {factor:g})' (or write with vascmesh mesh --scale 1e-3).")
+    return "$Comments\n" + "\n".join(lines) + "\n$EndComments\n"
+
+
+def _write_22(handle, mesh, scale: float = 1.0) -> None:
     faces, patch = _grouped_faces(mesh)
     n_faces, n_cells = len(faces), mesh.n_cells
     fluid = len(mesh.patch_names) + 1
     handle.write("$MeshFormat\n2.2 0 8\n$EndMeshFormat\n")
+    handle.write(unit_note(scale))
     handle.write(_physical_names(mesh))
     handle.write(f"$Nodes\n{mesh.n_points}\n")
-    _write_rows(handle, _node_rows(mesh.points), "%d %.17g %.17g %.17g\n")
+    _write_rows(handle, _node_rows(_scaled(mesh.points, scale)), "%d %.17g %.17g %.17g\n")
     handle.write("$EndNodes\n")
     handle.write(f"$Elements\n{n_faces + n_cells}\n")
     # elm-number elm-type number-of-tags physical elementary node-list
@@ -88,12 +117,14 @@ def _bounding_box(points: np.ndarray) -> str:
     return " ".join(f"{v:.17g}" for v in (*lo, *hi))
 
 
-def _write_41(handle, mesh) -> None:
+def _write_41(handle, mesh, scale: float = 1.0) -> None:
     faces, patch = _grouped_faces(mesh)
     n_faces, n_cells = len(faces), mesh.n_cells
     n_patches = len(mesh.patch_names)
     fluid = n_patches + 1
+    points = _scaled(mesh.points, scale)
     handle.write("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n")
+    handle.write(unit_note(scale))
     handle.write(_physical_names(mesh))
     # Entities: one surface per patch (its physical group), one volume bounded by them.
     handle.write(f"$Entities\n0 0 {n_patches} 1\n")
@@ -101,14 +132,14 @@ def _write_41(handle, mesh) -> None:
     starts = np.r_[0, np.cumsum(counts)]
     for k in range(n_patches):  # one line per patch, not per face
         nodes = np.unique(faces[starts[k]:starts[k + 1]])
-        handle.write(f"{k + 1} {_bounding_box(mesh.points[nodes])} 1 {k + 1} 0\n")
+        handle.write(f"{k + 1} {_bounding_box(points[nodes])} 1 {k + 1} 0\n")
     surfaces = " ".join(str(k + 1) for k in range(n_patches))
-    handle.write(f"1 {_bounding_box(mesh.points)} 1 {fluid} {n_patches} {surfaces}\n$EndEntities\n")
+    handle.write(f"1 {_bounding_box(points)} 1 {fluid} {n_patches} {surfaces}\n$EndEntities\n")
     # Nodes: one block, classified on the volume.
     n = mesh.n_points
     handle.write(f"$Nodes\n1 {n} 1 {n}\n3 1 0 {n}\n")
     _write_rows(handle, np.arange(1, n + 1)[:, None], "%d\n")
-    _write_rows(handle, np.asarray(mesh.points, dtype=np.float64), "%.17g %.17g %.17g\n")
+    _write_rows(handle, points, "%.17g %.17g %.17g\n")
     handle.write("$EndNodes\n")
     blocks = int(np.count_nonzero(counts)) + 1
     handle.write(f"$Elements\n{blocks} {n_faces + n_cells} 1 {n_faces + n_cells}\n")
@@ -126,7 +157,7 @@ def _write_41(handle, mesh) -> None:
     handle.write("$EndElements\n")
 
 
-def write(mesh, path, version: str = "2.2", scaled_jacobian=None, **options) -> list[Path]:
+def write(mesh, path, version: str = "2.2", scaled_jacobian=None, scale: float = 1.0, **options) -> list[Path]:
     """Write ``mesh`` as a Gmsh ``.msh`` file (ASCII).
 
     Parameters
@@ -137,6 +168,8 @@ def write(mesh, path, version: str = "2.2", scaled_jacobian=None, **options) -> 
         or ``"4.1"`` (current Gmsh format, with ``$Entities``).
     scaled_jacobian : unused (the MSH format has no cell data here); accepted so
         that all writers share one signature.
+    scale : factor on the coordinates (mm x scale; 1e-3 writes metres). The file's
+        ``$Comments`` section says which unit it is in.
 
     Returns
     -------
@@ -144,8 +177,11 @@ def write(mesh, path, version: str = "2.2", scaled_jacobian=None, **options) -> 
 
     Raises
     ------
-    WriteError : unknown version or option, or I/O failure.
+    WriteError : unknown version or option, a non-positive scale, or I/O failure.
     """
+    scale = float(scale)
+    if not np.isfinite(scale) or scale <= 0:
+        raise WriteError(f"{path}: scale must be positive, got {scale}")
     if options:
         raise WriteError(f"{path}: unknown .msh option(s) {sorted(options)}")
     version = str(version)
@@ -155,7 +191,7 @@ def write(mesh, path, version: str = "2.2", scaled_jacobian=None, **options) -> 
     path = Path(path)
     try:
         with atomic_path(path) as tmp, open(tmp, "w", newline="\n") as handle:
-            writers[version](handle, mesh)
+            writers[version](handle, mesh, scale)
     except OSError as exc:
         raise WriteError(f"{path}: {exc}") from exc
     return [path]

@@ -1,4 +1,4 @@
-"""OpenFOAM export: a polyMesh and a complete steady laminar simpleFoam case.
+"""OpenFOAM export: a polyMesh and a complete laminar case (simpleFoam or pimpleFoam).
 
 What checkMesh enforces (../shared/DESIGN.md section 5, checked by breaking
 meshes on purpose with v1912) and how this writer meets it:
@@ -35,13 +35,17 @@ import os
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from vascmesh.errors import MeshError, WriteError
+from vascmesh.errors import FormatError, MeshError, WriteError
 from vascmesh.export import foam_templates as templates
+from vascmesh.export.foam_case import CaseOptions, CarreauYasuda, case_files, face_zones_text, plan_case
+
+__all__ = ["CaseOptions", "CarreauYasuda", "PolyMesh", "to_polymesh", "write_polymesh", "write_case",
+           "read_case_metadata", "openfoam_environment", "run_openfoam", "quad_area_vectors", "HEX_FACES"]
 
 # Outward faces of a right-handed VTK hexahedron (bottom 0-1-2-3 turns
 # counter-clockwise seen from the top 4-5-6-7): the right-hand normal of each
@@ -121,10 +125,48 @@ class PolyMesh:
         """(n, 4) vertex labels of the faces of one patch (outward)."""
         return self.face_vertices(self.patch_slice(name))
 
+    _internal_keys: tuple | None = field(default=None, repr=False)
+
     def face_area_vectors(self, faces: np.ndarray | None = None) -> np.ndarray:
         """Area vectors (n, 3) of quads (mm^2), as OpenFOAM computes them for a
         non-planar face: the sum of the triangles from the vertex average."""
         return quad_area_vectors(self.points, self.faces if faces is None else faces)
+
+    def cell_faces(self, cell, local) -> np.ndarray:
+        """(n, 4) vertices of the outward faces ``HEX_FACES[local]`` of cells ``cell``."""
+        return _cell_faces(self.cells, np.asarray(cell), np.asarray(local))
+
+    def internal_face_index(self, quads: np.ndarray) -> np.ndarray:
+        """Label of the internal face made of each quad (any start or turning sense), -1
+        where it is not an internal face.
+
+        The first call sorts exact keys of all internal faces (8 bytes per face, kept
+        with the PolyMesh); later calls are binary searches.
+        """
+        if self._internal_keys is None:
+            n = self.n_internal_faces
+            keys = np.empty(n, dtype=np.int64)
+            for s in range(0, n, _CHUNK):
+                keys[s:s + _CHUNK], _, _ = _quad_keys(self.face_vertices(slice(s, min(n, s + _CHUNK))),
+                                                      self.points.shape[0], second=False, turn=False)
+            order = np.argsort(keys, kind="stable").astype(np.int32)
+            self._internal_keys = (keys[order], order)
+        keys, order = self._internal_keys
+        quads = np.asarray(quads).reshape(-1, 4)
+        k1, _, _ = _quad_keys(quads, self.points.shape[0], second=False, turn=False)
+        if keys.size == 0:
+            return np.full(k1.shape, -1, dtype=np.int64)
+        where = np.minimum(np.searchsorted(keys, k1), keys.size - 1)
+        found = keys[where] == k1
+        # An exact key names a diagonal; check the other two vertices agree too.
+        labels = np.where(found, order[where], -1).astype(np.int64)
+        if found.any():
+            mine = np.sort(quads[found], axis=1)
+            theirs = np.sort(self.face_vertices(labels[found]), axis=1)
+            same = np.all(mine == theirs, axis=1)
+            idx = np.flatnonzero(found)
+            labels[idx[~same]] = -1
+        return labels
 
 
 def quad_area_vectors(points: np.ndarray, quads: np.ndarray) -> np.ndarray:
@@ -793,69 +835,6 @@ def write_polymesh(mesh, directory, scale: float = 1e-3, binary: bool = False,
 # Boundary conditions and the case
 # ----------------------------------------------------------------------------
 
-def _per_patch(value, names: list[str], what: str) -> dict[str, float]:
-    """A scalar, a sequence (one per inlet) or a mapping by inlet name -> {name: value}."""
-    if isinstance(value, dict):
-        missing = [n for n in names if n not in value]
-        if missing:
-            raise WriteError(f"{what}: no value for inlet(s) {missing} (given {sorted(value)})")
-        out = {n: float(value[n]) for n in names}
-    elif np.ndim(value) == 0:
-        out = {n: float(value) for n in names}
-    else:
-        values = list(np.asarray(value, dtype=float).ravel())
-        if len(values) != len(names):
-            raise WriteError(f"{what}: {len(values)} values for {len(names)} inlets {names}")
-        out = dict(zip(names, values))
-    bad = {n: v for n, v in out.items() if not np.isfinite(v) or v <= 0}
-    if bad:
-        raise WriteError(f"{what} must be positive and finite, got {bad}")
-    return out
-
-
-def inlet_velocities(poly: PolyMesh, name: str, flow_rate_m3s: float, profile: str,
-                     scale: float = 1e-3) -> np.ndarray:
-    """Face velocities (n, 3) in m/s on one inlet patch carrying ``flow_rate_m3s`` into the domain.
-
-    The direction is the patch's mean inward normal. ``plug``: uniform speed
-    Q / A. ``parabolic``: Poiseuille's 1 - (d / R)^2 with d the distance of each
-    face centre from the area-weighted cap centre in the cap plane and R the
-    largest rim distance, rescaled so the discrete flux sum(u . S) is exactly Q.
-    """
-    faces = poly.patch_faces(name)
-    if faces.shape[0] == 0:
-        raise WriteError(f"inlet patch {name} has no faces")
-    area_vectors = poly.face_area_vectors(faces) * scale**2  # m^2, outward
-    areas = np.linalg.norm(area_vectors, axis=1)
-    mean_normal = area_vectors.sum(axis=0)
-    mean_normal /= np.linalg.norm(mean_normal)
-    inward = -mean_normal
-    if profile == "plug":
-        speed = np.ones(faces.shape[0])
-    elif profile == "parabolic":
-        corners = poly.points[faces] * scale
-        face_centres = corners.mean(axis=1)
-        centre = (face_centres * areas[:, None]).sum(axis=0) / areas.sum()
-
-        def in_plane(v):
-            v = v - centre
-            return v - np.outer(v @ mean_normal, mean_normal)
-
-        rim = np.linalg.norm(in_plane(corners.reshape(-1, 3)), axis=1).max()
-        d = np.linalg.norm(in_plane(face_centres), axis=1)
-        speed = np.clip(1.0 - (d / rim) ** 2, 0.0, None)
-    else:
-        raise WriteError(f"unknown inlet profile {profile!r} (use 'parabolic' or 'plug')")
-    flux_per_unit = float((speed[:, None] * inward[None, :] * -area_vectors).sum())  # sum u.(-S)
-    speed *= flow_rate_m3s / flux_per_unit
-    return speed[:, None] * inward[None, :]
-
-
-def _vector_field_entry(values: np.ndarray) -> str:
-    rows = "\n".join(f"({x:.10g} {y:.10g} {z:.10g})" for x, y, z in values)
-    return f"nonuniform List<vector>\n{values.shape[0]}\n(\n{rows}\n)"
-
-
 def _replace_case(tmp: Path, target: Path) -> None:
     """Put the finished case in place of ``target``, which may hold an older case."""
     if not target.exists():
@@ -874,40 +853,27 @@ def _replace_case(tmp: Path, target: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def write_case(mesh, directory, inlet_velocity=0.2, flow_rate=None, profile: str = "parabolic",
-               viscosity: float = 3.3e-6, density: float = 1060.0, scale: float = 1e-3,
-               binary: bool = False, end_time: int = 2000, p_residual: float = 1e-5,
-               u_residual: float = 1e-6, non_orthogonal_correctors: int = 0,
-               digits: int = _DEFAULT_DIGITS) -> PolyMesh:
-    """Write a complete OpenFOAM (v1912) case for a steady laminar simpleFoam run.
+def write_case(mesh, directory, options: CaseOptions | None = None, **overrides) -> PolyMesh:
+    """Write a complete OpenFOAM (v1912) case: steady simpleFoam or pulsatile pimpleFoam.
 
-    The case holds ``constant/polyMesh``, ``0/U`` (inlets: ``plug`` or
-    ``parabolic`` velocity from a mean velocity or a flow rate, as a nonuniform
-    list; wall noSlip; outlets zeroGradient), ``0/p`` (kinematic pressure p/rho:
-    outlets fixedValue 0, others zeroGradient), ``constant/transportProperties``
-    (Newtonian), ``constant/turbulenceProperties`` (laminar),
-    ``system/{controlDict,fvSchemes,fvSolution}`` and a README. The case is
-    written in a temporary folder beside ``directory`` and renamed into place, so
-    a failure leaves no half case.
+    The case holds ``constant/polyMesh`` (with ``faceZones`` for the anatomical sections
+    of flow extensions), ``0/U``, ``0/p`` (kinematic p/rho), ``constant/transportProperties``
+    (Newtonian or Carreau-Yasuda), ``constant/turbulenceProperties`` (laminar),
+    ``system/{controlDict,fvSchemes,fvSolution}`` with function objects (patch-averaged
+    pressure and flow rate of every patch, wall shear stress), ``constant/boundaryData``
+    for pulsatile inlets, a README and ``vascmesh.json`` (what ``vascmesh report``
+    reads). See :mod:`vascmesh.export.foam_case` for the boundary conditions and the
+    schemes. The case is written in a temporary folder beside ``directory`` and renamed
+    into place, so a failure leaves no half case.
 
     Parameters
     ----------
-    mesh : HexMesh, points in mm (or another unit, see ``scale``).
+    mesh : HexMesh, points in mm (or another unit, see ``CaseOptions.scale``).
     directory : the case folder to create (an existing case there is replaced).
-    inlet_velocity : mean inlet velocity, m/s: one value, one per inlet (patch
-        order) or a mapping ``{"inlet_0": ...}``. Ignored when ``flow_rate`` is given.
-    flow_rate : volumetric flow rate per inlet, m^3/s (same forms), or None.
-    profile : ``"parabolic"`` or ``"plug"``.
-    viscosity : kinematic viscosity nu, m^2/s (blood: 3.3e-6).
-    density : kg/m^3, recorded in transportProperties and the README (simpleFoam's
-        pressure is p / rho).
-    scale : factor from mesh units to metres.
-    binary : polyMesh lists in binary (the fields stay ASCII).
-    end_time : most SIMPLE iterations; the residual controls usually stop earlier.
-    p_residual, u_residual : initial residuals at which SIMPLE counts as converged.
-    non_orthogonal_correctors : SIMPLE non-orthogonal corrector loops (1 for very
-        skewed meshes).
-    digits : significant digits of the coordinates (ASCII).
+    options : :class:`~vascmesh.export.foam_case.CaseOptions` (default: steady, parabolic
+        0.2 m/s mean inflow, p = 0 outlets, Newtonian blood).
+    **overrides : CaseOptions fields replacing those of ``options`` (e.g.
+        ``flow_rate=2e-7``, ``profile="plug"``, ``iterations=300``).
 
     Returns
     -------
@@ -916,107 +882,61 @@ def write_case(mesh, directory, inlet_velocity=0.2, flow_rate=None, profile: str
     Raises
     ------
     WriteError
-        The folder cannot be written, or exists and is not an OpenFOAM case; bad
-        inlet values; a mesh without inlet or outlet patches.
+        The folder cannot be written, or exists and is not an OpenFOAM case; bad options
+        or inlet values; a mesh without inlet or outlet patches.
     MeshError
         As :func:`to_polymesh`.
     """
+    options = (options or CaseOptions()).with_overrides(**overrides) if overrides else (options or CaseOptions())
     target = Path(directory)
     if not target.parent.exists():
         raise WriteError(f"{target}: folder {target.parent} does not exist")
     poly = to_polymesh(mesh)
-    inlets = [n for n in poly.patch_names if n.startswith("inlet")]
-    outlets = [n for n in poly.patch_names if n.startswith("outlet")]
-    if not inlets or not outlets:
-        raise WriteError(f"{target}: the mesh needs inlet and outlet patches, has {poly.patch_names}")
-    empty = [n for n in inlets + outlets if poly.patch_size[poly.patch_names.index(n)] == 0]
-    if empty:
-        raise WriteError(f"{target}: patches {empty} have no faces")
-
-    if flow_rate is not None:
-        rates = _per_patch(flow_rate, inlets, "flow_rate")
-    else:
-        speeds = _per_patch(inlet_velocity, inlets, "inlet_velocity")
-        rates = {}
-        for name in inlets:
-            area_m2 = np.linalg.norm(poly.face_area_vectors(poly.patch_faces(name)),
-                                     axis=1).sum() * scale**2
-            rates[name] = speeds[name] * area_m2
+    try:
+        plan = plan_case(poly, options)
+    except WriteError as exc:
+        raise WriteError(f"{target}: {exc}") from None
     version = _version()
+    files = case_files(plan, version)
+    zones = face_zones_text(plan, version)
 
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     except OSError as exc:
         raise WriteError(f"{target}: cannot create a temporary folder beside it ({exc})") from exc
     try:
-        write_polymesh(poly, tmp, scale=scale, binary=binary, digits=digits)
-        for sub in ("0", "system"):
-            (tmp / sub).mkdir()
-
-        def put(relative: str, cls: str, body: str) -> None:
-            location, name = relative.rsplit("/", 1)
-            (tmp / relative).write_text(templates.header(name, cls, location, version) + body)
-
-        u_patches, p_patches = [], []
-        for name, kind in zip(poly.patch_names, poly.patch_types):
-            if name in rates:
-                values = inlet_velocities(poly, name, rates[name], profile, scale)
-                u_patches.append(f"    {name}\n    {{\n        type            fixedValue;\n"
-                                 f"        value           {_vector_field_entry(values)};\n    }}")
-                p_patches.append(f"    {name}\n    {{\n        type            zeroGradient;\n    }}")
-            elif name in outlets:
-                u_patches.append(f"    {name}\n    {{\n        type            zeroGradient;\n    }}")
-                p_patches.append(f"    {name}\n    {{\n        type            fixedValue;\n"
-                                 "        value           uniform 0;\n    }")
-            else:
-                u_patches.append(f"    {name}\n    {{\n        type            noSlip;\n    }}")
-                p_patches.append(f"    {name}\n    {{\n        type            zeroGradient;\n    }}")
-        put("0/U", "volVectorField", "dimensions      [0 1 -1 0 0 0 0];\n\n"
-            "internalField   uniform (0 0 0);\n\nboundaryField\n{\n" + "\n".join(u_patches) + "\n}\n")
-        put("0/p", "volScalarField", "// Kinematic pressure p / rho, m2/s2.\n"
-            "dimensions      [0 2 -2 0 0 0 0];\n\n"
-            "internalField   uniform 0;\n\nboundaryField\n{\n" + "\n".join(p_patches) + "\n}\n")
-        put("constant/transportProperties", "dictionary",
-            templates.transport_properties(viscosity, density))
-        put("constant/turbulenceProperties", "dictionary", templates.TURBULENCE_PROPERTIES)
-        put("system/controlDict", "dictionary", templates.control_dict(int(end_time), 10))
-        put("system/fvSchemes", "dictionary", templates.FV_SCHEMES)
-        put("system/fvSolution", "dictionary",
-            templates.fv_solution(p_residual, u_residual, int(non_orthogonal_correctors)))
-        rate_lines = "\n".join(
-            f"- {n}: Q = {q:.6g} m3/s ({q * 6e7:.4g} mL/min), {profile} profile" for n, q in rates.items())
-        counts = "\n".join(f"- {n} ({k}): {int(s)} faces" for n, k, s in
-                           zip(poly.patch_names, poly.patch_types, poly.patch_size))
-        (tmp / "README.md").write_text(f"""\
-# OpenFOAM case written by vascmesh {version}
-
-Made with `vascmesh.export.openfoam.write_case` (or `vascmesh mesh ... --openfoam`)
-from a structured hexahedral vascmesh mesh: {poly.n_cells} hexahedra, {poly.points.shape[0]} points,
-{poly.n_faces} faces ({poly.n_internal_faces} internal).
-
-Units: SI. Points in metres (mesh units x {scale:g}); velocity m/s; `p` is the
-kinematic pressure p/rho in m2/s2 (multiply by rho = {density:g} kg/m3 for Pa);
-kinematic viscosity nu = {viscosity:g} m2/s (Newtonian).
-
-Patches (boundary order):
-{counts}
-
-Boundary conditions: inlets fixed velocity (nonuniform list); wall noSlip;
-outlets zeroGradient velocity and p = 0; p zeroGradient elsewhere.
-{rate_lines}
-
-Solver: steady laminar simpleFoam (SIMPLEC), GAMG for p; it stops when the
-initial residuals fall below p {p_residual:g}, U {u_residual:g} (or after {int(end_time)} iterations).
-Run, with Debian's OpenFOAM v1912:
-
-    export WM_PROJECT_DIR=/usr/share/openfoam
-    checkMesh -case . && simpleFoam -case .
-""")
+        write_polymesh(poly, tmp, scale=options.scale, binary=options.binary, digits=options.digits)
+        if zones is not None:
+            (tmp / "constant/polyMesh/faceZones").write_text(zones)
+        for relative, text in files.items():
+            path = tmp / relative
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
         _replace_case(tmp, target)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise WriteError(f"{target}: cannot write the case ({exc})") from exc
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return poly
+
+
+def read_case_metadata(case) -> dict:
+    """The ``vascmesh.json`` of a case written by :func:`write_case`.
+
+    Raises
+    ------
+    FormatError
+        The case has no (readable) ``vascmesh.json``.
+    """
+    import json
+
+    path = Path(case) / "vascmesh.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise FormatError(f"{path}: not a vascmesh case ({exc})") from exc
 
 
 # ----------------------------------------------------------------------------

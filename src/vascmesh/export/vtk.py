@@ -13,6 +13,11 @@ Cell data of the volume file
 quads (outward), a ``patch`` cell array (index in ``patch_names``) and the
 ``mesh_node`` point array (node index in the volume file); in the XML file each
 patch name is a one-value field array holding its patch index.
+
+The boundary file also carries the face ids other tools look for: VMTK's
+``CellEntityIds`` (wall 1, caps 2, 3, ... in patch order, the convention of
+``vmtkmeshgenerator`` and the tools built on it) and SimVascular's ``ModelFaceID``
+(the same numbers: SimVascular numbers model faces from 1).
 """
 
 from __future__ import annotations
@@ -47,6 +52,17 @@ def cell_arrays(mesh, scaled_jacobian=None) -> dict[str, np.ndarray]:
     if scaled_jacobian is not None:
         arrays["scaled_jacobian"] = np.asarray(scaled_jacobian, dtype=np.float64)
     return arrays
+
+
+def entity_ids(patch_names) -> np.ndarray:
+    """(n_patches,) int32 face id of each patch: 1 for the wall(s), 2, 3, ... for the other
+    patches in patch order (VMTK's ``CellEntityIds``, SimVascular's ``ModelFaceID``)."""
+    names = list(patch_names)
+    ids = np.empty(len(names), dtype=np.int32)
+    walls = np.array([n == "wall" or n.startswith("wall") for n in names], dtype=bool)
+    ids[walls] = 1
+    ids[~walls] = 2 + np.arange(int((~walls).sum()), dtype=np.int32)
+    return ids
 
 
 def boundary_submesh(mesh):
@@ -179,9 +195,11 @@ def _write_volume_and_boundary(mesh, path: Path, write_grid, scaled_jacobian, bo
         if boundary:
             bpath = boundary_path(path)
             bpoints, bquads, mesh_node = boundary_submesh(mesh)
+            patch = np.asarray(mesh.boundary_patch).astype(np.int32)
+            ids = entity_ids(mesh.patch_names)[patch]
             with atomic_path(bpath) as tmp:
                 write_grid(tmp, bpoints, bquads, VTK_QUAD,
-                           {"patch": np.asarray(mesh.boundary_patch).astype(np.int32)}, {"mesh_node": mesh_node})
+                           {"patch": patch, "CellEntityIds": ids, "ModelFaceID": ids}, {"mesh_node": mesh_node})
             written.append(bpath)
         with atomic_path(path) as tmp:
             write_grid(tmp, mesh.points, mesh.hexahedra, VTK_HEXAHEDRON, cell_arrays(mesh, scaled_jacobian), {})
