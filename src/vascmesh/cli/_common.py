@@ -1,9 +1,13 @@
-"""Helpers shared by the CLI commands: JSON output and comma-separated vectors."""
+"""Helpers shared by the CLI commands: JSON output, comma-separated vectors, input protection."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
+import os
 import sys
+from pathlib import Path
 
 import typer
 
@@ -30,6 +34,71 @@ def parse_floats(text: str, count: int | None = None, name: str = "value") -> li
         values = [float(v) for v in text.split(",") if v.strip() != ""]
     except ValueError:
         raise typer.BadParameter(f"{name}: expected comma-separated numbers, got {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise typer.BadParameter(f"{name}: expected finite numbers (no nan or inf), got {text!r}")
     if count is not None and len(values) != count:
         raise typer.BadParameter(f"{name}: expected {count} comma-separated numbers, got {text!r}")
     return values
+
+
+def parse_ints(text: str, count: int | None = None, name: str = "value") -> list[int]:
+    """Parse ``"4,4"`` into integers; ``"1.5,2"`` is a usage error, never truncated to 1."""
+    values = parse_floats(text, count, name)
+    for v in values:
+        if not math.isfinite(v) or v != int(v):
+            raise typer.BadParameter(f"{name}: expected comma-separated integers, got {text!r}")
+    return [int(v) for v in values]
+
+
+def _related(path: Path) -> list[Path]:
+    """``path`` and the files read or written with it: the partner of a node/edge pair or
+    of a VesselGraph table pair, the ``_boundary`` file of a volume mesh."""
+    out = [path]
+    low = path.name.lower()
+    if low.endswith(("_nds.txt", "_edg.txt")):
+        from vascmesh.io.text import pair_paths
+
+        out.extend(pair_paths(path))
+    elif low.endswith(".csv") and any(w in low for w in ("vertices", "nodes", "edges")):
+        from vascmesh.errors import ReadError
+        from vascmesh.io.graphs import csv_pair
+
+        with contextlib.suppress(ReadError):
+            out.extend(csv_pair(path))
+    if low.endswith((".vtu", ".vtk")):
+        out.append(path.with_name(f"{path.stem}_boundary{path.suffix}"))
+    return out
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def refuse_overwriting_inputs(inputs, outputs) -> None:
+    """Refuse to run when an output would replace an input (or an input's partner file),
+    or when an output folder (an OpenFOAM case) holds an input.
+
+    Parameters
+    ----------
+    inputs, outputs : paths (None entries are skipped).
+
+    Raises
+    ------
+    WriteError : naming the output and the input it would destroy.
+    """
+    from vascmesh.errors import WriteError
+
+    sources = [p for path in inputs if path is not None for p in _related(Path(path)) if p.exists()]
+    for output in outputs:
+        if output is None:
+            continue
+        for target in _related(Path(output)):
+            for source in sources:
+                if _same_file(source, target):
+                    raise WriteError(f"{output}: refusing to overwrite the input {source}; choose another output "
+                                     "name")
+                if target.is_dir() and os.path.realpath(target) in Path(os.path.realpath(source)).parents:
+                    raise WriteError(f"{output}: refusing to replace the folder holding the input {source}")

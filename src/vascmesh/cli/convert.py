@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from vascmesh.cli._common import print_json
+from vascmesh.cli._common import print_json, refuse_overwriting_inputs
 
 
 def convert(
@@ -21,6 +21,7 @@ def convert(
     from vascmesh import io
     from vascmesh.cli.info import network_info
 
+    refuse_overwriting_inputs([source], [target])
     network = io.read(source, units=units, inlet=inlet)
     io.write(network, target)
     record = network_info(network)
@@ -28,12 +29,13 @@ def convert(
         print_json({"input": str(source), "output": str(target), "info": record})
         return
     from rich.console import Console
+    from rich.markup import escape
 
     console = Console()
     console.print(f"wrote {target} ({record['points']} points, {record['branches']} branches, "
-                  f"{sum(record['furcations'].values())} furcations)", highlight=False, soft_wrap=True)
+                  f"{sum(record['furcations'].values())} furcations)", highlight=False, soft_wrap=True, markup=False)
     for w in record["warnings"]:
-        console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+        console.print(f"[yellow]warning:[/] {escape(w)}", highlight=False, soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:

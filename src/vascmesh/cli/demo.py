@@ -23,6 +23,7 @@ def demo(
 ) -> None:
     """Run the whole pipeline on a bundled example and write every stage's output."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     import vascmesh
@@ -34,7 +35,7 @@ def demo(
 
     network = vascmesh.read(example)
     topo = network.topology()
-    table = Table(title=f"{example.name}: topology", show_header=False)
+    table = Table(title=escape(f"{example.name}: topology"), show_header=False)
     for key in ("points", "branches", "furcations", "inlets", "outlets", "trees", "loops"):
         value = network.n_points if key == "points" else topo.summary()[key]
         table.add_row(key, str(value))
@@ -69,7 +70,7 @@ def demo(
 
     write_case(hexmesh, output / "openfoam-case")
     console.print(f"wrote {', '.join(sorted(p.name for p in output.iterdir()))} in {output}/ "
-                  f"({time.perf_counter() - t0:.1f} s)")
+                  f"({time.perf_counter() - t0:.1f} s)", markup=False)
 
 
 def _fmt(records) -> str:

@@ -25,7 +25,7 @@ from typing import List, Optional
 
 import typer
 
-from vascmesh.cli._common import parse_floats, print_json
+from vascmesh.cli._common import parse_floats, print_json, refuse_overwriting_inputs
 
 
 def parse_rotation(text: str) -> tuple[int, float, list[float] | None]:
@@ -124,6 +124,7 @@ def edit_command(
 
     rotations = [parse_rotation(t) for t in rotate_branch or []]
     crop_ids = parse_ids(crop, "--crop") if crop else None
+    refuse_overwriting_inputs([source], [target])
     network = io.read(source, units=units, inlet=inlet)
     network, applied = edit_network(network, rotations, list(remove_branch or []), crop_ids, resample)
     io.write(network, target)
@@ -136,7 +137,7 @@ def edit_command(
     console = Console()
     for a in applied:
         details = ", ".join(f"{k}={v}" for k, v in a.items() if k != "edit")
-        console.print(f"{a['edit']}: {details}", highlight=False, soft_wrap=True)
+        console.print(f"{a['edit']}: {details}", highlight=False, soft_wrap=True, markup=False)
     print_table(f"{target.name}", record)
 
 

@@ -20,11 +20,12 @@ def register(app: typer.Typer) -> None:
         """Extract the centerline network of a vessel surface."""
         import time
 
-        from vascmesh.cli._common import parse_floats, print_json
+        from vascmesh.cli._common import parse_floats, print_json, refuse_overwriting_inputs
         from vascmesh.extract import rosa
         from vascmesh.io import write
 
         t0 = time.perf_counter()
+        refuse_overwriting_inputs([surface], [out])
         point = parse_floats(inlet, 3, "--inlet") if inlet else None
         report: dict = {}
         network = rosa(surface, seed=seed, inlet=point, units=units, report=report)

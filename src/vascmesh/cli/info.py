@@ -56,10 +56,11 @@ def _format(value) -> str:
 def print_table(title: str, record: dict) -> None:
     """Print a record as a two-column rich table; warnings (a list) go below it."""
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console()
-    table = Table(title=title, show_header=False, title_justify="left")
+    table = Table(title=escape(title), show_header=False, title_justify="left")
     table.add_column("key", style="bold")
     table.add_column("value")
     for key, value in record.items():
@@ -67,10 +68,10 @@ def print_table(title: str, record: dict) -> None:
             continue
         if key == "furcations" and isinstance(value, dict):
             value = {f"degree {k}": v for k, v in value.items()}
-        table.add_row(key, _format(value))
+        table.add_row(escape(str(key)), escape(_format(value)))
     console.print(table)
     for w in record.get("warnings", []) or []:
-        console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+        console.print(f"[yellow]warning:[/] {escape(str(w))}", highlight=False, soft_wrap=True)
 
 
 def info(

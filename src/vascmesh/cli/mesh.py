@@ -15,7 +15,7 @@ from typing import Optional
 import typer
 
 from vascmesh.cli._case_options import case_option_declarations, case_options_from_cli
-from vascmesh.cli._common import parse_floats, print_json
+from vascmesh.cli._common import parse_floats, parse_ints, print_json, refuse_overwriting_inputs
 
 _CASE = case_option_declarations()
 
@@ -107,7 +107,11 @@ def mesh(
         outlet_pressure=outlet_pressure, waveform=waveform, cycles=cycles, time_step=time_step,
         iterations=iterations, write_every=write_every, low_wss=low_wss)
     layer_values = tuple(parse_floats(layers, 3, "--layers"))
-    count_values = tuple(int(c) for c in parse_floats(counts, 2, "--counts"))
+    count_values = tuple(parse_ints(counts, 2, "--counts"))
+    from vascmesh.limits import check_mesh_parameters  # bounds before anything is allocated
+
+    check_mesh_parameters(nodes, density, layer_values, count_values, grading, extensions)
+    refuse_overwriting_inputs([source, deform_to, waveform], [output, surface, openfoam, fluent, svfsi])
     if deform_to is not None and max_distance is None:
         raise typer.BadParameter("--deform-to needs --max-distance MM")
     seconds = {"model": 0.0, "mesh": 0.0, "write": 0.0}
@@ -167,7 +171,9 @@ def mesh(
                             regions=list(quality.invalid_by_region))
 
         start = time.perf_counter()
-        progress.stage(f"writing {output.name}")
+        from rich.markup import escape
+
+        progress.stage(f"writing {escape(output.name)}")
         from vascmesh.export import write_mesh
 
         options = {"version": msh_version, "scale": scale} if output.suffix.lower() == ".msh" else {}
@@ -209,9 +215,9 @@ def mesh(
     console = Console()
     console.print(f"wrote {', '.join(record['output'])}: {record['hexahedra']} hexahedra, "
                   f"{record['points']} points; scaled Jacobian min {quality.min:.3f}, mean {quality.mean:.3f}",
-                  highlight=False, soft_wrap=True)
+                  highlight=False, soft_wrap=True, markup=False)
     for line in record["repaired"]:
-        console.print(f"repaired: {line}", highlight=False, soft_wrap=True)
+        console.print(f"repaired: {line}", highlight=False, soft_wrap=True, markup=False)
     if quality.n_nonpositive:
         console.print(f"[yellow]warning:[/] written with {quality.n_nonpositive} invalid cells "
                       f"({quality.describe_invalid()}) because of --allow-invalid", highlight=False, soft_wrap=True)

@@ -17,9 +17,12 @@ def model(
 ) -> None:
     """Fit penalized-spline vessels and parametric furcations to a centerline network."""
     import vascmesh.io as vio
-    from vascmesh.cli._common import print_json
+    from vascmesh.cli._common import print_json, refuse_overwriting_inputs
+    from vascmesh.limits import check_smoothing
     from vascmesh.model import fit, summary
 
+    refuse_overwriting_inputs([source], [output])
+    check_smoothing(lambda_s, lambda_r)
     network = vio.read(source, units=units)
     fitted = fit(network, lambda_s=lambda_s, lambda_r=lambda_r)
     figures = summary(fitted)
@@ -29,6 +32,7 @@ def model(
         print_json(figures)
         return
     from rich.console import Console
+    from rich.markup import escape
 
     console = Console()
     dor, rre = figures["distance_over_radius"], figures["radius_rel_error"]
@@ -36,9 +40,9 @@ def model(
     console.print(f"distance/radius median {dor['median']:.3f} p95 {dor['p95']:.3f} max {dor['max']:.3f}; "
                   f"radius error median {rre['median']:.3f} p95 {rre['p95']:.3f}")
     for w in figures["warnings"]:
-        console.print(f"[yellow]warning:[/] {w}")
+        console.print(f"[yellow]warning:[/] {escape(str(w))}", highlight=False, soft_wrap=True)
     if output is not None:
-        console.print(f"wrote {output}")
+        console.print(f"wrote {output}", markup=False, highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -32,9 +32,9 @@ def report(
 
     console = Console()
     for line in result.lines():
-        console.print(line, highlight=False, soft_wrap=True)
+        console.print(line, highlight=False, soft_wrap=True, markup=False)
     if plot is not None:
-        console.print(f"plot: {plot}", highlight=False)
+        console.print(f"plot: {plot}", highlight=False, markup=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-from vascmesh.cli._common import parse_floats, print_json
+from vascmesh.cli._common import parse_floats, print_json, refuse_overwriting_inputs
 
 
 def slice_command(
@@ -41,8 +41,16 @@ def slice_command(
         if window.lower() not in vimage.WINDOW_PRESETS:
             raise typer.BadParameter(f"--window: expected one of {', '.join(vimage.WINDOW_PRESETS)} "
                                      f"or LOW,HIGH, got {window!r}")
+    refuse_overwriting_inputs([image_path], [output])
+    if output is not None and output.suffix.lower() != ".png":
+        raise typer.BadParameter(f"--output: slices are written as PNG; name the file .png, not {output.name!r}")
     img = vimage.load(image_path, volume=volume)
     section = vimage.slice(img, origin_mm, normal_vec, size_mm=size, spacing_mm=spacing, up=up_vec)
+    if not np.isfinite(section.data).any():
+        from vascmesh.errors import ImageError
+
+        raise ImageError(f"{image_path}: the slice at {origin_mm} (normal {normal_vec}, {size:g} mm wide) lies "
+                         "wholly outside the image; nothing written")
     applied = None
     if output is not None:
         # percentile windows on the whole image: contrast does not jump from slice to slice
@@ -72,9 +80,10 @@ def slice_command(
     console = Console()
     console.print(f"{image_path.name}: slice {section.shape[0]} x {section.shape[1]} px at "
                   f"{section.spacing_mm:.4g} mm, values {low:.6g} .. {high:.6g}, "
-                  f"{100 * payload['outside_fraction']:.1f}% outside the image")
+                  f"{100 * payload['outside_fraction']:.1f}% outside the image", markup=False, highlight=False)
     if output is not None:
-        console.print(f"wrote {output} (window {applied[0]:.6g} .. {applied[1]:.6g})")
+        console.print(f"wrote {output} (window {applied[0]:.6g} .. {applied[1]:.6g})", markup=False,
+                      highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -34,7 +34,6 @@ import contextlib
 import os
 import shutil
 import subprocess
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +42,7 @@ import numpy as np
 from vascmesh.errors import FormatError, MeshError, WriteError
 from vascmesh.export import foam_templates as templates
 from vascmesh.export.foam_case import CaseOptions, CarreauYasuda, case_files, face_zones_text, plan_case
+from vascmesh.io._atomic import commit_dir, new_temp_dir
 
 __all__ = ["CaseOptions", "CarreauYasuda", "PolyMesh", "to_polymesh", "write_polymesh", "write_case",
            "read_case_metadata", "openfoam_environment", "run_openfoam", "quad_area_vectors", "HEX_FACES"]
@@ -838,7 +838,7 @@ def write_polymesh(mesh, directory, scale: float = 1e-3, binary: bool = False,
 def _replace_case(tmp: Path, target: Path) -> None:
     """Put the finished case in place of ``target``, which may hold an older case."""
     if not target.exists():
-        os.replace(tmp, target)
+        commit_dir(tmp, target)
         return
     if not target.is_dir():
         raise WriteError(f"{target}: exists and is not a folder")
@@ -847,10 +847,7 @@ def _replace_case(tmp: Path, target: Path) -> None:
                         or (target / "constant" / "polyMesh").exists()):
         raise WriteError(f"{target}: folder exists, is not empty and is not an OpenFOAM case; "
                          "refusing to replace it")
-    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-    os.replace(target, old / "case")
-    os.replace(tmp, target)
-    shutil.rmtree(old, ignore_errors=True)
+    commit_dir(tmp, target)  # swapped in now, or with the command's other outputs (io._atomic)
 
 
 def write_case(mesh, directory, options: CaseOptions | None = None, **overrides) -> PolyMesh:
@@ -901,7 +898,7 @@ def write_case(mesh, directory, options: CaseOptions | None = None, **overrides)
     zones = face_zones_text(plan, version)
 
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+        tmp = new_temp_dir(target)  # mode from the umask; a vascmesh temporary, cleaned if killed
     except OSError as exc:
         raise WriteError(f"{target}: cannot create a temporary folder beside it ({exc})") from exc
     try:

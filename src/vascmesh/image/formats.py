@@ -22,14 +22,17 @@ whose message starts with the file name.
 from __future__ import annotations
 
 import bz2
+import math
 import re
 import zlib
 from pathlib import Path
 
 import numpy as np
 
+from vascmesh import limits
 from vascmesh.errors import FormatError, ImageError
 from vascmesh.image.image import Image
+from vascmesh.io._files import check_regular, read_bytes, resolve_inside
 
 # suffix -> reader name; ``.nii.gz`` is matched on the full name.
 IMAGE_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd", ".nrrd", ".nhdr")
@@ -75,8 +78,9 @@ def load(path, volume: int | None = None) -> Image:
     suffix = image_suffix(path)
     if suffix is None:
         raise FormatError(f"{path}: unknown image suffix (known: {', '.join(IMAGE_SUFFIXES)})")
-    if not path.is_file():
+    if not path.exists():
         raise ImageError(f"{path}: file not found")
+    check_regular(path, _error)
     if suffix in (".nii", ".nii.gz"):
         return read_nifti(path, volume)
     if suffix in (".mha", ".mhd"):
@@ -146,16 +150,133 @@ def _check_spatial_shape(shape, path: Path) -> None:
         raise ImageError(f"{path}: single-slice image of shape {tuple(shape)} is 2-D; a 3-D volume is needed")
 
 
-def _decompress(raw: bytes, path: Path, what: str) -> bytes:
-    """Inflate a zlib or gzip stream (wbits 47 accepts both headers), as MetaIO does."""
-    inflater = zlib.decompressobj(wbits=47)
+def _error(path, message: str) -> ImageError:
+    return ImageError(f"{path}: {message}")
+
+
+def _read_file(path: Path) -> bytes:
+    """The bytes of a regular file (FIFOs and devices refused, size bounded: :mod:`vascmesh.io._files`)."""
+    return read_bytes(path, _error)
+
+
+def _voxel_count(shape, path: Path, where: str) -> int:
+    """The exact number of voxels of ``shape`` (Python integers: no overflow to 0), within ``max_voxels``."""
+    count = math.prod(int(n) for n in shape)
+    message = limits.exceeds("max_voxels", count)
+    if message is not None:
+        raise ImageError(f"{where}: image of {' x '.join(str(int(n)) for n in shape)} voxels: {message}")
+    return count
+
+
+def _decompress(raw, path: Path, what: str, expected: int | None = None, codec: str = "zlib") -> bytes:
+    """Inflate a zlib / gzip (wbits 47 accepts both headers, as MetaIO does) or bzip2 stream.
+
+    With ``expected`` (the bytes the header declares), the inflation is streamed and
+    stops there: a stream holding more is an error, and a declared size that the
+    compressed bytes cannot hold (ratio above ``max_compression_ratio``) is refused
+    before anything is inflated, so a 1 kB bomb never becomes 1 GiB in memory.
+    """
+    lim = limits.current()
+    size = len(raw)
+    if expected is not None:
+        message = limits.exceeds("max_inflated_bytes", expected)
+        if message is not None:
+            raise ImageError(f"{path}: {what} would inflate to {expected:,} bytes: {message}")
+        if expected > (1 << 20) and expected > max(size, 1) * lim.max_compression_ratio:
+            raise ImageError(f"{path}: {size:,} compressed bytes cannot hold the {expected:,} bytes the header "
+                             f"declares (ratio above max_compression_ratio = {lim.max_compression_ratio:g}; "
+                             f"{limits.how_to_raise('max_compression_ratio')}): a wrong header or a "
+                             "decompression bomb")
+    cap = (expected + 1) if expected is not None else lim.max_inflated_bytes + 1
     try:
-        out = inflater.decompress(raw)
-    except zlib.error as exc:
+        if codec == "bz2":
+            inflater = bz2.BZ2Decompressor()
+            out = inflater.decompress(raw, max_length=cap)
+            more = not inflater.needs_input and not inflater.eof
+        else:
+            inflater = zlib.decompressobj(wbits=47)
+            out = inflater.decompress(raw, cap)
+            more = bool(inflater.unconsumed_tail)
+    except (zlib.error, OSError, ValueError, EOFError) as exc:
         raise ImageError(f"{path}: corrupt compressed {what} ({exc})") from None
+    except MemoryError:
+        raise ImageError(f"{path}: not enough memory to inflate the {what}") from None
+    if len(out) >= cap or more:
+        shown = f"the {expected:,} bytes the header declares" if expected is not None else \
+            f"the limit max_inflated_bytes = {lim.max_inflated_bytes:,} ({limits.how_to_raise('max_inflated_bytes')})"
+        raise ImageError(f"{path}: compressed {what} inflates to more than {shown}")
     if not inflater.eof:
         raise ImageError(f"{path}: compressed {what} is truncated (the stream ends before its end marker)")
     return out
+
+
+def _check_affine(affine: np.ndarray, path: Path) -> None:
+    """A usable voxel -> world matrix: finite, invertible, voxel sizes and origin within bounds."""
+    lim = limits.current()
+    if not np.all(np.isfinite(affine)):
+        raise ImageError(f"{path}: the voxel-to-world matrix is not finite")
+    sizes = np.linalg.norm(affine[:3, :3], axis=0)
+    if np.any(sizes <= 0) or abs(float(np.linalg.det(affine[:3, :3]))) <= 1e-12 * float(np.prod(sizes)):
+        raise ImageError(f"{path}: the voxel axes are degenerate (zero voxel size or parallel axes)")
+    if np.any(sizes > lim.max_coordinate_mm) or np.any(np.abs(affine[:3, 3]) > lim.max_coordinate_mm):
+        raise ImageError(f"{path}: voxel size or origin beyond the limit max_coordinate_mm = "
+                         f"{lim.max_coordinate_mm:g} mm ({limits.how_to_raise('max_coordinate_mm')})")
+
+
+def _line_skip(chunk, lines: int, source: Path):
+    """``chunk`` after its first ``lines`` lines (one vectorised search, whatever the count)."""
+    if lines <= 0:
+        return chunk
+    newlines = np.flatnonzero(np.frombuffer(chunk, dtype=np.uint8) == 10)
+    if lines > newlines.size:
+        raise ImageError(f"{source}: line skip {lines:,} exceeds the {newlines.size:,} lines of the data")
+    return chunk[int(newlines[lines - 1]) + 1:]
+
+
+_PATTERN = re.compile(r"^[^%]*%[-+ #0]?\d{0,3}[dioux][^%]*$")
+
+
+def _pattern_names(path: Path, pattern: str, numbers: list[str], line: int) -> list[str]:
+    """File names of a ``printf`` pattern ``pattern first last step``, counted before any is built."""
+    where = f"{path}, line {line}"
+    if not _PATTERN.match(pattern):
+        raise ImageError(f"{where}: data file pattern {pattern!r} must hold one integer directive such as %03d")
+    try:
+        first, last, step = (int(v) for v in numbers)
+    except ValueError:
+        raise ImageError(f"{where}: cannot expand the file pattern {pattern!r} {' '.join(numbers)!r}") from None
+    if step == 0:
+        raise ImageError(f"{where}: file pattern step is 0")
+    count = max(0, (last - first) // step + 1)
+    message = limits.exceeds("max_data_files", count)
+    if message is not None:
+        raise ImageError(f"{where}: the file pattern names {count:,} files: {message}")
+    if count == 0:
+        raise ImageError(f"{where}: the file pattern {pattern!r} {' '.join(numbers)} names no file")
+    return [pattern % (first + k * step) for k in range(count)]
+
+
+def _list_names(path: Path, rest, line: int, per_line: bool) -> list[str]:
+    """File names following a ``LIST`` data file field (printable text, bounded count)."""
+    text = bytes(rest[:1 << 20]).decode("utf-8", errors="replace")
+    names = [n.strip() for n in text.splitlines()] if per_line else text.split()
+    names = [n for n in names if n]
+    message = limits.exceeds("max_data_files", len(names))
+    if message is not None:
+        raise ImageError(f"{path}, line {line}: LIST names {len(names):,} files: {message}")
+    for name in names:
+        if any(ord(c) < 32 or c == "\ufffd" for c in name):
+            raise ImageError(f"{path}, line {line}: the LIST of data files holds binary data, not file names")
+    return names
+
+
+def _data_path(path: Path, name: str, line: int) -> Path:
+    return resolve_inside(path.parent, name, ImageError, f"{path}, line {line}")
+
+
+def _read_data_file(header: Path, name: Path, line: int) -> bytes:
+    """The bytes of a data file named by ``header`` on ``line`` (a regular file, bounded size)."""
+    return read_bytes(name, lambda p, m: ImageError(f"{header}, line {line}: cannot read data file {p} ({m})"))
 
 
 def _unpack(raw: bytes, dtype: np.dtype, count: int, path: Path, what: str) -> np.ndarray:
@@ -197,6 +318,27 @@ def read_nifti(path, volume: int | None = None) -> Image:
     while len(shape) > 3 and shape[-1] == 1:
         shape = shape[:-1]
     _check_spatial_shape(shape, path)
+    # Bound the read before nibabel allocates: the header's sizes against the limits and the file.
+    try:
+        itemsize = np.dtype(nifti.get_data_dtype()).itemsize
+        data_offset = int(nifti.header.get_data_offset())
+    except Exception as exc:  # noqa: BLE001 - nibabel header accessors raise several types
+        raise ImageError(f"{path}: not a readable NIfTI header ({type(exc).__name__}: {exc})") from None
+    count = _voxel_count(shape, path, str(path))
+    needed = count * itemsize
+    file_size = path.stat().st_size
+    if str(path).lower().endswith(".gz"):
+        ratio = limits.current().max_compression_ratio
+        if needed > (1 << 20) and needed > file_size * ratio:
+            raise ImageError(f"{path}: {file_size:,} compressed bytes cannot hold the {needed:,} bytes of voxels "
+                             f"the header declares (ratio above max_compression_ratio = {ratio:g}; "
+                             f"{limits.how_to_raise('max_compression_ratio')})")
+        message = limits.exceeds("max_inflated_bytes", needed)
+        if message is not None:
+            raise ImageError(f"{path}: {needed:,} bytes of voxels: {message}")
+    elif data_offset + needed > file_size:
+        raise ImageError(f"{path}: truncated: the header declares {needed:,} bytes of voxels from byte "
+                         f"{data_offset}, the file has {file_size:,} bytes")
     try:
         if len(shape) == 4:
             # read only the chosen volume (nibabel's array proxy slices the file)
@@ -220,6 +362,7 @@ def read_nifti(path, volume: int | None = None) -> Image:
         space_unit = "unknown"
     scale = {"meter": 1000.0, "micron": 1e-3}.get(space_unit, 1.0)  # 'mm' and 'unknown' -> mm
     affine[:3, :] *= scale
+    _check_affine(affine, path)
     return Image(data, affine, path=path, format="nifti")
 
 
@@ -239,10 +382,7 @@ def _read_header_lines(path: Path, stop, what: str):
     ``stop(key_line)`` says whether a line ends the header.  Returns (list of
     (line_number, text), offset of the first byte after the header, whole file bytes).
     """
-    try:
-        content = path.read_bytes()
-    except OSError as exc:
-        raise ImageError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    content = _read_file(path)
     lines = []
     position = 0
     number = 0
@@ -369,8 +509,9 @@ def read_metaimage(path, volume: int | None = None) -> Image:
     spacing_entry = get("ElementSpacing", "ElementSize")
     spacing = (_floats(spacing_entry[2], ndims, path, spacing_entry[0], spacing_entry[1])
                if spacing_entry else np.ones(ndims))
-    if np.any(spacing[:3] == 0):
-        raise ImageError(f"{path}, line {spacing_entry[0]}: {spacing_entry[1]} has a zero spacing")
+    if np.any(spacing[:3] <= 0):
+        raise ImageError(f"{path}, line {spacing_entry[0]}: {spacing_entry[1]} = {spacing_entry[2]!r}: voxel sizes "
+                         "must be positive")
     offset_entry = get("Offset", "Origin", "Position")
     origin = (_floats(offset_entry[2], ndims, path, offset_entry[0], offset_entry[1])
               if offset_entry else np.zeros(ndims))
@@ -386,9 +527,10 @@ def read_metaimage(path, volume: int | None = None) -> Image:
     affine_lps[:3, 3] = origin[:3]
     affine = np.eye(4)
     affine[:3, :] = _LPS_TO_RAS @ affine_lps[:3, :]
+    _check_affine(affine, path)
 
     # Voxel data
-    count = int(np.prod(shape))
+    count = _voxel_count(shape, path, f"{path}, line {number}")
     data_line, _, data_spec = need("ElementDataFile")
     header_size_entry = get("HeaderSize")
     header_size = 0
@@ -398,19 +540,14 @@ def read_metaimage(path, volume: int | None = None) -> Image:
         except ValueError:
             raise ImageError(f"{path}, line {header_size_entry[0]}: HeaderSize is not an integer") from None
     what = "voxel data"
+    body = memoryview(content)[offset:]
     if data_spec.upper() == "LOCAL":
-        chunks = [content[offset:]]
+        chunks = [body]
         sources = [path]
     else:
-        names = _metaimage_data_files(path, data_spec, content[offset:], data_line)
+        names = _metaimage_data_files(path, data_spec, body, data_line)
         sources = names
-        chunks = []
-        for name in names:
-            try:
-                chunks.append(name.read_bytes())
-            except OSError as exc:
-                raise ImageError(f"{path}, line {data_line}: cannot read data file {name} "
-                                 f"({exc.strerror or exc})") from None
+        chunks = [_read_data_file(path, name, data_line) for name in names]
     if binary:
         if compressed:
             size_entry = get("CompressedDataSize")
@@ -423,10 +560,15 @@ def read_metaimage(path, volume: int | None = None) -> Image:
                 if len(chunks[0]) < compressed_size:
                     raise ImageError(f"{sources[0]}: truncated compressed voxel data: CompressedDataSize = "
                                      f"{compressed_size} bytes, found {len(chunks[0])}")
-                chunks[0] = chunks[0][:compressed_size]
-            raw = b"".join(_decompress(chunk, source, what) for chunk, source in zip(chunks, sources))
+                chunks[0] = chunks[0][:max(compressed_size, 0)]
+            needed = count * dtype.itemsize
+            if len(chunks) == 1:
+                raw = _decompress(chunks[0], sources[0], what, needed)
+            else:  # one stream per file: each holds its share of the volume
+                share = needed // len(chunks) if needed % len(chunks) == 0 else None
+                raw = b"".join(_decompress(chunk, source, what, share) for chunk, source in zip(chunks, sources))
         else:
-            raw = b"".join(chunks)
+            raw = chunks[0] if len(chunks) == 1 else b"".join(chunks)
             needed = count * dtype.itemsize
             if header_size == -1:  # data are the last bytes of the file
                 raw = raw[max(0, len(raw) - needed):]
@@ -434,7 +576,10 @@ def read_metaimage(path, volume: int | None = None) -> Image:
                 raw = raw[header_size:]
         flat = _unpack(raw, dtype, count, sources[0] if len(sources) == 1 else path, what)
     else:
-        text = b" ".join(chunks).decode("ascii", errors="replace")
+        if sum(len(c) for c in chunks) < 2 * count - 1:
+            raise ImageError(f"{path}: truncated ASCII voxel data: {count:,} values need at least "
+                             f"{2 * count - 1:,} bytes, found {sum(len(c) for c in chunks):,}")
+        text = b" ".join(bytes(c) for c in chunks).decode("ascii", errors="replace")
         flat = _parse_ascii_values(text, dtype.newbyteorder("="), count, path, "ASCII voxel data")
     # disk order: channel fastest, then axis 0, 1, 2(, 3)
     disk_sizes = ([channels] if channels > 1 else []) + sizes
@@ -446,23 +591,19 @@ def read_metaimage(path, volume: int | None = None) -> Image:
     return Image(voxels, affine, path=path, format="metaimage")
 
 
-def _metaimage_data_files(path: Path, spec: str, rest: bytes, line: int) -> list[Path]:
-    """Data files named by ``ElementDataFile``: a name, ``LIST`` or ``pattern min max step``."""
-    folder = path.parent
+def _metaimage_data_files(path: Path, spec: str, rest, line: int) -> list[Path]:
+    """Data files named by ``ElementDataFile``: a name, ``LIST`` or ``pattern min max step``,
+    each inside the header's folder (:func:`vascmesh.io._files.resolve_inside`)."""
     parts = spec.split()
     if parts and parts[0].upper() == "LIST":
-        names = [n for n in rest.decode("utf-8", errors="replace").split() if n]
+        names = _list_names(path, rest, line, per_line=False)
         if not names:
             raise ImageError(f"{path}, line {line}: ElementDataFile = LIST but no file names follow")
-        return [folder / n for n in names]
-    if len(parts) >= 4 and "%" in parts[0]:
-        try:
-            first, last, step = (int(v) for v in parts[1:4])
-            names = [parts[0] % i for i in range(first, last + 1, step)]
-        except (ValueError, TypeError):
-            raise ImageError(f"{path}, line {line}: cannot expand the file pattern {spec!r}") from None
-        return [folder / n for n in names]
-    return [folder / spec]
+    elif len(parts) >= 4 and "%" in parts[0]:
+        names = _pattern_names(path, parts[0], parts[1:4], line)
+    else:
+        names = [spec]
+    return [_data_path(path, name, line) for name in names]
 
 
 # ----------------------------------------------------------------------------- NRRD
@@ -588,6 +729,9 @@ def read_nrrd(path, volume: int | None = None) -> Image:
     kinds = None
     if "kinds" in fields:
         kinds = fields["kinds"][1].lower().split()
+        if len(kinds) != dimension:
+            raise ImageError(f"{path}, line {fields['kinds'][0]}: kinds lists {len(kinds)} entries for {dimension} "
+                             "axes")
     if "space directions" in fields:
         line, text = fields["space directions"]
         vectors = _nrrd_vectors(text, path, line, "space directions")
@@ -597,6 +741,8 @@ def read_nrrd(path, volume: int | None = None) -> Image:
         spatial_axes = [a for a, v in enumerate(vectors) if v is not None]
         if len(spatial_axes) != 3 or any(vectors[a].size != 3 for a in spatial_axes):
             raise ImageError(f"{path}, line {line}: need exactly three 3-D space direction vectors")
+        if not all(np.all(np.isfinite(vectors[a])) for a in spatial_axes):
+            raise ImageError(f"{path}, line {line}: space directions must be finite")
         columns = np.stack([vectors[a] for a in spatial_axes], axis=1)
         origin = np.zeros(3)
         if "space origin" in fields:
@@ -615,6 +761,9 @@ def read_nrrd(path, volume: int | None = None) -> Image:
                 raise ImageError(f"{path}, line {line_s}: spacings {text_s!r} are not numbers") from None
             if spacings.size != dimension:
                 raise ImageError(f"{path}, line {line_s}: spacings need {dimension} numbers")
+            if np.any(np.isinf(spacings)) or np.any(spacings[np.isfinite(spacings)] <= 0):
+                raise ImageError(f"{path}, line {line_s}: spacings {text_s!r}: voxel sizes must be positive "
+                                 "(nan marks a non-spatial axis)")
         spatial_axes = [a for a in range(dimension) if np.isfinite(spacings[a])]
         if len(spatial_axes) != 3 and kinds is not None:
             spatial_axes = [a for a in range(dimension) if kinds[a] in ("domain", "space")]
@@ -641,9 +790,10 @@ def read_nrrd(path, volume: int | None = None) -> Image:
     affine = np.eye(4)
     affine[:3, :3] = space_matrix @ columns * scale
     affine[:3, 3] = space_matrix @ origin * scale
+    _check_affine(affine, path)
 
     # ---- voxel data
-    count = int(np.prod(sizes))
+    count = _voxel_count(sizes, path, f"{path}, line {fields['sizes'][0]}")
     def integer_field(*names) -> int:
         for name in names:
             if name in fields:
@@ -661,47 +811,46 @@ def read_nrrd(path, volume: int | None = None) -> Image:
         if not found:
             raise ImageError(f"{path}: NRRD header has no blank line before the data and no 'data file' "
                              "(header truncated?)")
-        chunks = [(path, content[offset:])]
+        chunks = [(path, memoryview(content)[offset:])]
     else:
         line_d, spec = data_entry
-        rest = content[offset:]
-        chunks = []
-        for name in _nrrd_data_files(path, spec, rest, line_d):
-            try:
-                chunks.append((name, name.read_bytes()))
-            except OSError as exc:
-                raise ImageError(f"{path}, line {line_d}: cannot read data file {name} "
-                                 f"({exc.strerror or exc})") from None
+        rest = memoryview(content)[offset:]
+        chunks = [(name, _read_data_file(path, name, line_d)) for name in _nrrd_data_files(path, spec, rest, line_d)]
+    if byte_skip < -1 or line_skip < 0:
+        raise ImageError(f"{path}: line skip / byte skip must be >= 0 (byte skip may be -1)")
     pieces = []
     per_file = count // len(chunks) if count % len(chunks) == 0 else count
     for source, chunk in chunks:
-        for _ in range(line_skip):
-            newline = chunk.find(b"\n")
-            chunk = chunk[newline + 1:] if newline >= 0 else b""
-        if encoding in ("gz", "gzip"):
-            chunk = _decompress(chunk, source, "gzip voxel data")
-        elif encoding in ("bz2", "bzip2"):
-            try:
-                chunk = bz2.decompress(chunk)
-            except (OSError, ValueError) as exc:
-                raise ImageError(f"{source}: corrupt or truncated bzip2 voxel data ({exc})") from None
+        chunk = _line_skip(chunk, line_skip, source)
+        if encoding in ("gz", "gzip", "bz2", "bzip2"):
+            inflated = per_file * dtype.itemsize + max(byte_skip, 0)
+            chunk = _decompress(chunk, source, f"{encoding} voxel data", None if len(chunks) > 1 and
+                                count % len(chunks) else inflated, "bz2" if encoding.startswith("bz") else "zlib")
         if encoding in ("raw", "gz", "gzip", "bz2", "bzip2"):
             if byte_skip == -1:
                 if encoding != "raw":
                     raise ImageError(f"{path}: 'byte skip: -1' is only allowed with raw encoding")
                 chunk = chunk[max(0, len(chunk) - per_file * dtype.itemsize):]
             elif byte_skip > 0:
+                if byte_skip > len(chunk):
+                    raise ImageError(f"{source}: byte skip {byte_skip:,} exceeds the {len(chunk):,} bytes of the data")
                 chunk = chunk[byte_skip:]
         pieces.append(chunk)
     what = "voxel data"
     if encoding in ("txt", "text", "ascii"):
-        text = b" ".join(pieces).decode("ascii", errors="replace").replace(",", " ")
+        if sum(len(p) for p in pieces) < 2 * count - 1:
+            raise ImageError(f"{path}: truncated text voxel data: {count:,} values need at least {2 * count - 1:,} "
+                             f"bytes, found {sum(len(p) for p in pieces):,}")
+        text = b" ".join(bytes(p) for p in pieces).decode("ascii", errors="replace").replace(",", " ")
         flat = _parse_ascii_values(text, dtype.newbyteorder("="), count, path, "text voxel data")
     else:
-        raw = b"".join(pieces)
+        raw = pieces[0] if len(pieces) == 1 else b"".join(pieces)
         if encoding == "hex":
+            if len(raw) < 2 * count * dtype.itemsize:
+                raise ImageError(f"{path}: truncated hex voxel data: {count * dtype.itemsize:,} bytes need "
+                                 f"{2 * count * dtype.itemsize:,} hex digits, found at most {len(raw):,}")
             try:
-                raw = bytes.fromhex("".join(raw.decode("ascii").split()))
+                raw = bytes.fromhex("".join(bytes(raw).decode("ascii").split()))
             except (ValueError, UnicodeDecodeError):
                 raise ImageError(f"{path}: hex voxel data holds a non-hex character") from None
         flat = _unpack(raw, dtype, count, chunks[0][0] if len(chunks) == 1 else path, what)
@@ -713,22 +862,16 @@ def read_nrrd(path, volume: int | None = None) -> Image:
     return Image(voxels, affine, path=path, format="nrrd")
 
 
-def _nrrd_data_files(path: Path, spec: str, rest: bytes, line: int) -> list[Path]:
-    """Files named by ``data file``: a name, ``LIST [subdim]`` or ``format min max step [subdim]``."""
-    folder = path.parent
+def _nrrd_data_files(path: Path, spec: str, rest, line: int) -> list[Path]:
+    """Files named by ``data file``: a name, ``LIST [subdim]`` or ``format min max step [subdim]``,
+    each inside the header's folder (:func:`vascmesh.io._files.resolve_inside`)."""
     parts = spec.split()
     if parts and parts[0].upper() == "LIST":
-        names = [n.strip() for n in rest.decode("utf-8", errors="replace").splitlines() if n.strip()]
+        names = _list_names(path, rest, line, per_line=True)
         if not names:
             raise ImageError(f"{path}, line {line}: data file: LIST but no file names follow")
-        return [folder / n for n in names]
-    if len(parts) >= 4 and "%" in parts[0]:
-        try:
-            first, last, step = (int(v) for v in parts[1:4])
-            stop = last + (1 if step > 0 else -1)
-            names = [parts[0] % i for i in range(first, stop, step)]
-        except (ValueError, TypeError, ZeroDivisionError):
-            raise ImageError(f"{path}, line {line}: cannot expand the data file pattern {spec!r}") from None
-        return [folder / n for n in names]
-    target = Path(spec)
-    return [target if target.is_absolute() else folder / spec]
+    elif len(parts) >= 4 and "%" in parts[0]:
+        names = _pattern_names(path, parts[0], parts[1:4], line)
+    else:
+        names = [spec]
+    return [_data_path(path, name, line) for name in names]

@@ -50,6 +50,8 @@ def write_png(slice_, path, window="auto", reference=None, transparent_outside: 
     """
     from PIL import Image as PILImage
 
+    if str(path).lower().endswith((".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".gif", ".webp")):
+        raise WriteError(f"{path}: write_png writes PNG; name the file .png")
     values = np.asarray(getattr(slice_, "data", slice_), dtype=float)
     if values.ndim != 2 or values.size == 0:
         raise WriteError(f"{path}: a PNG needs a non-empty 2-D array, got shape {values.shape}")

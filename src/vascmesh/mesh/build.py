@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from vascmesh.errors import MeshError, TopologyError
+from vascmesh.limits import check_mesh_parameters
 from vascmesh.mesh.hexmesh import HexMesh
 from vascmesh.mesh.quality import swept_scaled_jacobian
 from vascmesh.mesh.section import ogrid_template
@@ -113,6 +114,7 @@ def build(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4),
         ``allow_invalid``.
     """
     report = progress or (lambda stage, fraction: None)
+    check_mesh_parameters(nodes, density, layers, counts, grading, model=model)  # before allocating
     if density <= 0:
         raise MeshError(f"density must be > 0, got {density}")
     network = getattr(model, "network", None)
