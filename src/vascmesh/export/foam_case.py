@@ -470,6 +470,7 @@ def anatomical_sections(poly, caps: Sequence[Cap], extension_radii: float, scale
         local = poly.face_local[sl].astype(np.int64)
         n_faces = cells.size
         best = None
+        passed = False
         while True:
             faces = poly.internal_face_index(poly.cell_faces(cells, _OPPOSITE[local]))
             if np.any(faces < 0):
@@ -483,7 +484,8 @@ def anatomical_sections(poly, caps: Sequence[Cap], extension_radii: float, scale
             layer = float(depth.mean())
             if best is None or abs(layer - target) < abs(best[0] - target):
                 best = (layer, faces, (s @ normal) < 0)
-            if layer > target:
+            if layer >= target:
+                passed = True
                 break
             owner = poly.owner[faces].astype(np.int64)
             other = np.where(owner == cells, poly.neighbour[faces].astype(np.int64), owner)
@@ -493,9 +495,11 @@ def anatomical_sections(poly, caps: Sequence[Cap], extension_radii: float, scale
             if not np.all(match.sum(axis=1) == 1):
                 break
             cells, local = other, match.argmax(axis=1)
-        if best is None:
+        if best is None or not passed:
+            reached = 0.0 if best is None else best[0]
             raise WriteError(f"cap {cap.name}: no section of internal faces normal to the cap was found "
-                             "next to it; is the mesh built with flow extensions?")
+                             f"{target:.3g} mm inside it (the straight part ends {reached:.3g} mm in); is the mesh "
+                             "built with flow extensions of that length?")
         depth, faces, flip = best
         if faces.size != n_faces:
             raise WriteError(f"cap {cap.name}: the section found has {faces.size} faces, the cap {n_faces}")
