@@ -19,7 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from _tubes import tube_mesh
-from _openfoam import require_openfoam
+from _openfoam import check_mesh, require_openfoam
 from vascmesh.cli import app
 from vascmesh.export import openfoam
 from vascmesh.export.foam_case import CarreauYasuda
@@ -239,6 +239,10 @@ def mesh_case(tmp_path, name: str, *options: str) -> dict:
 def test_steady_options_run(foam, tmp_path, name, options):
     meta = mesh_case(tmp_path, name, *options)
     case = tmp_path / name
+    # The non-orthogonality that chose the schemes is checkMesh's.
+    log = check_mesh(case)
+    measured = float(re.search(r"Mesh non-orthogonality Max: ([0-9.eE+-]+)", log).group(1))
+    assert meta["schemes"]["max_non_orthogonality"] == pytest.approx(measured, abs=1.0)
     assert "SIMPLE solution converged" in solve(foam, "simpleFoam", case)
     report = case_report(case)
     assert report.flux_imbalance <= 1e-6
