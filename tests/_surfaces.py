@@ -249,6 +249,9 @@ def generate(branches, spheres=(), open_ends=True, grid_step=None, blend=0.3, co
         tri.SetInputConnection(clip.GetOutputPort())
         clean = vtk.vtkCleanPolyData()
         clean.SetInputConnection(tri.GetOutputPort())
+        # the plane passes close to some vertices: merge the slivers' near points (their triangles
+        # collapse and are dropped without leaving a hole)
+        clean.SetTolerance(1e-4)
         clean.Update()
         surface = clean.GetOutput()
     points, faces = _arrays(surface)
@@ -298,14 +301,22 @@ def _bump(s, centre, half_width):
     return 0.5 * (1.0 + np.cos(np.pi * u))
 
 
+_C, _S = np.cos(0.4), np.sin(0.4)
+_TILT = np.array([[_C, 0, _S], [0, 1, 0], [-_S, 0, _C]]) @ np.array([[1, 0, 0], [0, _C, -_S], [0, _S, _C]])
+
+
+def _tilted(branches):
+    """The branches rotated off the grid axes (marching cubes on a grid-aligned straight tube makes
+    regular strips, which decimation turns into slivers spanning the whole tube)."""
+    return [(np.asarray(xyz, float) @ _TILT.T, r) for xyz, r in branches]
+
+
 def _arc(r0, length_r, bend_r):
     """An arc of ``length_r`` radii on a circle of ``bend_r`` radii, in a plane off the grid axes."""
     s = np.linspace(0.0, length_r * r0, 400)
     a = s / (bend_r * r0)
     planar = np.stack([bend_r * r0 * np.sin(a), bend_r * r0 * (1 - np.cos(a)), 0 * a], 1)
-    c, d = np.cos(0.4), np.sin(0.4)
-    tilt = np.array([[c, 0, d], [0, 1, 0], [-d, 0, c]]) @ np.array([[1, 0, 0], [0, c, -d], [0, d, c]])
-    return planar @ tilt.T, s
+    return planar @ _TILT.T, s
 
 
 def stenosis(area_reduction=0.5, r0=2.0, length_r=24.0, half_width_r=1.25, bend_r=10.0) -> Generated:
@@ -363,7 +374,27 @@ def coarse_y_tree(r_trunk=3.0, r_mid=2.2, r_small=1.5, small_length=11.0, edge=N
             side = np.array([0.0, sy, 0.0])
             g_end = d_end + small_length * (np.cos(np.radians(32)) * t + np.sin(np.radians(32)) * side)
             branches.append((_line(d_end, g_end), np.linspace(r_mid * 0.85, r_small, 200)))
-    return generate(branches, coarse_edge=edge or r_small, grid_step=r_small / 3.0)
+    return generate(_tilted(branches), coarse_edge=edge or r_small, grid_step=r_small / 3.0)
+
+
+def coarse_arch(r_arch=6.0, bend=24.0, branch_r=(3.5, 2.7, 3.0), branch_length=9.0, spacing_deg=22.0,
+                edge=None) -> Generated:
+    """An aortic-arch-like tree: a 180-degree arch (r_arch) with three short branches close together on
+    its top, decimated so that its edges are about as long as the branches' radii."""
+    a = np.linspace(0.0, np.pi, 400)
+    arch = np.stack([-bend * np.cos(a), np.zeros_like(a), bend * np.sin(a)], 1)
+    down = _line(arch[-1], arch[-1] + [0, 0, -20.0], 100)
+    xyz = np.concatenate([_line(arch[0] + [0, 0, -8.0], arch[0], 40)[:-1], arch, down[1:]])
+    branches = [(xyz, np.full(xyz.shape[0], r_arch))]
+    for k, r in enumerate(branch_r):
+        ang = np.radians(90.0 + (k - 1) * spacing_deg)
+        on = np.array([-bend * np.cos(ang), 0.0, bend * np.sin(ang)])
+        j = int(np.argmin(np.linalg.norm(xyz - on, axis=1)))
+        out = on / np.linalg.norm(on)
+        direction = out + np.array([0.0, 0.0, 0.6])
+        direction /= np.linalg.norm(direction)
+        branches.append((_line(xyz[j], xyz[j] + (r_arch + branch_length) * direction), np.full(200, r)))
+    return generate(_tilted(branches), coarse_edge=edge or min(branch_r), grid_step=min(branch_r) / 3.0)
 
 
 CASES = {

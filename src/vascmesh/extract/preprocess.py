@@ -309,6 +309,32 @@ def preprocess(surface, epsilon_rel: float = 1e-6, cap_angle_deg: float = 3.0, c
     return PreparedSurface(points, faces, normals, face_normals, edges, loops, diagonal, report, warnings)
 
 
+def subdivide(points: np.ndarray, faces: np.ndarray, edges: np.ndarray):
+    """Linear 1-to-4 subdivision: a vertex at every edge's midpoint, four triangles per triangle.
+
+    The surface is unchanged (flat facets), only sampled finer, so its mesh-graph geodesics are
+    closer to the true ones and its iso-contours can be spaced closer than a coarse edge.  The
+    original vertices keep their indices (the midpoints follow them), so boundary loops and any
+    per-vertex label of the original surface still apply.
+
+    Returns points (V + M, 3), faces (4F, 3), unique sorted edges.
+    """
+    n = points.shape[0]
+    key = edges[:, 0] * n + edges[:, 1]
+    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
+
+    def mid(u, v):
+        return n + np.searchsorted(key, np.minimum(u, v) * n + np.maximum(u, v))
+
+    ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+    new_points = np.concatenate([points, 0.5 * (points[edges[:, 0]] + points[edges[:, 1]])])
+    new_faces = np.concatenate([np.stack([a, ab, ca], 1), np.stack([ab, b, bc], 1), np.stack([ca, bc, c], 1),
+                                np.stack([ab, bc, ca], 1)])
+    new_edges = np.unique(np.sort(np.stack([new_faces.reshape(-1), new_faces[:, [1, 2, 0]].reshape(-1)], 1), 1),
+                          axis=0)
+    return new_points, new_faces, new_edges
+
+
 def _check_holes(where, points, faces, face_normals, loops, tolerance):
     """Refuse boundary loops that lie in the wall: an open end cuts across the vessel."""
     if not loops:

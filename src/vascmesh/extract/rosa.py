@@ -179,6 +179,27 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     edge_len = np.linalg.norm(pts[prep.edges[:, 1]] - pts[prep.edges[:, 0]], axis=1)
     h = max(2.0 * float(np.median(edge_len)), 0.004 * prep.diagonal_mm)
     sk = reeb_skeleton(pts, prep.faces, prep.edges, g, h)
+    # Level spacing from the vessels' radii: on a coarse surface (edges as long as the small
+    # branches' radius) two levels per edge put a whole short branch, or two outlet rims, in
+    # one band.  The surface is then subdivided (flat, so unchanged) until the levels are
+    # _LEVELS_PER_RADIUS per smallest radius (that of the smallest open rim; closed: of the
+    # 5 % smallest skeleton loops); sections are still cut on the original surface.
+    r_small = float(loop_radius.min()) if loops else float(np.percentile(sk.radii[:sk.n_loops], 5))
+    n_subdivide = 0
+    if h > _REFINE_ABOVE * r_small:
+        while (2.0 * float(np.median(edge_len)) / 2 ** n_subdivide > r_small / _LEVELS_PER_RADIUS
+               and n_subdivide < 3 and prep.faces.shape[0] * 4 ** (n_subdivide + 1) <= _REFINE_MAX_FACES):
+            n_subdivide += 1
+    if n_subdivide:
+        from vascmesh.extract.preprocess import subdivide
+
+        fine_pts, fine_faces, fine_edges = pts, prep.faces, prep.edges
+        for _ in range(n_subdivide):
+            fine_pts, fine_faces, fine_edges = subdivide(fine_pts, fine_faces, fine_edges)
+        g_fine = geodesic_distance(fine_pts, fine_edges, sources)
+        h = max(h / 2 ** n_subdivide, 0.004 * prep.diagonal_mm)
+        sk = reeb_skeleton(fine_pts, fine_faces, fine_edges, g_fine, h)
+        sk.vertex_node = sk.vertex_node[:pts.shape[0]]
     if sk.n_loops < 3:
         raise ExtractionError(f"{where}: no tube found (the surface has {sk.n_loops} iso-contours); "
                               "is it a vessel surface?")
@@ -220,6 +241,8 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     all_t = np.concatenate([_tangents(s[0]) for s in samples])
     owner = np.concatenate(owner)
     sec = refine(cutter, all_xyz, all_t, all_r)
+    _retry_failed_cuts(cutter, sec, all_xyz, all_t, all_r, owner, chains, positions, open_end, pts, loops,
+                       loop_centre, loop_radius)
     # --- which sections are trustworthy: a branch's tube section, not a joint or an end zone
     valid = sec.valid
     centre = np.where(valid[:, None], np.nan_to_num(sec.centroid), all_xyz)
@@ -294,8 +317,11 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     # round), the last kept section says nothing about the junction: the furcation is where
     # the branches' axes converge.
     chain_samples = [np.flatnonzero(owner == c) for c in range(len(chains))]
+    placement = {"ridge split": 0, "ridge split and axes": 0, "converging axes": 0, "skeleton": 0}
     for node in np.flatnonzero(keep & (deg >= 3)).tolist():
         split = False
+        ridge = False
+        trunk_axis = None
         for c, path in enumerate(chains):
             if node not in (path[0], path[-1]) or not chain_trusted[c]:
                 continue
@@ -309,10 +335,12 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
             split = bool(np.any(sec.valid[beyond] & ((sec.lobe_ratio[beyond] >= lobe_max) | (fill[beyond] < fill_min)
                                                      | (sec.aspect[beyond] > _SPLIT_ASPECT))))
             if np.linalg.norm(centre[j] - positions[node]) < 4.0 * max(radii[node], sec.radius[j]):
+                trunk_axis = sec.normal[j] * np.sign(sec.normal[j] @ (positions[node] - centre[j]) + 1e-300)
                 positions[node] = centre[j]
                 radii[node] = sec.radius[j]
                 radius_from_cut[node] = True
                 chain_trusted[c].remove(j)
+                ridge = True
             else:
                 split = False
             break
@@ -334,8 +362,20 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
             d = np.array(d_list)
             d /= np.linalg.norm(d, axis=1, keepdims=True)
             guess = _closest_point_to_lines(np.array(p_list), d, positions[node], 1.0 / radii[node] ** 2)
-            if np.linalg.norm(guess - positions[node]) < (_LINE_AGREE if split else 3.0) * radii[node]:
+            move = guess - positions[node]
+            if trunk_axis is not None and not split:
+                # no ridge split seen: the junction lies further down the trunk's own axis (the
+                # trunk's last sections were lost to the bulge there), not beside it
+                along = float(move @ trunk_axis)
+                beside = float(np.linalg.norm(move - along * trunk_axis))
+                further = -_LINE_AGREE <= along / radii[node] <= 3.0 and beside <= _LINE_AGREE * radii[node]
+            else:
+                further = trunk_axis is None and np.linalg.norm(move) < 3.0 * radii[node]
+            if further or np.linalg.norm(move) < _LINE_AGREE * radii[node]:
                 positions[node] = guess
+                placement["ridge split and axes" if split else "converging axes"] += 1
+                continue
+        placement["ridge split" if ridge else "skeleton"] += 1
     for node in np.flatnonzero(keep & (deg == 1) & ~open_end).tolist():
         # Closed end: the band centroid lies on the cap but off the axis; the end point is
         # where the axis of the last good section leaves the surface (the cap's axial extremity).
@@ -400,15 +440,65 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         report.update(prep.report)
         report["seconds"] = seconds
         report["level_spacing_mm"] = h
+        report["subdivisions_for_the_skeleton"] = n_subdivide
+        report["furcations_placed_by"] = placement
         report["sections"] = int(all_xyz.shape[0])
         report["sections_in_joints_or_ends"] = int(all_xyz.shape[0] - sum(len(x) for x in chain_trusted))
         report["sections_psi_below_threshold"] = int((valid & (psi < linearity_threshold)).sum())
     return net.with_warnings(*prep.warnings) if prep.warnings else net
 
 
+_REFINE_ABOVE = 1.5  # level spacing / smallest radius above which the surface is subdivided (cerebral: 1.3)
+_LEVELS_PER_RADIUS = 1.5  # levels per smallest radius on a subdivided surface
+_REFINE_MAX_FACES = 2_000_000
 _LINE_AGREE = 0.5  # radii; measured: Y bifurcation furcation 0.17 r -> 0.04 r from the true one
 _SPLIT_ASPECT = 1.3  # a section this elongated just beyond the trunk's last kept one: two lobes are forming
 _LINE_ASPECT = 1.15  # sections rounder than this give a branch's axis line at a junction
+
+
+def _retry_failed_cuts(cutter, sec, xyz, tangent, radius, owner, chains, positions, open_end, points, loops,
+                       loop_centre, loop_radius):
+    """Cut again, with a better plane, the samples whose first cut found no closed section (in place).
+
+    A cut fails when its plane, tilted by a poor skeleton tangent, crosses an open rim or a
+    neighbouring vessel within reach.  On a short branch (a few radii between a junction and its
+    rim: arch branches, coarse trees) every sample is near one or the other, and the whole branch
+    would be lost.  Near an open rim (within 3 of its radii) the rim's own plane is the vessel's
+    section; elsewhere the plane of the nearest closed section of the same chain is.  The retried
+    samples run the ROSA iterations from that plane; a retry that finds a closed section replaces
+    the failed one.
+    """
+    from vascmesh.extract.sections import refine
+
+    failed = ~sec.valid
+    if not failed.any():
+        return
+    normal = np.full(xyz.shape, np.nan)
+    for c, path in enumerate(chains):
+        ids = np.flatnonzero(owner == c)
+        for node in (path[0], path[-1]):
+            if not open_end[node] or not loops:
+                continue
+            k = int(np.argmin(np.linalg.norm(loop_centre - positions[node], axis=1)))
+            ring = points[loops[k]]
+            rim_n = np.linalg.svd(ring - ring.mean(axis=0), full_matrices=False)[2][2]
+            near = ids[failed[ids] & (np.linalg.norm(xyz[ids] - loop_centre[k], axis=1) < 3.0 * loop_radius[k])]
+            signs = np.sign(tangent[near] @ rim_n + 1e-300)
+            normal[near] = np.where(np.isnan(normal[near]), signs[:, None] * rim_n, normal[near])
+        ok = ids[sec.valid[ids]]
+        todo = ids[failed[ids] & np.isnan(normal[ids, 0])]
+        if ok.size and todo.size:
+            nearest = ok[np.argmin(np.abs(todo[:, None] - ok[None, :]), axis=1)]
+            n = sec.normal[nearest]
+            normal[todo] = n * np.sign(np.einsum("ij,ij->i", n, tangent[todo]) + 1e-300)[:, None]
+    retry = np.flatnonzero(failed & ~np.isnan(normal[:, 0]))
+    if retry.size == 0:
+        return
+    again = refine(cutter, xyz[retry], normal[retry], radius[retry])
+    better = again.valid
+    for name in ("centroid", "radius", "mean_distance", "normal", "rosa_point", "valid", "inscribed", "lobe_ratio",
+                 "aspect"):
+        getattr(sec, name)[retry[better]] = getattr(again, name)[better]
 
 
 def _mls_branch(start, centres, end, radius, spacing, bandwidth_r=1.0):

@@ -7,9 +7,9 @@ end zone, a lobed section).  ``follow_branch`` decides which belong to the vesse
 geometry alone:
 
 - two consecutive trusted sections of one vessel are *continuous*: the later centre steps less
-  than ``max_side_step`` radii across the earlier plane, and the planes turn by less than
-  ``max_turn_deg`` (mesh noise tilts a plane by ~10 degrees; a siphon turns ~33 degrees per half
-  radius).  Both limits grow with the number of sample steps between the two.  The radius is
+  than ``max_side_step`` radii across the earlier plane per sample step between them, and the
+  planes turn by less than ``max_turn_deg`` (mesh noise tilts a plane by ~10 degrees; a siphon
+  turns ~33 degrees per half radius).  The radius is
   free to change: a stenosis (to 70 % area reduction over a few radii: a 35 % radius change from
   one sample to the next), a dilation or an aneurysm neck changes the radius, not the vessel;
 - the *core* of the branch is its longest run of continuous sections (not the sample nearest the
@@ -42,13 +42,18 @@ class BranchSections:
     gaps: list = field(default_factory=list)
 
 
-def _continuous(a, b, centre, normal, radius, max_turn, max_side_step):
-    """Whether section ``b`` continues section ``a`` (limits per sample step, scaled by the steps between)."""
-    gap = abs(int(b) - int(a))
+def _continuous(a, b, centre, normal, radius, max_turn, max_side_step, steps=None):
+    """Whether section ``b`` continues section ``a``, ``steps`` samples further along the chain.
+
+    The side step limit is per sample step; the turn limit is not scaled: a skipped sample is a
+    bulge or a defect of a vessel that keeps its direction, while a sample that slid into the
+    next vessel at a junction has turned towards it.
+    """
+    steps = abs(int(b) - int(a)) if steps is None else steps
     step = centre[b] - centre[a]
     side = np.linalg.norm(step - (step @ normal[a]) * normal[a]) / radius[a]
-    turn_ok = abs(float(normal[b] @ normal[a])) >= np.cos(min(max_turn * gap, np.pi / 2))
-    return bool(turn_ok and side <= max_side_step * gap)
+    turn_ok = abs(float(normal[b] @ normal[a])) >= np.cos(max_turn)
+    return bool(turn_ok and side <= max_side_step * steps)
 
 
 def follow_branch(ids, trusted, centre, normal, radius, barrier=None, max_turn_deg: float = 40.0,
@@ -89,7 +94,7 @@ def follow_branch(ids, trusted, centre, normal, radius, barrier=None, max_turn_d
 
     # runs of continuous consecutive trusted sections; the core is the longest (ties: nearest the middle)
     link = np.array([steps(a, b) <= max_gap and not crosses(a, b)
-                     and _continuous(a, b, centre, normal, radius, max_turn, max_side_step)
+                     and _continuous(a, b, centre, normal, radius, max_turn, max_side_step, steps(a, b))
                      for a, b in zip(good[:-1], good[1:])], dtype=bool)
     breaks = np.flatnonzero(~link)
     run_start = np.concatenate([[0], breaks + 1])
@@ -107,7 +112,7 @@ def follow_branch(ids, trusted, centre, normal, radius, barrier=None, max_turn_d
             for m in range(k, k + direction * max_gap, direction):
                 if not 0 <= m < good.size or steps(last, good[m]) > max_gap or crosses(last, good[m]):
                     break
-                if _continuous(last, good[m], centre, normal, radius, max_turn, max_side_step):
+                if _continuous(last, good[m], centre, normal, radius, max_turn, max_side_step, steps(last, good[m])):
                     found = m
                     break
             if found is None:
