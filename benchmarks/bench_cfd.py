@@ -39,8 +39,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 ICA = ROOT.parent / "shared" / "data" / "centerlines" / "vascularmd" / "example_centerline_ICA.swc"
 DEFAULT_SERIES = ["16:0.5:2,2", "24:0.4:2,2", "32:0.3:3,3", "48:0.25:4,4"]
@@ -103,7 +101,8 @@ def run(source: Path, series, folder: Path, velocity: float, extensions: float, 
             "laplacian": meta["schemes"]["laplacian"],
         }
         rows.append(row)
-        print(f"  {text:14s} {mesh.n_cells:8d} cells  {row['iterations']:5d} it{'' if converged else ' (not converged)'}"
+        state = "" if converged else " (not converged)"
+        print(f"  {text:14s} {mesh.n_cells:8d} cells  {row['iterations']:5d} it{state}"
               f"  {seconds:7.0f} s  p_in {row['p_inlet']:8.2f} Pa  WSS {row['wss']:.4f} Pa  "
               f"split {', '.join(f'{v:.3f}' for v in row['split'].values())} %  "
               f"non-orth {row['non_orthogonality']:.1f} deg", flush=True)

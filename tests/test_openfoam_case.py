@@ -31,6 +31,7 @@ def foam():
 def checkmesh_patch_counts(log: str) -> dict[str, int]:
     """Patch face counts from checkMesh's patch table (an independent reading of boundary)."""
     table = log[log.index("Checking patch topology"):]
+    table = table[:table.find("Checking", len("Checking patch topology"))]  # not the faceZone table
     return {m.group(1): int(m.group(2))
             for m in re.finditer(r"^\s{4}(\w+)\s+(\d+)\s+\d+\s+ok", table, flags=re.M)}
 

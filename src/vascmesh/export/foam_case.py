@@ -743,7 +743,8 @@ def case_files(plan: CasePlan, version: str) -> dict[str, str]:
             p_entries.append(_patch_entry(name, "type            zeroGradient;"))
         elif name.startswith("outlet"):
             u_entries.append(_patch_entry(name, "type            zeroGradient;"))
-            p_entries.append(_patch_entry(name, f"type            fixedValue;\nvalue           uniform {outlet_p:.10g};"))
+            p_entries.append(_patch_entry(name, "type            fixedValue;\n"
+                                                f"value           uniform {outlet_p:.10g};"))
         else:
             u_entries.append(_patch_entry(name, "type            noSlip;"))
             p_entries.append(_patch_entry(name, "type            zeroGradient;"))

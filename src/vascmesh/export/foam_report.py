@@ -233,8 +233,9 @@ class CaseReport:
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
-        out = {k: getattr(self, k) for k in ("case", "solver", "density", "time", "averaged_from", "pressure_pa", "flow_m3s",
-                                             "split_percent", "flux_imbalance", "anatomical_pressure_pa")}
+        keys = ("case", "solver", "density", "time", "averaged_from", "pressure_pa", "flow_m3s", "split_percent",
+                "flux_imbalance", "anatomical_pressure_pa")
+        out = {k: getattr(self, k) for k in keys}
         out["wss"] = None if self.wss is None else dict(self.wss.__dict__)
         return out
 
