@@ -1,0 +1,1700 @@
+"""The vascmesh browser application (trame): see, edit, model and mesh a network over its image.
+
+Layout (the editor paper's Fig. 1): a 3-D view rendered on the server; an edit-mode
+toggle (off / data / topology / model / mesh) with undo and redo in the top bar; a side
+panel with the import / export fields, the four superimposable panes (data, topology,
+model, mesh, each with its own controls) and the image bar; a 2-D slice pane with
+orientation letters; a message bar (guidance, algorithm output, errors, and the mesh's
+corrections, each flying the camera to its place).
+
+Remote rendering (``VtkRemoteView``): picking and dragging go through the server's VTK
+interactor, whose events the application intercepts (see :class:`_Interaction`).  The
+measurements behind the choice are in ``benchmarks/bench_gui.py``'s docstring.
+
+State kept on the server survives a browser reload (a new page gets the same session);
+the session is autosaved into the working folder after every change and restored when
+the server restarts there, so a crash loses nothing either.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import io
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vascmesh import views
+from vascmesh.errors import EditError, VascmeshError
+from vascmesh.gui import engine
+from vascmesh.gui.jobs import Worker
+from vascmesh.gui.keys import KeySettings
+from vascmesh.gui.scene import Scene
+from vascmesh.gui.session import Session
+from vascmesh.gui.workdir import Workdir, WorkdirError
+
+#: networks with fewer points are fitted in the server process (well under a second);
+#: larger ones in the background worker
+INLINE_FIT_POINTS = 1200
+#: seconds between a change and its autosave
+AUTOSAVE_DELAY_S = 1.0
+#: clicks that move the mouse less than this (pixels) between press and release pick
+CLICK_PX = 4.0
+
+CENTERLINE_SUFFIXES = (".swc", ".vtp", ".vtk", ".txt", ".csv", ".gxl.xml", ".stl", ".ply", ".obj")
+IMAGE_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd", ".nrrd", ".nhdr")
+SURFACE_SUFFIXES = (".stl", ".vtp", ".vtk", ".ply", ".obj")
+
+# state defaults of the views (saved with the session)
+DISPLAY_DEFAULTS = {
+    "mode": "off",
+    "show_data": True, "data_opacity": 1.0, "data_size": 1.0, "resample": 1.0,
+    "show_topology": False, "topo_opacity": 1.0, "topo_size": 1.0, "topo_angles": False,
+    "show_model": False, "model_opacity": 1.0, "model_size": 1.0, "model_controls": False,
+    "model_sections": False, "model_angles": False, "smooth_s": True, "smooth_r": False,
+    "show_mesh": False, "mesh_opacity": 1.0, "mesh_display": "default", "mesh_colour": "quality",
+    "mesh_parts_only": False, "auto_remesh": True,
+    "mesh_nodes": 24, "mesh_density": 0.5, "mesh_layers": "0.2,0.4,0.4", "mesh_counts": "4,4",
+    "mesh_grading": 0.0, "mesh_extensions": 0.0, "deform_surface": "", "deform_distance": 1.0,
+    "show_image": True, "image_opacity": 1.0, "image_size_mm": 40.0, "image_follow": False,
+    "image_level": 0.0, "image_width": 1.0, "image_preset": "auto",
+}
+
+
+def _floats(text: str, count: int, name: str) -> tuple:
+    try:
+        values = tuple(float(v) for v in str(text).split(",") if v.strip())
+    except ValueError:
+        raise VascmeshError(f"{name}: expected {count} comma-separated numbers, got {text!r}") from None
+    if len(values) != count:
+        raise VascmeshError(f"{name}: expected {count} comma-separated numbers, got {text!r}")
+    return values
+
+
+class VascmeshApp:
+    """The application: one trame server, one scene, one session.
+
+    Parameters
+    ----------
+    server : a trame server (``trame.app.get_server``), or None for a new one.
+    workdir : the working folder: every import, export and session file stays inside it.
+    source : a file to open at start (a name inside ``workdir`` or a path, copied in
+        when outside), or None.
+    units : units of ``source``.
+    restore : restore the working folder's autosaved session when there is one (for the
+        same source, when ``source`` is given).
+    """
+
+    def __init__(self, server=None, workdir=".", source=None, units: str = "mm", restore: bool = True):
+        from trame.app import get_server
+
+        self.server = server or get_server("vascmesh", client_type="vue3")
+        self.state, self.ctrl = self.server.state, self.server.controller
+        self.workdir = Workdir(workdir)
+        try:
+            self.keys = KeySettings.load(self.workdir.root)
+            key_message = None
+        except VascmeshError as exc:
+            self.keys, key_message = KeySettings(), str(exc)
+        self.scene = Scene()
+        self.worker = Worker()
+        self.session: Session | None = None
+        self.pending: dict[int, list] = {}
+        self.selection = {"point": None, "branch": None, "vessel": None, "control": None, "parts": set()}
+        self.drag = None
+        self.image = None
+        self.image_slice = None
+        self.mesh_result = None
+        self.mesh_surface = None
+        self.mesh_snapshot = None
+        self._jobs: dict[int, dict] = {}
+        self._autosave_handle = None
+        self._restoring = False
+        self.timings: dict[str, float] = {}
+        self._init_state()
+        self._build_ui()
+        self._bind_changes()
+        _Interaction(self)
+        self.ctrl.on_server_ready.add(self._on_ready)
+        self.ctrl.on_server_bind.add(self._bind_routes)
+        if key_message:
+            self.say(key_message, "error")
+        self._open_at_start(source, units, restore)
+
+    # ================================================================ state
+    def _init_state(self) -> None:
+        s = self.state
+        s.trame__title = "vascmesh"
+        for key, value in DISPLAY_DEFAULTS.items():
+            s[key] = value
+        s.messages = []
+        s.corrections = []
+        s.info = {}
+        s.history = []
+        s.mesh_busy = False
+        s.mesh_progress = 0
+        s.mesh_stage = ""
+        s.model_busy = False
+        s.workdir_name = str(self.workdir.root)
+        s.centerline_files = []
+        s.image_files = []
+        s.surface_files = []
+        s.session_files = []
+        s.import_name = None
+        s.upload_file = None
+        s.image_name = None
+        s.export_kind = "mesh_vtu"
+        s.export_name = "mesh.vtu"
+        s.export_kinds = [{"title": title, "value": kind} for kind, (title, _) in engine.EXPORTS.items()]
+        s.last_export = ""
+        s.session_name = "my-session"
+        s.open_session_name = None
+        s.image_loaded = False
+        s.image_range = [0.0, 1.0]
+        s.slice_png = ""
+        s.slice_labels = {"top": "", "bottom": "", "left": "", "right": ""}
+        s.interactive_ratio = 1.0
+        s.source_name = ""
+        self._refresh_files()
+
+    def say(self, text: str, kind: str = "info") -> None:
+        """Add a line to the message bar (``kind``: info, guide, output, error)."""
+        stamp = time.strftime("%H:%M:%S")
+        messages = list(self.state.messages or [])[-49:]
+        messages.append({"text": text, "kind": kind, "time": stamp})
+        self.state.messages = messages
+
+    def _refresh_files(self) -> None:
+        s = self.state
+        s.centerline_files = self.workdir.files(CENTERLINE_SUFFIXES)
+        s.image_files = self.workdir.files(IMAGE_SUFFIXES)
+        s.surface_files = self.workdir.files(SURFACE_SUFFIXES)
+        sessions = self.workdir.root / "sessions"
+        s.session_files = sorted(p.name for p in sessions.iterdir() if (p / "session.json").exists()) \
+            if sessions.is_dir() else []
+
+    # ============================================================== opening
+    def _open_at_start(self, source, units, restore) -> None:
+        name = None
+        if source is not None:
+            path = Path(source)
+            if path.is_file():
+                try:
+                    name = self.workdir.relative(path.resolve())
+                except WorkdirError:  # outside: work on a copy inside the working folder
+                    name = path.name
+                    copy = self.workdir.resolve(name)
+                    if not copy.exists() or copy.read_bytes() != path.read_bytes():
+                        copy.write_bytes(path.read_bytes())
+                    self.say(f"working on a copy of {path} in the working folder: {name}", "info")
+            else:
+                name = str(source)  # a name inside the working folder
+        autosave = self.workdir.root / ".vascmesh" / "autosave"
+        if restore and (autosave / "session.json").exists():
+            try:
+                session = Session.load(autosave)
+                if name is None or session.source == name:
+                    self._start_session(session, restored=True)
+                    self.say(f"restored the autosaved session of {session.source} "
+                             f"({session.applied} edit(s)); open a file to start over", "info")
+                    return
+            except VascmeshError as exc:
+                self.say(f"the autosaved session could not be restored: {exc}", "error")
+        if name is not None:
+            self.open_file(name, units)
+        else:
+            self.say("open a centerline or surface file from the working folder, or upload one", "guide")
+
+    def open_file(self, name: str, units: str = "mm") -> None:
+        """Open a centerline (or surface: ROSA runs) file of the working folder as a new session."""
+        try:
+            path = self.workdir.resolve(name, must_exist=True)
+            start = time.perf_counter()
+            network, extracted = engine.load_any(path, units=units)
+        except VascmeshError as exc:
+            self.say(f"cannot open {name}: {exc}", "error")
+            return
+        topo = network.topology()
+        how = "centerline extracted by ROSA from" if extracted else "read"
+        self.say(f"{how} {name}: {network.n_points} points, {topo.n_branches} branches, "
+                 f"{len(topo.furcations)} furcations ({time.perf_counter() - start:.2f} s)", "output")
+        for warning in network.warnings[:5]:
+            self.say(warning, "output")
+        self._start_session(Session(network, source=name, units=units), restored=False)
+
+    def _start_session(self, session: Session, restored: bool) -> None:
+        self.session = session
+        self.pending.clear()
+        self.selection = {"point": None, "branch": None, "vessel": None, "control": None, "parts": set()}
+        self.drag = None
+        self._clear_mesh()
+        self.state.source_name = session.source or ""
+        display = session.settings.get("display", {}) if restored else {}
+        self._restoring = True
+        with self.state:
+            for key, default in DISPLAY_DEFAULTS.items():
+                self.state[key] = display.get(key, default)
+        self._restoring = False
+        self._draw_network()
+        self._apply_display()
+        camera = session.settings.get("camera") if restored else None
+        if camera:
+            self.scene.set_camera_state(camera)
+        else:
+            self.scene.reset_camera()
+        image = session.settings.get("image") if restored else None
+        if image and image.get("name"):
+            self.load_image(image["name"], cursor=image.get("cursor"), cut=False)
+            if image.get("slice"):
+                self.cut_slice(origin=image["slice"]["origin"], normal=image["slice"]["normal"])
+        self._ensure_model()
+        self._update_info()
+        self._push()
+        if not restored:
+            self.say("choose an edit mode at the top: data (drag points), topology (remove / rotate branches), "
+                     "model (control points, smoothing), mesh", "guide")
+        self._autosave_soon()
+
+    # ============================================================= drawing
+    def _draw_network(self) -> None:
+        net = self.session.network
+        self.scene.show_network(net, self.selection["point"], self._pending_for_scene())
+        self.scene.data_points.set_scale(self.state.data_size)
+        self.scene.show_topology(net, self.selection["branch"], bool(self.state.topo_angles))
+
+    def _pending_for_scene(self) -> dict:
+        return {p: (v[0], v[1]) for p, v in self.pending.items()}
+
+    def _draw_model(self) -> None:
+        model = self.session.model if self.session else None
+        if model is None:
+            self.scene.clear_model()
+            return
+        control = self.selection["control"]
+        self.scene.show_model(model, self.selection["vessel"], control, bool(self.state.model_angles))
+        self.scene.set_visible("model_controls", bool(self.state.show_model and self.state.model_controls))
+        self.scene.set_visible("model_sections", bool(self.state.show_model and self.state.model_sections))
+        self.scene.set_visible("model_labels", bool(self.state.show_model and self.state.model_angles))
+
+    def _apply_display(self) -> None:
+        s, sc = self.state, self.scene
+        sc.set_visible("data", s.show_data)
+        sc.set_opacity("data", s.data_opacity)
+        sc.set_visible("topology", s.show_topology)
+        sc.set_visible("topology_labels", bool(s.show_topology and s.topo_angles))
+        sc.set_opacity("topology", s.topo_opacity)
+        sc.set_visible("model", s.show_model)
+        sc.set_visible("model_controls", bool(s.show_model and s.model_controls))
+        sc.set_visible("model_sections", bool(s.show_model and s.model_sections))
+        sc.set_visible("model_labels", bool(s.show_model and s.model_angles))
+        for layer in ("model", "model_controls", "model_sections"):
+            sc.set_opacity(layer, s.model_opacity)
+        sc.set_visible("mesh", bool(s.show_mesh and self.mesh_surface is not None))
+        sc.mesh_opacity = float(s.mesh_opacity)
+        sc.set_visible("image", bool(s.show_image and self.image_slice is not None))
+        sc.set_visible("cursor", bool(s.show_image and self.image is not None))
+
+    def _push(self) -> None:
+        """Send a new frame to the browser."""
+        if self.server.protocol:
+            self.ctrl.view_update()
+
+    # ============================================================ modelling
+    def _ensure_model(self) -> None:
+        """Compute the current state's model if it has none (inline when small, else in the worker)."""
+        session = self.session
+        if session is None or session.model is not None:
+            self._draw_model()
+            return
+        snapshot = session.current
+        if any(job.get("snapshot") is snapshot and job["kind"] == "fit" for job in self._jobs.values()):
+            return
+        parent = snapshot.parent
+        if snapshot.touched is not None and parent is not None and parent.model is not None:
+            # points moved inside branches: refit those vessels alone, to the moved data
+            start = time.perf_counter()
+            inputs = session.model_inputs(snapshot)
+            try:
+                edit = engine.model_after_edit(parent.model, snapshot.network, snapshot.touched, snapshot.lambdas,
+                                               inputs["lambda_s"], inputs["lambda_r"])
+                model = edit.model
+                for record in snapshot.control_edits[len(parent.control_edits):]:
+                    model = engine.move_control_point(model, *record).model
+            except VascmeshError as exc:
+                self.say(f"refit of vessel(s) {snapshot.touched} failed ({exc}); refitting the network", "output")
+            else:
+                session.set_model(snapshot, model)
+                snapshot.model_edit = engine.ModelEdit(model, edit.vessels, edit.furcations)
+                self.timings["refit"] = time.perf_counter() - start
+                self._model_ready(snapshot)
+                return
+        if snapshot.network.n_points <= INLINE_FIT_POINTS:
+            start = time.perf_counter()
+            try:
+                model = engine.model_for(**session.model_inputs(snapshot))
+            except VascmeshError as exc:
+                self.say(f"the network cannot be modelled: {exc}", "error")
+                self._draw_model()
+                return
+            session.set_model(snapshot, model)
+            self.timings["fit"] = time.perf_counter() - start
+            self._model_ready(snapshot)
+            return
+        self.scene.clear_model()
+        self.state.model_busy = True
+        self.say(f"fitting the model of {snapshot.network.n_points} points in the background...", "output")
+        job = self.worker.submit("fit", session.model_inputs(snapshot))
+        self._jobs[job] = {"kind": "fit", "snapshot": snapshot, "start": time.perf_counter()}
+        self._watch_jobs()
+
+    def _model_ready(self, snapshot) -> None:
+        if self.session is None or snapshot is not self.session.current:
+            return
+        model = snapshot.model
+        problems = engine.check(model)
+        for problem in problems[:3]:
+            self.say(f"model: {problem}", "output")
+        self._draw_model()
+        self._update_info()
+        self._push()
+        if self.mesh_result is not None and self.state.auto_remesh and self.mesh_snapshot is not snapshot:
+            self.run_mesh(incremental_from=snapshot)
+
+    # ============================================================== meshing
+    def _mesh_params(self) -> engine.MeshParams:
+        s = self.state
+        nodes = int(s.mesh_nodes)
+        if nodes < 8 or nodes % 8:
+            raise VascmeshError(f"nodes must be a multiple of 8 (>= 8), got {nodes}")
+        grading = float(s.mesh_grading or 0.0)
+        deform = None
+        if s.deform_surface:
+            deform = str(self.workdir.resolve(s.deform_surface, must_exist=True))
+        return engine.MeshParams(nodes=nodes, density=float(s.mesh_density),
+                                 layers=_floats(s.mesh_layers, 3, "layers"),
+                                 counts=tuple(int(c) for c in _floats(s.mesh_counts, 2, "counts")),
+                                 grading=grading if grading > 0 else None,
+                                 extensions_radii=float(s.mesh_extensions or 0.0),
+                                 deform_surface=deform, deform_max_mm=float(s.deform_distance or 1.0))
+
+    def run_mesh(self, incremental_from=None) -> None:
+        """Mesh the current model as a background job (a remesh when the mesh pane holds one)."""
+        session = self.session
+        if session is None:
+            return
+        if session.model is None:
+            self.say("the model is still being computed; the mesh follows when it is ready", "guide")
+            return
+        try:
+            params = self._mesh_params()
+        except VascmeshError as exc:
+            self.say(str(exc), "error")
+            return
+        snapshot = session.current
+        for job_id, job in list(self._jobs.items()):
+            if job["kind"] in ("mesh", "remesh"):
+                self.worker.cancel()
+                self._jobs = {k: v for k, v in self._jobs.items() if v["kind"] not in ("mesh", "remesh", "fit")}
+                break
+        previous = self.mesh_result
+        edit = _model_edit_of(snapshot) if self.mesh_snapshot is snapshot.parent else None
+        if previous is not None and edit is not None and previous.params == params and engine.REMESH_IS_INCREMENTAL:
+            start = time.perf_counter()
+            result = engine.remesh(previous, edit, params)
+            self._mesh_done(snapshot, {"result": result, "face_cells": views.boundary_face_cells(result.mesh)},
+                            start)
+            return
+        kind = "remesh" if previous is not None and edit is not None and previous.params == params else "mesh"
+        payload = ({"previous": previous, "edit": edit, "params": params} if kind == "remesh"
+                   else {"model": session.model, "params": params})
+        self.state.mesh_busy = True
+        self.state.mesh_progress = 0
+        self.state.mesh_stage = "starting"
+        self.say(f"meshing ({params.nodes} nodes, density {params.density:g}) in the background; "
+                 "the view stays usable", "output")
+        job = self.worker.submit(kind, payload)
+        self._jobs[job] = {"kind": kind, "snapshot": snapshot, "start": time.perf_counter()}
+        self._watch_jobs()
+
+    def cancel_mesh(self) -> None:
+        if any(job["kind"] in ("mesh", "remesh") for job in self._jobs.values()):
+            self.worker.cancel()
+            self._jobs.clear()
+            self.state.mesh_busy = False
+            self.state.model_busy = False
+            self.state.mesh_stage = "cancelled"
+            self.say("meshing cancelled", "output")
+            self._ensure_model()
+
+    def _mesh_done(self, snapshot, payload, start) -> None:
+        result = payload["result"]
+        self.mesh_result = result
+        self.mesh_snapshot = snapshot
+        self.mesh_surface = views.mesh_surface(result.mesh, face_cells=payload["face_cells"])
+        seconds = time.perf_counter() - start
+        self.timings["mesh"] = seconds
+        quality = result.mesh.quality()
+        self.state.mesh_busy = False
+        self.state.mesh_progress = 100
+        self.state.mesh_stage = "done"
+        self.state.corrections = [
+            {"index": k, "text": c["message"], "fly": c.get("location") is not None}
+            for k, c in enumerate(result.corrections)]
+        self.say(f"mesh: {result.mesh.n_cells:,} hexahedra, {self.mesh_surface.n_cells:,} boundary faces, "
+                 f"scaled Jacobian min {quality.min:.3f} mean {quality.mean:.3f}, "
+                 f"{quality.n_nonpositive} inverted cell(s) ({seconds:.1f} s)", "output")
+        self.state.show_mesh = True
+        self._draw_mesh()
+        self._update_info()
+        self._push()
+
+    def _draw_mesh(self) -> None:
+        if self.mesh_result is None or self.mesh_surface is None:
+            self.scene.clear_mesh()
+            return
+        s = self.state
+        parts = None
+        if s.mesh_parts_only and self.selection["parts"]:
+            index = {tuple(r): k for k, r in enumerate(self.mesh_result.mesh.regions)}
+            parts = set()
+            model = self.mesh_result.model
+            for v in self.selection["parts"]:
+                if ("vessel", v) in index:
+                    parts.add(index[("vessel", v)])
+                for f in model.furcations:
+                    if v == f.parent or v in f.daughters:
+                        parts.add(index.get(("furcation", f.id), -1))
+        plane = None
+        if s.mesh_display == "section":
+            plane = (self._cursor_xyz(), self.scene.view_direction())
+        self.scene.show_mesh(self.mesh_result.mesh, self.mesh_surface, s.mesh_display, s.mesh_colour, parts, plane)
+        self.scene.set_visible("mesh", bool(s.show_mesh))
+        big = self.scene.mesh_faces > 300_000 and s.show_mesh
+        s.interactive_ratio = 0.7 if big else 1.0
+
+    def _clear_mesh(self) -> None:
+        self.mesh_result = None
+        self.mesh_surface = None
+        self.mesh_snapshot = None
+        self.scene.clear_mesh()
+        self.state.corrections = []
+
+    # ================================================================ jobs
+    def _watch_jobs(self) -> None:
+        if getattr(self, "_watching", False):
+            return
+        self._watching = True
+        try:
+            asyncio.get_event_loop().create_task(self._poll_jobs())
+        except RuntimeError:  # no event loop yet (before the server starts): poll at start
+            self._watching = False
+
+    async def _poll_jobs(self) -> None:
+        try:
+            while self._jobs:
+                await asyncio.sleep(0.1)
+                events = self.worker.poll()
+                if not events:
+                    continue
+                with self.state:
+                    for event in events:
+                        self._on_event(event)
+        finally:
+            self._watching = False
+
+    def _on_event(self, event) -> None:
+        job = self._jobs.get(event.job)
+        if job is None:
+            return
+        if event.kind == "progress":
+            if job["kind"] in ("mesh", "remesh"):
+                self.state.mesh_progress = int(round(100 * event.fraction))
+                self.state.mesh_stage = event.stage
+            return
+        del self._jobs[event.job]
+        if event.kind == "error":
+            if job["kind"] in ("mesh", "remesh"):
+                self.state.mesh_busy = False
+                self.state.mesh_stage = "failed"
+            else:
+                self.state.model_busy = False
+            self.say(f"{job['kind']} failed: {event.message}", "error")
+            return
+        if job["kind"] == "fit":
+            self.state.model_busy = False
+            self.session.set_model(job["snapshot"], event.result["model"])
+            self.timings["fit"] = time.perf_counter() - job["start"]
+            self.say(f"model fitted ({self.timings['fit']:.1f} s)", "output")
+            self._model_ready(job["snapshot"])
+        else:
+            self._mesh_done(job["snapshot"], event.result, job["start"])
+
+    # ================================================================ edits
+    def apply(self, op: dict, model=None, redraw_model: bool = True) -> bool:
+        """Apply an operation to the session, redraw, and refit / remesh as needed."""
+        if self.session is None:
+            return False
+        start = time.perf_counter()
+        try:
+            snapshot = self.session.apply(op, model=model)
+        except VascmeshError as exc:
+            self.say(str(exc), "error")
+            return False
+        self.timings[f"op:{op['op']}"] = time.perf_counter() - start
+        if snapshot.edit is not None and getattr(snapshot.edit, "topology_changed", False):
+            mapping = engine.branch_map(snapshot.edit)
+            self._remap_selection(mapping)
+        self.say(snapshot.description, "output")
+        self._after_change(redraw_model)
+        return True
+
+    def _remap_selection(self, mapping) -> None:
+        sel = self.selection
+        sel["point"] = None
+        sel["control"] = None
+        if mapping is not None and sel["branch"] is not None and sel["branch"] < len(mapping):
+            new = int(mapping[sel["branch"]])
+            sel["branch"] = new if new >= 0 else None
+        else:
+            sel["branch"] = None
+        sel["vessel"] = sel["branch"] if sel["vessel"] is not None else None
+        sel["parts"] = set()
+
+    def _after_change(self, redraw_model: bool = True) -> None:
+        self._draw_network()
+        if redraw_model:
+            self._ensure_model()
+        self._update_info()
+        self._push()
+        self._autosave_soon()
+
+    def undo(self) -> None:
+        if self.drag is not None:
+            return
+        if self.pending:
+            self.reset_pending()
+            return
+        try:
+            snapshot = self.session.undo()
+        except (EditError, AttributeError):
+            self.say("nothing to undo", "guide")
+            return
+        self.say(f"undone; now: {snapshot.description}", "output")
+        self._remap_selection(None)
+        self._after_change()
+
+    def redo(self) -> None:
+        try:
+            snapshot = self.session.redo()
+        except (EditError, AttributeError):
+            self.say("nothing to redo", "guide")
+            return
+        self.say(f"redone: {snapshot.description}", "output")
+        self._remap_selection(None)
+        self._after_change()
+
+    def update_pending(self) -> None:
+        """The data pane's Update: keep the pending moves and radius changes (one undo step)."""
+        if not self.pending:
+            self.say("nothing to update: drag a point or change its radius first", "guide")
+            return
+        points = sorted(self.pending)
+        xyz = [None if self.pending[p][0] is None else list(map(float, self.pending[p][0])) for p in points]
+        radii = [None if self.pending[p][1] is None else float(self.pending[p][1]) for p in points]
+        op = {"op": "move_points", "points": points,
+              "xyz": [x if x is not None else [None, None, None] for x in xyz], "radii": radii}
+        self.pending.clear()
+        self.apply(op)
+
+    def reset_pending(self) -> None:
+        """The data pane's Reset: discard the pending changes."""
+        n = len(self.pending)
+        self.pending.clear()
+        self._draw_network()
+        self._update_info()
+        self._push()
+        self.say(f"discarded {n} pending change(s)", "output")
+
+    # selection helpers
+    def select_point(self, point) -> None:
+        self.selection["point"] = point
+        self._draw_network()
+        if point is not None:
+            net = self.session.network
+            r = self.pending.get(point, [None, None])[1] or float(net.radii[point])
+            self.say(f"point {point} selected (r = {r:.3f} mm): drag it in the view plane; "
+                     f"{self._key('radius_up')} / {self._key('radius_down')} change its radius; "
+                     f"{self._key('update')} or Update keeps, {self._key('reset')} or Reset discards", "guide")
+
+    def select_branch(self, branch) -> None:
+        self.selection["branch"] = branch
+        self.scene.select_branch(branch)
+        if branch is not None:
+            topo = self.session.network.topology()
+            n_down = len(topo.downstream_branches(branch))
+            self.say(f"branch {branch} selected ({len(topo.branch(branch))} points, {n_down} branch(es) from it "
+                     f"downstream): {self._key('delete')} removes them; {self._key('rotate_cw')} / "
+                     f"{self._key('rotate_ccw')} rotate clockwise / counter-clockwise about the view axis", "guide")
+
+    def select_vessel(self, vessel) -> None:
+        self.selection["vessel"] = vessel
+        self.scene.select_vessel(vessel)
+        if vessel is not None:
+            ls, lr = self.session.lambdas_of(vessel)
+            self.say(f"vessel {vessel} selected (lambda_s {ls:.3g}, lambda_r {lr:.3g}): "
+                     f"{self._key('lambda_up')} / {self._key('lambda_down')} change the checked lambda, "
+                     f"{self._key('lambda_aic')} goes back to AIC", "guide")
+
+    def _key(self, action: str) -> str:
+        return self.keys.keys.get(action, ["?"])[0]
+
+    # ============================================================ key presses
+    def on_key(self, key: str, shift: bool = False, ctrl: bool = False) -> None:
+        """A key pressed over the 3-D view."""
+        start = time.perf_counter()
+        action = self.keys.action(str(key), bool(shift), bool(ctrl))
+        if action is None or self.session is None:
+            return
+        handler = getattr(self, f"_key_{action}", None)
+        if handler is not None:
+            with self.state:
+                handler()
+        self.timings[f"key:{action}"] = time.perf_counter() - start
+
+    def _key_undo(self):
+        self.undo()
+
+    def _key_redo(self):
+        self.redo()
+
+    def _key_update(self):
+        if self.state.mode == "data":
+            self.update_pending()
+
+    def _key_reset(self):
+        if self.state.mode == "data":
+            self.reset_pending()
+
+    def _radius_step(self, factor):
+        p = self.selection["point"]
+        if self.state.mode != "data" or p is None:
+            return
+        current = self.pending.get(p, [None, None])
+        r = (current[1] if current[1] is not None else float(self.session.network.radii[p])) * factor
+        self.pending[p] = [current[0], r]
+        self.scene.move_data_point(p, radius=r, colour="selected")
+        self.say(f"point {p}: r = {r:.3f} mm (pending)", "output")
+        self._update_info()
+        self._push()
+
+    def _key_radius_up(self):
+        self._radius_step(self.keys.radius_factor)
+
+    def _key_radius_down(self):
+        self._radius_step(1.0 / self.keys.radius_factor)
+
+    def _key_delete(self):
+        mode = self.state.mode
+        if mode == "data" and self.selection["point"] is not None:
+            self.apply({"op": "delete_point", "point": int(self.selection["point"])})
+        elif mode == "topology" and self.selection["branch"] is not None:
+            self.apply({"op": "remove_branch", "branch": int(self.selection["branch"])})
+
+    def _key_add_point(self):
+        if self.state.mode == "data" and self.selection["point"] is not None:
+            self.apply({"op": "add_point", "point": int(self.selection["point"])})
+
+    def _key_add_branch(self):
+        p = self.selection["point"]
+        if self.state.mode != "data" or p is None:
+            return
+        net = self.session.network
+        topo = net.topology()
+        b = int(topo.branch_of_point[p])
+        pts = topo.branch(b)
+        k = int(np.flatnonzero(pts == p)[0]) if p in pts else 0
+        tangent = net.positions[pts[min(k + 1, len(pts) - 1)]] - net.positions[pts[max(k - 1, 0)]]
+        direction = np.cross(self.scene.view_direction(), tangent)
+        if np.linalg.norm(direction) < 1e-9:
+            direction = self.scene.view_up()
+        self.apply({"op": "add_branch", "point": int(p), "direction": (direction / np.linalg.norm(direction)).tolist()})
+
+    def _rotate(self, sign):
+        b = self.selection["branch"]
+        if self.state.mode != "topology" or b is None:
+            return
+        axis = [round(float(a), 12) for a in self.scene.view_direction()]
+        self.apply({"op": "rotate_branch", "branch": int(b), "axis": axis,
+                    "angle_deg": sign * float(self.keys.rotation_step_deg)})
+
+    def _key_rotate_cw(self):
+        self._rotate(+1.0)
+
+    def _key_rotate_ccw(self):
+        self._rotate(-1.0)
+
+    def _lambda_step(self, factor):
+        v = self.selection["vessel"]
+        if self.state.mode != "model" or v is None or self.session.model is None:
+            return
+        ls, lr = self.session.lambdas_of(v)
+
+        def step(value):
+            if factor is None:
+                return None
+            base = max(float(value), 1e-4)
+            return base * factor
+
+        new_s = step(ls) if self.state.smooth_s else ls
+        new_r = step(lr) if self.state.smooth_r else lr
+        if factor is None:
+            new_s = None if self.state.smooth_s else ls
+            new_r = None if self.state.smooth_r else lr
+        if self.apply({"op": "lambda", "vessel": int(v), "lambda_s": new_s, "lambda_r": new_r}):
+            ls2, lr2 = self.session.lambdas_of(v)
+            self.say(f"vessel {v}: lambda_s {ls2:.4g}, lambda_r {lr2:.4g}", "output")
+
+    def _key_lambda_up(self):
+        self._lambda_step(self.keys.lambda_factor)
+
+    def _key_lambda_down(self):
+        self._lambda_step(1.0 / self.keys.lambda_factor)
+
+    def _key_lambda_aic(self):
+        self._lambda_step(None)
+
+    def _key_slice(self):
+        self.cut_slice()
+
+    def _key_cursor_to_selection(self):
+        self.cursor_to_selection()
+
+    # ================================================================ image
+    def load_image(self, name: str, cursor=None, cut: bool = True) -> None:
+        """Load a NIfTI / MetaImage / NRRD image of the working folder under the network."""
+        from vascmesh import image as vimage
+
+        try:
+            path = self.workdir.resolve(name, must_exist=True)
+            img = vimage.load(path)
+        except VascmeshError as exc:
+            self.say(f"cannot load the image {name}: {exc}", "error")
+            return
+        self.image = img
+        self.state.image_name = name
+        self.state.image_loaded = True
+        finite = img.data[np.isfinite(img.data)]
+        sample = finite[:: max(1, finite.size // 1_000_000)]
+        low, high = (np.percentile(sample, [1.0, 99.0]) if sample.size else (0.0, 1.0))
+        lo, hi = (float(sample.min()), float(sample.max())) if sample.size else (0.0, 1.0)
+        self.state.image_range = [lo, max(hi, lo + 1e-6)]
+        if not self._restoring and self.state.image_preset == "auto" or self.state.image_width <= 0:
+            self.state.image_level = float((low + high) / 2)
+            self.state.image_width = float(max(high - low, 1e-6))
+        self._image_reference = sample
+        self._cursor = np.asarray(cursor, dtype=np.float64) if cursor is not None else self._default_cursor()
+        self.say(f"image {name}: {img.shape[0]} x {img.shape[1]} x {img.shape[2]} voxels of "
+                 f"{' x '.join(f'{s:.3g}' for s in img.spacing_mm)} mm, {''.join(img.orientation)}; drag the "
+                 f"yellow cursor, then Cut slice ({self._key('slice')})", "output")
+        self._draw_cursor()
+        if cut:
+            self.cut_slice()
+        self._push()
+        self._autosave_soon()
+
+    def _default_cursor(self) -> np.ndarray:
+        if self.session is not None and self.session.network.n_points:
+            net = self.session.network
+            if self.image is not None:
+                inside = self.image.contains(net.positions)
+                if inside.any():
+                    return net.positions[inside].mean(axis=0)
+            return net.positions.mean(axis=0)
+        return np.asarray(self.image.center_mm, dtype=np.float64) if self.image is not None else np.zeros(3)
+
+    def _cursor_xyz(self) -> np.ndarray:
+        return np.asarray(getattr(self, "_cursor", None) if getattr(self, "_cursor", None) is not None
+                          else self._default_cursor())
+
+    def _draw_cursor(self) -> None:
+        size = float(self.state.image_size_mm)
+        self.scene.set_cursor(self._cursor_xyz(), max(0.6, size / 80.0), bool(self.state.show_image))
+
+    def _window(self):
+        level, width = float(self.state.image_level), max(float(self.state.image_width), 1e-9)
+        preset = self.state.image_preset
+        if preset in ("cta", "mra"):
+            from vascmesh.image import window_bounds
+
+            return window_bounds(preset, self._image_reference)
+        return (level - width / 2.0, level + width / 2.0)
+
+    def cut_slice(self, origin=None, normal=None) -> None:
+        """Cut the image at the cursor, normal to the view direction (or the given plane)."""
+        from vascmesh import image as vimage
+
+        if self.image is None:
+            self.say("load an image first (image bar)", "guide")
+            return
+        origin = self._cursor_xyz() if origin is None else np.asarray(origin, dtype=np.float64)
+        normal = self.scene.view_direction() if normal is None else np.asarray(normal, dtype=np.float64)
+        try:
+            cut = vimage.slice(self.image, origin, normal, size_mm=float(self.state.image_size_mm))
+        except VascmeshError as exc:
+            self.say(f"cannot cut the slice: {exc}", "error")
+            return
+        self.image_slice = cut
+        window = self._window()
+        self.scene.show_slice(cut, window, float(self.state.image_opacity))
+        self.scene.set_visible("image", bool(self.state.show_image))
+        self._slice_picture(cut, window)
+        self._push()
+        self._autosave_soon()
+
+    def _slice_picture(self, cut, window) -> None:
+        from PIL import Image as PILImage
+
+        from vascmesh.image import to_uint8
+
+        grey = to_uint8(cut.data, window)
+        picture = PILImage.fromarray(grey, mode="L")
+        if max(picture.size) < 256:
+            scale = int(math.ceil(256 / max(picture.size)))
+            picture = picture.resize((picture.size[0] * scale, picture.size[1] * scale), PILImage.NEAREST)
+        buffer = io.BytesIO()
+        picture.save(buffer, format="PNG")
+        self.state.slice_png = "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
+        self.state.slice_labels = views.orientation_labels(cut.u_axis, cut.v_axis)
+
+    def cursor_to_selection(self) -> None:
+        """Snap the origin cursor to the selected point (data) or vessel middle (model)."""
+        target = None
+        if self.selection["point"] is not None:
+            target = self.scene.data_position(self.selection["point"])
+        elif self.selection["branch"] is not None:
+            pts = self.session.network.topology().branch(self.selection["branch"])
+            target = self.session.network.positions[pts[len(pts) // 2]]
+        elif self.selection["vessel"] is not None and self.session.model is not None:
+            target = self.session.model.vessels[self.selection["vessel"]].evaluate(0.5)[0, :3]
+        if target is None:
+            self.say("select a point, a branch or a vessel first", "guide")
+            return
+        self._cursor = np.asarray(target, dtype=np.float64)
+        self._draw_cursor()
+        if self.image is not None:
+            self.cut_slice()
+        self._push()
+
+    # ========================================================= import/export
+    def import_selected(self) -> None:
+        if self.state.import_name:
+            self.open_file(self.state.import_name)
+
+    def on_upload(self, upload) -> None:
+        """A file picked in the browser: saved into the working folder, then opened (or
+        loaded as the image when it is one)."""
+        if not upload:
+            return
+        files = upload if isinstance(upload, list) else [upload]
+        for item in files:
+            content = item.get("content")
+            if isinstance(content, list):
+                content = b"".join(content)
+            if content is None:
+                continue
+            try:
+                path = self.workdir.save_upload(item.get("name", "upload"), bytes(content))
+            except VascmeshError as exc:
+                self.say(str(exc), "error")
+                continue
+            name = self.workdir.relative(path)
+            self.say(f"uploaded {name} ({len(content):,} bytes)", "output")
+            self._refresh_files()
+            if any(name.lower().endswith(s) for s in IMAGE_SUFFIXES):
+                self.load_image(name)
+            else:
+                self.open_file(name)
+
+    def export(self) -> None:
+        """Write the chosen export into the working folder."""
+        kind, name = self.state.export_kind, str(self.state.export_name or "").strip()
+        if self.session is None:
+            return
+        try:
+            target = self.workdir.resolve(name)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            start = time.perf_counter()
+            written = engine.export(kind, target, network=self.session.network, model=self.session.model,
+                                    mesh_result=self.mesh_result)
+        except VascmeshError as exc:
+            self.say(f"export failed: {exc}", "error")
+            return
+        names = [self.workdir.relative(p) for p in written]
+        self.state.last_export = ", ".join(names)
+        self.say(f"wrote {', '.join(names)} ({time.perf_counter() - start:.2f} s)", "output")
+        self._refresh_files()
+
+    def save_session(self) -> None:
+        name = str(self.state.session_name or "").strip()
+        try:
+            folder = self.workdir.resolve(f"sessions/{name}")
+        except VascmeshError as exc:
+            self.say(str(exc), "error")
+            return
+        self._store_settings()
+        self.session.save(folder)
+        self.say(f"session saved to sessions/{name}", "output")
+        self._refresh_files()
+
+    def open_session(self) -> None:
+        name = self.state.open_session_name
+        if not name:
+            return
+        try:
+            folder = self.workdir.resolve(f"sessions/{name}", must_exist=True)
+            session = Session.load(folder)
+        except VascmeshError as exc:
+            self.say(str(exc), "error")
+            return
+        self._start_session(session, restored=True)
+        self.say(f"session {name} opened ({session.applied} edit(s))", "output")
+
+    # ============================================================ autosave
+    def _store_settings(self) -> None:
+        if self.session is None:
+            return
+        settings = self.session.settings
+        settings["display"] = {key: self.state[key] for key in DISPLAY_DEFAULTS}
+        settings["camera"] = self.scene.camera_state()
+        image = {"name": self.state.image_name if self.image is not None else None,
+                 "cursor": self._cursor_xyz().tolist() if self.image is not None else None}
+        if self.image_slice is not None:
+            image["slice"] = {"origin": self.image_slice.origin_mm.tolist(),
+                              "normal": self.image_slice.normal.tolist()}
+        settings["image"] = image
+
+    def autosave(self) -> None:
+        """Save the session into the working folder's ``.vascmesh/autosave`` now."""
+        if self.session is None:
+            return
+        self._store_settings()
+        self.session.save(self.workdir.session_folder / "autosave")
+
+    def _autosave_soon(self) -> None:
+        try:
+            loop = asyncio.get_event_loop()
+        except RuntimeError:
+            return
+        if not loop.is_running():
+            self.autosave()
+            return
+        if self._autosave_handle is not None:
+            self._autosave_handle.cancel()
+        self._autosave_handle = loop.call_later(AUTOSAVE_DELAY_S, self.autosave)
+
+    # =========================================================== info (tests)
+    def _update_info(self) -> None:
+        self.state.info = self.summary(small=True)
+        self.state.history = self.session.descriptions()[-30:] if self.session else []
+
+    def summary(self, small: bool = False) -> dict:
+        """What the session holds, for the page's status line and the tests' /api/session."""
+        session = self.session
+        if session is None:
+            return {"loaded": False}
+        net = session.network
+        topo = net.topology()
+        out = {
+            "loaded": True, "source": session.source, "n_points": net.n_points, "n_edges": net.n_edges,
+            "n_branches": topo.n_branches, "n_furcations": int(topo.furcations.size),
+            "history_length": session.index, "can_undo": session.can_undo, "can_redo": session.can_redo,
+            "pending": len(self.pending), "mode": self.state.mode,
+            "selected_point": self.selection["point"], "selected_branch": self.selection["branch"],
+            "selected_vessel": self.selection["vessel"],
+            "selected_control": list(self.selection["control"]) if self.selection["control"] else None,
+            "model_ready": session.model is not None,
+            "n_vessels": len(session.model.vessels) if session.model is not None else 0,
+            "mesh_hexahedra": self.mesh_result.mesh.n_cells if self.mesh_result is not None else 0,
+            "mesh_faces": self.scene.mesh_faces,
+            "image": self.state.image_name if self.image is not None else None,
+        }
+        if self.selection["vessel"] is not None and session.model is not None:
+            ls, lr = session.lambdas_of(self.selection["vessel"])
+            out["lambda_s"], out["lambda_r"] = ls, lr
+        if small:
+            return out
+        p = self.selection["point"]
+        if p is not None:
+            out["selected_point_xyz"] = self.scene.data_position(p).tolist()
+            out["selected_point_radius"] = self.scene.data_radius(p)
+        out["positions"] = net.positions.tolist() if net.n_points <= 5000 else None
+        out["radii"] = net.radii.tolist() if net.n_points <= 5000 else None
+        out["angles"] = _angles(net)
+        out["history"] = session.descriptions()
+        out["ops"] = session.ops[: session.applied]
+        out["panes"] = {k: bool(self.state[k]) for k in ("show_data", "show_topology", "show_model", "show_mesh",
+                                                           "show_image")}
+        out["visible"] = {layer: self.scene.visible(layer) for layer in self.scene.layers}
+        out["camera"] = self.scene.camera_state()
+        out["view_direction"] = self.scene.view_direction().tolist()
+        out["window_size"] = list(self.scene.render_window.GetSize())
+        if session.model is not None and self.selection["vessel"] is not None:
+            v = session.model.vessels[self.selection["vessel"]]
+            out["selected_curve"] = v.evaluate(np.linspace(0, 1, 9))[:, :3].tolist()
+        if session.model is not None and self.selection["control"] is not None:
+            v, k = self.selection["control"]
+            out["selected_control_xyz"] = session.model.vessels[v].control_points[k, :3].tolist()
+        if self.mesh_result is not None:
+            quality = self.mesh_result.mesh.quality()
+            out["mesh"] = {"hexahedra": self.mesh_result.mesh.n_cells, "min_scaled_jacobian": quality.min,
+                           "inverted": quality.n_nonpositive, "display": self.state.mesh_display,
+                           "colour": self.state.mesh_colour, "params": self.mesh_result.params.to_dict(),
+                           "corrections": [c["message"] for c in self.mesh_result.corrections]}
+        out["mesh_busy"] = bool(self.state.mesh_busy)
+        out["model_busy"] = bool(self.state.model_busy)
+        if self.image_slice is not None:
+            out["slice"] = {"origin": self.image_slice.origin_mm.tolist(), "normal": self.image_slice.normal.tolist(),
+                            "corners": self.image_slice.corners_mm.tolist(), "labels": dict(self.state.slice_labels),
+                            "window": list(self._window())}
+        out["cursor"] = self._cursor_xyz().tolist() if self.image is not None else None
+        out["timings"] = dict(self.timings)
+        out["messages"] = [m["text"] for m in (self.state.messages or [])[-10:]]
+        out["workdir"] = str(self.workdir.root)
+        return out
+
+    def _bind_routes(self, wslink_server) -> None:
+        from aiohttp import web
+
+        async def session_json(request):
+            return web.json_response(self.summary(), dumps=_dumps)
+
+        async def screenshot(request):
+            from PIL import Image as PILImage
+
+            buffer = io.BytesIO()
+            PILImage.fromarray(self.scene.screenshot()).save(buffer, format="PNG")
+            return web.Response(body=buffer.getvalue(), content_type="image/png")
+
+        async def download(request):
+            try:
+                path = self.workdir.resolve(request.match_info["name"], must_exist=True)
+            except VascmeshError as exc:
+                return web.Response(status=404, text=str(exc))
+            if not path.is_file():
+                return web.Response(status=404, text="not a file")
+            return web.FileResponse(path, headers={"Content-Disposition": f'attachment; filename="{path.name}"'})
+
+        async def project(request):
+            """Display positions (x, y from the bottom left, pixels of the render window) of
+            data points (``point=i``), control points (``control=v:k``) or world points
+            (``world=x,y,z``), for scripts that drive the page."""
+            out = {"window_size": list(self.scene.render_window.GetSize())}
+            try:
+                for key, parse in (("point", lambda t: self.scene.data_position(int(t))),
+                                   ("control", lambda t: self.scene.control_point_xyz(*map(int, t.split(":")))),
+                                   ("world", lambda t: np.array([float(c) for c in t.split(",")]))):
+                    values = request.query.getall(key, [])
+                    out[key] = [self.scene.world_to_display(parse(v))[0].tolist() for v in values]
+            except (ValueError, IndexError, TypeError) as exc:
+                return web.Response(status=400, text=str(exc))
+            return web.json_response(out)
+
+        wslink_server.app.router.add_get("/vascmesh/api/session", session_json)
+        wslink_server.app.router.add_get("/vascmesh/api/project", project)
+        wslink_server.app.router.add_get("/vascmesh/api/screenshot.png", screenshot)
+        wslink_server.app.router.add_get("/vascmesh/download/{name:.+}", download)
+
+    def _on_ready(self, **_kwargs) -> None:
+        # Still frames are encoded asynchronously: the protocol re-sends a frame that was
+        # not ready after 0.5 s; 20 ms makes a key press show within one frame time.
+        for method in ("viewport.image.push",):
+            pair = self.server.protocol.getRPCMethod(method)
+            if pair:
+                pair[0].delta_stale_time_before_render = 0.02
+        if self._jobs:
+            self._watch_jobs()
+        self._push()
+
+    # ==================================================================== UI
+    def _bind_changes(self) -> None:
+        state = self.state
+
+        @state.change("show_data", "data_opacity", "show_topology", "topo_opacity", "show_model", "model_opacity",
+                      "model_controls", "model_sections", "show_image", "image_opacity", "show_mesh", "mesh_opacity")
+        def _visibility(**_):
+            if self._restoring or self.session is None:
+                return
+            self._apply_display()
+            if self.image_slice is not None:
+                self.scene.slice_actor.GetProperty().SetOpacity(float(state.image_opacity))
+            if self.mesh_result is not None:
+                self.scene.mesh_actor.GetProperty().SetOpacity(
+                    0.25 if state.mesh_display == "section" else float(state.mesh_opacity))
+            self._push()
+            self._autosave_soon()
+
+        @state.change("data_size")
+        def _data_size(data_size, **_):
+            if self.session is not None and not self._restoring:
+                self.scene.data_points.set_scale(float(data_size))
+                self._push()
+
+        @state.change("topo_size", "model_size")
+        def _sizes(topo_size, model_size, **_):
+            if self.session is None or self._restoring:
+                return
+            self.scene.sizes.update(topology=float(topo_size), model=float(model_size))
+            self.scene.topo_points.set_scale(float(topo_size))
+            self.scene.model_keys.set_scale(float(model_size))
+            self.scene.model_controls.set_scale(float(model_size))
+            self._push()
+
+        @state.change("topo_angles")
+        def _topo_angles(**_):
+            if self.session is not None and not self._restoring:
+                self.scene.show_topology(self.session.network, self.selection["branch"], bool(state.topo_angles))
+                self.scene.set_visible("topology_labels", bool(state.show_topology and state.topo_angles))
+                self._push()
+
+        @state.change("model_angles")
+        def _model_angles(**_):
+            if self.session is not None and not self._restoring:
+                self._draw_model()
+                self._push()
+
+        @state.change("mesh_display", "mesh_colour", "mesh_parts_only")
+        def _mesh_display(**_):
+            if self.mesh_result is not None and not self._restoring:
+                self._draw_mesh()
+                self._push()
+
+        @state.change("mode")
+        def _mode(mode, **_):
+            if self._restoring or self.session is None:
+                return
+            guide = {
+                "data": "data: click a sphere to select it and drag it; Update keeps, Reset discards",
+                "topology": "topology: click a vessel; Delete removes it and everything downstream, r / R rotate it",
+                "model": "model: drag a control point (show them first) or click a vessel and change lambda by keys",
+                "mesh": "mesh: Mesh builds in the background; ctrl-click a vessel to show parts; the corrections "
+                        "are listed below",
+            }
+            if guide.get(mode):
+                self.say(guide[mode], "guide")
+            if mode == "topology" and not state.show_topology:
+                state.show_topology = True
+            if mode == "model" and not state.show_model:
+                state.show_model = True
+            self._update_info()
+
+        @state.change("resample")
+        def _resample(resample, **_):
+            if self.session is None or self._restoring:
+                return
+            fraction = float(resample)
+            if fraction >= 0.999:
+                return
+            net = self.session.history[self.session.index - 1].network if (
+                self.session.current.op and self.session.current.op["op"] == "resample") else self.session.network
+            spacing = float(np.mean(net.edge_lengths_mm)) / max(fraction, 0.02)
+            self.apply({"op": "resample", "spacing_mm": spacing})
+
+        @state.change("image_level", "image_width", "image_preset")
+        def _window(**_):
+            if self.image_slice is not None and not self._restoring:
+                self.scene.show_slice(self.image_slice, self._window(), float(state.image_opacity))
+                self.scene.set_visible("image", bool(state.show_image))
+                self._slice_picture(self.image_slice, self._window())
+                self._push()
+
+        @state.change("image_size_mm")
+        def _image_size(**_):
+            if self.image is not None and not self._restoring:
+                self._draw_cursor()
+                self.cut_slice(origin=self.image_slice.origin_mm if self.image_slice is not None else None,
+                               normal=self.image_slice.normal if self.image_slice is not None else None)
+
+        @state.change("upload_file")
+        def _upload(upload_file, **_):
+            if upload_file:
+                self.on_upload(upload_file)
+                state.upload_file = None
+
+        @state.change("export_kind")
+        def _export_kind(export_kind, **_):
+            suffix = engine.EXPORTS.get(export_kind, ("", ""))[1]
+            stem = {"centerline_swc": "centerline", "centerline_vtp": "centerline", "model_vtp": "model",
+                    "wall_stl": "wall", "wall_vtp": "wall", "mesh_vtu": "mesh", "mesh_msh": "mesh",
+                    "openfoam": "openfoam-case"}.get(export_kind, "export")
+            state.export_name = stem + suffix
+
+    def fly_to(self, index) -> None:
+        """Fly the camera to a correction of the mesh and show its vessel / furcation."""
+        if self.mesh_result is None:
+            return
+        index = int(index)
+        if not 0 <= index < len(self.mesh_result.corrections):
+            return
+        correction = self.mesh_result.corrections[index]
+        if correction.get("location") is None:
+            return
+        radius = 3.0 * float(np.mean(self.session.network.radii)) if self.session else 5.0
+        self.scene.fly_to(correction["location"], radius)
+        if correction.get("vessel") is not None:
+            self.selection["parts"] = {int(correction["vessel"])}
+        self.state.mesh_colour = "check"
+        self.say(correction["message"], "output")
+        self._draw_mesh()
+        self._push()
+
+    def reset_camera(self) -> None:
+        self.scene.reset_camera()
+        self._push()
+
+    def crop(self) -> None:
+        branch = self.selection["branch"] if self.selection["branch"] is not None else (
+            self.selection["vessel"] if self.selection["vessel"] is not None else None)
+        if branch is None and self.selection["point"] is not None:
+            branch = int(self.session.network.topology().branch_of_point[self.selection["point"]])
+        if branch is None:
+            self.say("select a vessel (topology or model mode) or a point to crop to", "guide")
+            return
+        self.apply({"op": "crop", "branches": [int(branch)]})
+        self.scene.reset_camera()
+        self._push()
+
+    def uncrop(self) -> None:
+        self.apply({"op": "uncrop"})
+        self.scene.reset_camera()
+        self._push()
+
+    def _build_ui(self) -> None:
+        from trame.ui.vuetify3 import VAppLayout
+        from trame.widgets import html
+        from trame.widgets import vtk as vtk_widgets
+        from trame.widgets import vuetify3 as v3
+
+        def checkbox(model, label, ident=None, **kw):
+            return v3.VCheckbox(v_model=(model,), label=label, density="compact", hide_details=True,
+                                id=ident or f"cb-{model}", **kw)
+
+        def slider(model, label, lo, hi, step, ident=None):
+            return v3.VSlider(v_model=(model,), label=label, min=lo, max=hi, step=step, density="compact",
+                              hide_details=True, thumb_label=True, id=ident or f"sl-{model}",
+                              classes="my-1")
+
+        with VAppLayout(self.server, full_height=True) as layout:
+            layout.root.classes = "vascmesh"
+            with v3.VAppBar(density="compact", elevation=1):
+                v3.VAppBarTitle("vascmesh", classes="text-h6")
+                html.Div("{{ source_name }}", classes="text-caption mx-3", id="source-name")
+                v3.VSpacer()
+                html.Span("edit:", classes="text-caption mr-2")
+                with v3.VBtnToggle(v_model=("mode",), mandatory=True, density="compact", divided=True,
+                                   variant="outlined", id="mode-toggle"):
+                    for mode in ("off", "data", "topology", "model", "mesh"):
+                        v3.VBtn(mode, value=mode, id=f"mode-{mode}", size="small")
+                v3.VBtn(icon="mdi-undo", click=self.undo, id="btn-undo", disabled=("!info.can_undo",), size="small")
+                v3.VBtn(icon="mdi-redo", click=self.redo, id="btn-redo", disabled=("!info.can_redo",), size="small")
+                v3.VBtn(icon="mdi-crop-free", click=self.reset_camera, id="btn-reset-camera", size="small")
+
+            with v3.VNavigationDrawer(width=370, permanent=True, id="drawer"):
+                with v3.VExpansionPanels(multiple=True, v_model=("open_panels", ["data", "topology", "model", "mesh", "image"]), variant="accordion"):
+                    with v3.VExpansionPanel(title="Import / export / session", value="io"):
+                        with v3.VExpansionPanelText():
+                            html.Div("working folder: {{ workdir_name }}", classes="text-caption")
+                            v3.VSelect(v_model=("import_name",), items=("centerline_files",), label="centerline or "
+                                       "surface file", density="compact", hide_details=True, id="import-select")
+                            v3.VBtn("Open", click=self.import_selected, size="small", id="btn-open", classes="my-1")
+                            v3.VFileInput(v_model=("upload_file",), label="upload (file picker)", density="compact",
+                                          hide_details=True, id="upload", show_size=True)
+                            v3.VSelect(v_model=("export_kind",), items=("export_kinds",), label="export",
+                                       density="compact", hide_details=True, id="export-kind", classes="mt-2")
+                            v3.VTextField(v_model=("export_name",), label="file name (in the working folder)",
+                                          density="compact", hide_details=True, id="export-name")
+                            v3.VBtn("Export", click=self.export, size="small", id="btn-export", classes="my-1")
+                            html.A("{{ last_export }}", href=("'vascmesh/download/' + last_export.split(', ')[0]",),
+                                   v_if="last_export", classes="text-caption", id="last-export")
+                            v3.VTextField(v_model=("session_name",), label="session name", density="compact",
+                                          hide_details=True, id="session-name", classes="mt-2")
+                            v3.VBtn("Save session", click=self.save_session, size="small", id="btn-save-session")
+                            v3.VSelect(v_model=("open_session_name",), items=("session_files",),
+                                       label="saved sessions", density="compact", hide_details=True,
+                                       id="session-select")
+                            v3.VBtn("Open session", click=self.open_session, size="small", id="btn-open-session")
+                    with v3.VExpansionPanel(value="data"):
+                        with v3.VExpansionPanelTitle():
+                            checkbox("show_data", "Data", click_stop=True)
+                        with v3.VExpansionPanelText():
+                            slider("data_opacity", "opacity", 0, 1, 0.05)
+                            slider("data_size", "size", 0.1, 2, 0.05)
+                            slider("resample", "resample", 0.05, 1, 0.05)
+                            with html.Div(classes="d-flex flex-wrap"):
+                                v3.VBtn("Update", click=self.update_pending, size="small", id="btn-update",
+                                        color="primary", classes="ma-1")
+                                v3.VBtn("Reset", click=self.reset_pending, size="small", id="btn-reset",
+                                        classes="ma-1")
+                                v3.VBtn("Delete point", click=lambda: self._data_action("_key_delete"),
+                                        size="small", id="btn-delete-point", classes="ma-1")
+                                v3.VBtn("Add point", click=lambda: self._data_action("_key_add_point"),
+                                        size="small", id="btn-add-point", classes="ma-1")
+                                v3.VBtn("Add branch", click=lambda: self._data_action("_key_add_branch"),
+                                        size="small", id="btn-add-branch", classes="ma-1")
+                                v3.VBtn("Crop", click=self.crop, size="small", id="btn-crop", classes="ma-1")
+                                v3.VBtn("Uncrop", click=self.uncrop, size="small", id="btn-uncrop", classes="ma-1")
+                    with v3.VExpansionPanel(value="topology"):
+                        with v3.VExpansionPanelTitle():
+                            checkbox("show_topology", "Topology", click_stop=True)
+                        with v3.VExpansionPanelText():
+                            slider("topo_opacity", "opacity", 0, 1, 0.05)
+                            slider("topo_size", "size", 0.2, 3, 0.1)
+                            checkbox("topo_angles", "show angles (topology method)")
+                    with v3.VExpansionPanel(value="model"):
+                        with v3.VExpansionPanelTitle():
+                            checkbox("show_model", "Model", click_stop=True)
+                        with v3.VExpansionPanelText():
+                            slider("model_opacity", "opacity", 0, 1, 0.05)
+                            slider("model_size", "size", 0.2, 3, 0.1)
+                            with html.Div(classes="d-flex flex-wrap"):
+                                checkbox("model_controls", "control points")
+                                checkbox("model_sections", "furcation sections")
+                                checkbox("model_angles", "show angles (model method)")
+                            with html.Div(classes="d-flex"):
+                                checkbox("smooth_s", "λs")
+                                checkbox("smooth_r", "λr")
+                            html.Div("vessel {{ info.selected_vessel }}: λs {{ (info.lambda_s || 0).toPrecision(3) }}"
+                                     ", λr {{ (info.lambda_r || 0).toPrecision(3) }}",
+                                     v_if="info.selected_vessel !== null && info.selected_vessel !== undefined",
+                                     classes="text-caption", id="lambda-info")
+                            v3.VProgressLinear(indeterminate=True, v_if="model_busy", color="primary")
+                    with v3.VExpansionPanel(value="mesh"):
+                        with v3.VExpansionPanelTitle():
+                            checkbox("show_mesh", "Mesh", click_stop=True)
+                        with v3.VExpansionPanelText():
+                            with html.Div(classes="d-flex"):
+                                v3.VTextField(v_model=("mesh_nodes",), label="nodes N", type="number",
+                                              density="compact", hide_details=True, id="mesh-nodes", classes="mr-1")
+                                v3.VTextField(v_model=("mesh_density",), label="density d", type="number",
+                                              step=0.05, density="compact", hide_details=True, id="mesh-density")
+                            with html.Div(classes="d-flex"):
+                                v3.VTextField(v_model=("mesh_layers",), label="layer ratios", density="compact",
+                                              hide_details=True, id="mesh-layers", classes="mr-1")
+                                v3.VTextField(v_model=("mesh_counts",), label="layer counts", density="compact",
+                                              hide_details=True, id="mesh-counts")
+                            with html.Div(classes="d-flex"):
+                                v3.VTextField(v_model=("mesh_grading",), label="grading (0: none)", type="number",
+                                              density="compact", hide_details=True, id="mesh-grading", classes="mr-1")
+                                v3.VTextField(v_model=("mesh_extensions",), label="flow extensions (radii)",
+                                              type="number", density="compact", hide_details=True,
+                                              id="mesh-extensions")
+                            with html.Div(classes="d-flex"):
+                                v3.VSelect(v_model=("deform_surface",), items=("surface_files",),
+                                           label="deform onto", clearable=True, density="compact", hide_details=True,
+                                           id="deform-surface", classes="mr-1")
+                                v3.VTextField(v_model=("deform_distance",), label="max mm", type="number",
+                                              density="compact", hide_details=True, id="deform-distance")
+                            with html.Div(classes="d-flex align-center my-1"):
+                                v3.VBtn("Mesh", click=self.run_mesh, color="primary", size="small", id="btn-mesh",
+                                        disabled=("mesh_busy",))
+                                v3.VBtn("Cancel", click=self.cancel_mesh, size="small", id="btn-cancel-mesh",
+                                        v_if="mesh_busy", classes="ml-1")
+                                checkbox("auto_remesh", "remesh after edits", classes="ml-2")
+                            v3.VProgressLinear(model_value=("mesh_progress",), v_if="mesh_busy", height=8,
+                                               color="primary", id="mesh-progress")
+                            html.Div("{{ mesh_stage }}", v_if="mesh_busy", classes="text-caption")
+                            v3.VSelect(v_model=("mesh_display",), items=(["default", "solid", "wireframe",
+                                                                           "section"],),
+                                       label="display", density="compact", hide_details=True, id="mesh-display")
+                            v3.VSelect(v_model=("mesh_colour",), items=(["quality", "check", "plain"],),
+                                       label="colour (quality: scaled Jacobian; check: invalid parts red)",
+                                       density="compact", hide_details=True, id="mesh-colour")
+                            checkbox("mesh_parts_only", "only the ctrl-clicked vessels")
+                            slider("mesh_opacity", "opacity", 0, 1, 0.05)
+                            html.Div("{{ (info.mesh_hexahedra || 0).toLocaleString() }} hexahedra",
+                                     classes="text-caption", id="mesh-count")
+                    with v3.VExpansionPanel(value="image"):
+                        with v3.VExpansionPanelTitle():
+                            checkbox("show_image", "Image", click_stop=True)
+                        with v3.VExpansionPanelText():
+                            v3.VSelect(v_model=("image_name",), items=("image_files",), label="image (NIfTI, "
+                                       "MHA, NRRD)", density="compact", hide_details=True, id="image-select")
+                            with html.Div(classes="d-flex flex-wrap"):
+                                v3.VBtn("Load", click=lambda: self.load_image(self.state.image_name), size="small",
+                                        id="btn-load-image", classes="ma-1")
+                                v3.VBtn("Cut slice", click=self.cut_slice, size="small", id="btn-cut-slice",
+                                        classes="ma-1")
+                                v3.VBtn("Cursor to selection", click=self.cursor_to_selection, size="small",
+                                        id="btn-cursor", classes="ma-1")
+                            checkbox("image_follow", "follow the camera")
+                            slider("image_opacity", "slice opacity", 0, 1, 0.05)
+                            slider("image_size_mm", "slice size (mm)", 5, 200, 1)
+                            v3.VSelect(v_model=("image_preset",), items=(["auto", "cta", "mra", "manual"],),
+                                       label="window", density="compact", hide_details=True, id="image-preset")
+                            v3.VSlider(v_model=("image_level",), label="level", min=("image_range[0]",),
+                                       max=("image_range[1]",), step=("(image_range[1] - image_range[0]) / 500",),
+                                       density="compact", hide_details=True, id="sl-image_level",
+                                       disabled=("image_preset === 'cta' || image_preset === 'mra'",))
+                            v3.VSlider(v_model=("image_width",), label="width", min=0,
+                                       max=("image_range[1] - image_range[0]",),
+                                       step=("(image_range[1] - image_range[0]) / 500",), density="compact",
+                                       hide_details=True, id="sl-image_width",
+                                       disabled=("image_preset === 'cta' || image_preset === 'mra'",))
+
+            with v3.VMain():
+                with html.Div(classes="d-flex", style="height: calc(100vh - 48px - 132px); width: 100%;"):
+                    with html.Div(id="view-wrap", tabindex="0", style="flex: 1 1 auto; position: relative; "
+                                  "outline: none; min-width: 200px;",
+                                  keydown=(self.on_key, "[$event.key, $event.shiftKey, $event.ctrlKey || "
+                                                        "$event.metaKey]")):
+                        view = vtk_widgets.VtkRemoteView(self.scene.render_window, ref="view",
+                                                         interactive_ratio=("interactive_ratio",),
+                                                         interactive_quality=70, still_quality=95)
+                        self.ctrl.view_update = view.update
+                        self.ctrl.view_reset_camera = view.reset_camera
+                    with html.Div(v_if="image_loaded && slice_png", id="slice-pane",
+                                  style="width: 300px; position: relative; background: #111; padding: 18px;"):
+                        html.Img(src=("slice_png",), id="slice-image",
+                                 style="width: 264px; height: 264px; image-rendering: pixelated; display: block;")
+                        label = "position: absolute; color: #ffd54f; font: bold 13px monospace;"
+                        html.Div("{{ slice_labels.top }}", style=label + "top: 2px; left: 148px;", id="label-top")
+                        html.Div("{{ slice_labels.bottom }}", style=label + "bottom: 2px; left: 148px;",
+                                 id="label-bottom")
+                        html.Div("{{ slice_labels.left }}", style=label + "top: 142px; left: 2px;", id="label-left")
+                        html.Div("{{ slice_labels.right }}", style=label + "top: 142px; right: 2px;",
+                                 id="label-right")
+                with html.Div(id="message-bar", style="height: 132px; overflow-y: auto; border-top: 1px solid #ccc;"
+                              " padding: 4px 10px; font: 12px/1.35 monospace; background: #fafafa;"):
+                    with html.Div(v_if="corrections.length", classes="mb-1", id="corrections"):
+                        html.Span("corrections: ", classes="font-weight-bold")
+                        v3.VChip("{{ c.text }}", v_for="c in corrections", key="c.index", size="x-small",
+                                 classes="ma-1", color=("c.fly ? 'error' : 'default'",),
+                                 click=(self.fly_to, "[c.index]"), id=("'correction-' + c.index",))
+                    html.Div("{{ m.time }} {{ m.text }}", v_for="(m, i) in messages.slice().reverse()", key="i",
+                             style=("m.kind === 'error' ? 'color: #c62828' : (m.kind === 'guide' ? 'color: #1565c0'"
+                                    " : 'color: #333')",), classes="message")
+
+    def _data_action(self, name: str) -> None:
+        if self.state.mode != "data":
+            self.state.mode = "data"
+        getattr(self, name)()
+
+
+def _model_edit_of(snapshot):
+    """The ModelEdit that made a snapshot's model from its parent's (None when refitted whole)."""
+    return snapshot.model_edit
+
+
+def _angles(network) -> list[dict]:
+    from vascmesh import edit
+
+    return edit.branch_angles(network)
+
+
+def _dumps(value) -> str:
+    import json
+
+    def convert(obj):
+        if isinstance(obj, np.ndarray):
+            return obj.tolist()
+        if isinstance(obj, (np.floating, np.integer)):
+            return obj.item()
+        if isinstance(obj, set):
+            return sorted(obj)
+        raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+    return json.dumps(value, default=convert)
+
+
+class _Interaction:
+    """Mouse handling on the server's VTK interactor, by edit mode.
+
+    A press on something draggable (a data sphere in data mode, a control point in model
+    mode, the image cursor in any mode) starts a drag in the view plane at that object's
+    depth; any other press goes to the camera (trackball), and a press released without
+    moving picks: a branch (topology), a vessel (model), a mesh part (mesh, with ctrl).
+    """
+
+    def __init__(self, app: VascmeshApp):
+        self.app = app
+        self.press = None
+        style = app.scene.style
+        style.AddObserver("LeftButtonPressEvent", self.on_press)
+        style.AddObserver("MouseMoveEvent", self.on_move)
+        style.AddObserver("LeftButtonReleaseEvent", self.on_release)
+        style.AddObserver("StartInteractionEvent", self.on_start)
+        style.AddObserver("EndInteractionEvent", self.on_end)
+        self.style = style
+
+    def _position(self):
+        return self.app.scene.interactor.GetEventPosition()
+
+    def on_press(self, _obj, _event):
+        app = self.app
+        if app.session is None:
+            self.style.OnLeftButtonDown()
+            return
+        x, y = self._position()
+        iren = app.scene.interactor
+        scene = app.scene
+        mode = app.state.mode
+        with app.state:
+            if app.image is not None and app.state.show_image and scene.pick_cursor(x, y):
+                depth = scene.world_to_display(app._cursor_xyz())[0, 2]
+                app.drag = {"kind": "cursor", "depth": depth}
+                return
+            if mode == "data":
+                point = scene.pick_data_point(x, y)
+                if point is not None:
+                    depth = scene.world_to_display(scene.data_position(point))[0, 2]
+                    app.drag = {"kind": "point", "point": point, "depth": depth, "moved": False}
+                    app.select_point(point)
+                    app._update_info()
+                    app._push()
+                    return
+            if mode == "model" and app.session.model is not None and app.state.model_controls:
+                hit = scene.pick_control_point(x, y)
+                if hit is not None:
+                    vessel, index = hit
+                    if index < app.session.model.vessels[vessel].fixed_start:
+                        app.say(f"control point {index} of vessel {vessel} is pinned to its parent's end", "guide")
+                        return
+                    depth = scene.world_to_display(scene.control_point_xyz(vessel, index))[0, 2]
+                    app.drag = {"kind": "control", "vessel": vessel, "index": index, "depth": depth,
+                                "work": app.session.model, "xyz": None}
+                    app.selection["control"] = (vessel, index)
+                    app.select_vessel(vessel)
+                    scene.update_vessels(app.session.model, [vessel], (vessel, index))
+                    app._update_info()
+                    app._push()
+                    return
+        self.press = (x, y, bool(iren.GetControlKey()), bool(iren.GetShiftKey()))
+        self.style.OnLeftButtonDown()
+
+    def on_move(self, _obj, _event):
+        app = self.app
+        drag = app.drag
+        if drag is None:
+            self.style.OnMouseMove()
+            return
+        start = time.perf_counter()
+        x, y = self._position()
+        scene = app.scene
+        xyz = scene.display_to_world(x, y, drag["depth"])
+        if drag["kind"] == "point":
+            p = drag["point"]
+            current = app.pending.get(p, [None, None])
+            app.pending[p] = [xyz, current[1]]
+            drag["moved"] = True
+            scene.move_data_point(p, xyz=xyz, colour="selected")
+        elif drag["kind"] == "control":
+            try:
+                edit = engine.move_control_point(app.session.model, drag["vessel"], drag["index"], xyz=xyz)
+            except VascmeshError as exc:
+                app.say(str(exc), "error")
+                return
+            drag["xyz"], drag["work"] = xyz, edit.model
+            scene.update_vessels(edit.model, edit.vessels, (drag["vessel"], drag["index"]))
+        elif drag["kind"] == "cursor":
+            app._cursor = xyz
+            app._draw_cursor()
+        app.timings["drag_step"] = time.perf_counter() - start
+        app._push()
+
+    def on_release(self, _obj, _event):
+        app = self.app
+        drag = app.drag
+        if drag is None:
+            self.style.OnLeftButtonUp()
+            press, self.press = self.press, None
+            if press is not None:
+                x, y = self._position()
+                if math.hypot(x - press[0], y - press[1]) <= CLICK_PX:
+                    self.click(x, y, press[2] or press[3])
+            return
+        app.drag = None
+        with app.state:
+            if drag["kind"] == "point":
+                if drag["moved"]:
+                    app.say(f"point {drag['point']} moved ({len(app.pending)} pending change(s)): Update keeps, "
+                            "Reset discards", "guide")
+                app._update_info()
+            elif drag["kind"] == "control" and drag["xyz"] is not None:
+                app.apply({"op": "control_point", "vessel": drag["vessel"], "index": drag["index"],
+                           "xyz": [float(c) for c in drag["xyz"]]}, model=drag["work"])
+                if app.mesh_result is not None and app.state.auto_remesh:
+                    app.run_mesh()
+            elif drag["kind"] == "cursor":
+                app.say(f"cursor at {np.round(app._cursor, 2).tolist()} mm", "output")
+                if app.image is not None:
+                    app.cut_slice()
+                app._autosave_soon()
+        app._push()
+
+    def click(self, x, y, modifier: bool):
+        app = self.app
+        mode = app.state.mode
+        scene = app.scene
+        with app.state:
+            if mode == "topology":
+                app.select_branch(scene.pick_branch(x, y))
+            elif mode == "model":
+                vessel = scene.pick_vessel(x, y)
+                app.selection["control"] = None
+                app.select_vessel(vessel)
+            elif mode == "data":
+                app.select_point(None)
+            elif mode == "mesh" and modifier and app.mesh_result is not None:
+                region = scene.pick_mesh_region(x, y)
+                if region is not None:
+                    kind, rid = app.mesh_result.mesh.regions[region]
+                    vessel = rid if kind == "vessel" else app.mesh_result.model.furcations[rid].parent
+                    parts = app.selection["parts"]
+                    parts.symmetric_difference_update({int(vessel)})
+                    app.say(f"{kind} {rid} picked; parts shown: {sorted(parts)}", "output")
+                    if app.state.mesh_parts_only:
+                        app._draw_mesh()
+            app._update_info()
+        app._push()
+
+    def on_start(self, _obj, _event):
+        self.app.scene.set_interacting(True)
+
+    def on_end(self, _obj, _event):
+        app = self.app
+        app.scene.set_interacting(False)
+        if app.image is not None and app.state.image_follow:
+            with app.state:
+                app.cut_slice()
+        if app.mesh_result is not None and app.state.mesh_display == "section":
+            app._draw_mesh()
+        app._autosave_soon()
+        app._push()
+
+
+def serve(source=None, port: int = 8080, host: str = "127.0.0.1", workdir=None, units: str = "mm",
+          restore: bool = True, open_browser: bool = False, timeout: int = 0) -> None:
+    """Start the GUI server (blocking) and print its URL.
+
+    Parameters
+    ----------
+    source : a file to open (see :class:`VascmeshApp`).
+    port : TCP port (0: any free one).  host : the address to bind (loopback by default).
+    workdir : the working folder (default: the source's folder, else the current folder).
+    """
+    from threadpoolctl import threadpool_limits
+
+    from trame.app import get_server
+
+    threadpool_limits(1)
+    if workdir is None:
+        workdir = Path(source).resolve().parent if source is not None else Path.cwd()
+    server = get_server("vascmesh", client_type="vue3")
+    VascmeshApp(server, workdir=workdir, source=source, units=units, restore=restore)
+    print(f"vascmesh GUI: working folder {Path(workdir).resolve()}", flush=True)
+    server.start(port=port, host=host, open_browser=open_browser, timeout=timeout, show_connection_info=True)
+
+
+__all__ = ["VascmeshApp", "serve", "DISPLAY_DEFAULTS", "INLINE_FIT_POINTS"]
