@@ -39,6 +39,8 @@ class Limits:
     Attributes
     ----------
     max_points : points (centerline points, surface vertices) one file may hold.
+    max_generated_points : points a file may ask to be generated beyond what it holds
+        (the ideal-network format's ``n_points``: 23 bytes could otherwise ask for 10^9).
     max_cells : cells (edges, polygons, lines, connectivity entries) one file may hold.
     max_voxels : voxels of one image.
     max_inflated_bytes : bytes one compressed stream may inflate to.
@@ -57,6 +59,7 @@ class Limits:
     """
 
     max_points: int = 20_000_000
+    max_generated_points: int = 2_000_000
     max_cells: int = 100_000_000
     max_voxels: int = 2**30
     max_inflated_bytes: int = 8 * 2**30

@@ -89,10 +89,17 @@ def parse_numbers(path, rows: list[list[str]], numbers: np.ndarray, columns: tup
         expected = " or ".join(str(c) for c in columns)
         raise ReadError(path, f"expected {expected} columns ({' '.join(names[:width])}), found {counts[k]}: "
                               f"{' '.join(rows[k])!r}", line=int(numbers[k]))
-    padded = [r + ["nan"] * (width - len(r)) for r in rows] if len(set(counts.tolist())) > 1 or counts[0] < width \
-        else rows
+    short = np.flatnonzero(counts < width)
+    if short.size == len(rows) and (counts == counts[0]).all():
+        padded = rows  # every row lacks the same optional columns: padded below, in numpy
+    else:
+        padded = list(rows)
+        for k in short:  # only the rows without the optional trailing columns
+            padded[k] = rows[k] + ["nan"] * (width - len(rows[k]))
     try:
         table = np.array(padded, dtype=np.float64)
+        if table.shape[1] < width:
+            table = np.hstack([table, np.full((table.shape[0], width - table.shape[1]), np.nan)])
     except ValueError:
         bad = first_non_number(rows)
         if bad is None:  # pragma: no cover
@@ -214,10 +221,10 @@ def read_ideal(path) -> Network:
     rows, numbers = read_rows(path, "branch")
     table = parse_numbers(path, rows, numbers, (6, 7), IDEAL_COLUMNS)
     ids = _integers(path, table[:, 0], numbers, "id", rows, 0)
-    big = np.flatnonzero(table[:, 3] > limits.current().max_points)
+    big = np.flatnonzero(table[:, 3] > limits.current().max_generated_points)
     if big.size:
-        raise ReadError(path, f"n_points {table[big[0], 3]:g}: {limits.exceeds('max_points', table[big[0], 3])}",
-                        line=int(numbers[big[0]]))
+        raise ReadError(path, f"n_points {table[big[0], 3]:g}: "
+                              f"{limits.exceeds('max_generated_points', int(table[big[0], 3]))}", line=int(numbers[big[0]]))
     n_points = _integers(path, table[:, 3], numbers, "n_points")
     parents = _integers(path, table[:, 5], numbers, "parent_id", rows, 5)
     length, radius, angle = table[:, 1], table[:, 2], table[:, 4]
@@ -235,7 +242,7 @@ def read_ideal(path) -> Network:
 
     new_count = np.where(parent_row < 0, n_points, n_points - 1)
     total = int(new_count.sum())
-    message = limits.exceeds("max_points", total)
+    message = limits.exceeds("max_generated_points", total)
     if message is not None:
         raise ReadError(path, f"the branches ask for {total:,} points in all: {message}")
     frames = _branch_frames(parent_row, angle, azimuth)
@@ -294,7 +301,9 @@ def _branch_frames(parent_row: np.ndarray, angle: np.ndarray, azimuth: np.ndarra
     product = np.concatenate([local, np.eye(3)[None]])  # index n: identity sentinel
     ancestor = np.append(np.where(parent_row < 0, n, parent_row), n)
     for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 1):
-        product = np.einsum("bij,bjk->bik", product[ancestor], product)
+        if (ancestor == n).all():
+            break
+        product = np.matmul(product[ancestor], product)
         ancestor = ancestor[ancestor]
     return product[:n]
 
@@ -305,6 +314,8 @@ def _sum_over_ancestors(parent_row: np.ndarray, values: np.ndarray) -> np.ndarra
     total = np.concatenate([values, np.zeros((1,) + values.shape[1:])])
     ancestor = np.append(np.where(parent_row < 0, n, parent_row), n)
     for _ in range(int(np.ceil(np.log2(max(n, 2)))) + 1):
+        if (ancestor == n).all():
+            break
         total = total + total[ancestor]
         total[n] = 0.0
         ancestor = ancestor[ancestor]
