@@ -14,6 +14,8 @@ def convert(
     source: Path = typer.Argument(..., metavar="IN", help="Centerline file to read."),
     target: Path = typer.Argument(..., metavar="OUT", help="File to write; its suffix picks the format."),
     units: str = typer.Option("mm", help="Length unit of IN: mm, cm or m (OUT is always in mm)."),
+    radius_from: Optional[Path] = typer.Option(
+        None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     inlet: Optional[int] = typer.Option(None, help="Inlet point index for files without a flow direction."),
     json: bool = typer.Option(False, "--json", help="Print JSON (input, output, info of what was written)."),
 ) -> None:
@@ -22,7 +24,7 @@ def convert(
     from vascmesh.cli.info import network_info
 
     refuse_overwriting_inputs([source], [target])
-    network = io.read(source, units=units, inlet=inlet)
+    network = io.read(source, units=units, inlet=inlet, radius_from=radius_from)
     io.write(network, target)
     record = network_info(network)
     if json:

@@ -111,6 +111,8 @@ def edit_command(
     crop: Optional[str] = typer.Option(None, "--crop", metavar="ID,ID,...",
                                        help="Keep only these branches and their paths to the inlet."),
     units: str = typer.Option("mm", help="Length unit of IN: mm, cm or m."),
+    radius_from: Optional[Path] = typer.Option(
+        None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     inlet: Optional[int] = typer.Option(None, help="Inlet point index for files without a flow direction."),
     json: bool = typer.Option(False, "--json", help="Print JSON: the edits applied and the result's info."),
 ) -> None:
@@ -125,7 +127,7 @@ def edit_command(
     rotations = [parse_rotation(t) for t in rotate_branch or []]
     crop_ids = parse_ids(crop, "--crop") if crop else None
     refuse_overwriting_inputs([source], [target])
-    network = io.read(source, units=units, inlet=inlet)
+    network = io.read(source, units=units, inlet=inlet, radius_from=radius_from)
     network, applied = edit_network(network, rotations, list(remove_branch or []), crop_ids, resample)
     io.write(network, target)
     record = network_info(network)

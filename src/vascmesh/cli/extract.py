@@ -15,7 +15,8 @@ def register(app: typer.Typer) -> None:
         json_: bool = typer.Option(False, "--json", help="print a JSON summary"),
         inlet: str = typer.Option(None, "--inlet", help="x,y,z (mm, after --units) near the inlet end"),
         seed: int = typer.Option(0, "--seed", help="random seed (the result is deterministic per seed)"),
-        units: str = typer.Option("mm", "--units", help="units of the surface file: mm, cm, m, um"),
+        units: str = typer.Option("mm", "--units", help="units of the surface file: mm, cm, m, um (a surface "
+                                  "that looks like metres or centimetres when read as mm is reported)"),
     ) -> None:
         """Extract the centerline network of a vessel surface."""
         import time
@@ -43,9 +44,12 @@ def register(app: typer.Typer) -> None:
             "outlets": len(topo.outlets),
             "seconds": round(time.perf_counter() - t0, 3),
             "output": str(out),
+            "warnings": list(network.warnings),
         }
         if json_:
             print_json(summary)
         else:
             typer.echo(f"{surface}: {summary['points']} points, {summary['branches']} branches, "
                        f"{summary['furcations']} furcations -> {out} ({summary['seconds']} s)")
+            for warning in network.warnings:
+                typer.echo(f"warning: {warning}", err=True)

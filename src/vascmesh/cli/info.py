@@ -78,6 +78,8 @@ def info(
     file: Path = typer.Argument(..., help="Centerline file (.swc, .vtp, .vtk, .txt, .csv, .gxl) or image."),
     json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
     units: str = typer.Option("mm", help="Length unit of the file: mm, cm or m (converted to mm)."),
+    radius_from: Optional[Path] = typer.Option(
+        None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     inlet: Optional[int] = typer.Option(None, help="Inlet point index for files without a flow direction."),
 ) -> None:
     """Print the topology of a centerline network, or the header of an image.
@@ -93,7 +95,7 @@ def info(
     else:
         from vascmesh import io
 
-        record = network_info(io.read(file, units=units, inlet=inlet))
+        record = network_info(io.read(file, units=units, inlet=inlet, radius_from=radius_from))
         title = file.name
     if json:
         print_json(record)

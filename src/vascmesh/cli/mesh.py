@@ -76,6 +76,8 @@ def mesh(
     extensions: Optional[float] = typer.Option(None, "--extensions",
                                                help="Add flow extensions of R radii at inlets / outlets."),
     units: str = typer.Option("mm", help="Length unit of IN: mm, cm or m."),
+    radius_from: Optional[Path] = typer.Option(
+        None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     msh_version: str = typer.Option("2.2", "--msh-version", help="Gmsh format version for .msh: 2.2 or 4.1."),
     json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
     # CFD case and solver formats (vascmesh.cli._case_options builds the CaseOptions)
@@ -119,7 +121,7 @@ def mesh(
     with _Progress(enabled=True) as progress:
         start = time.perf_counter()
         progress.stage("reading and modelling")
-        network = io.read(source, units=units)
+        network = io.read(source, units=units, radius_from=radius_from)
         from vascmesh.model import fit
 
         model = fit(network)

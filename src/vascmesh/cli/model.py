@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -14,6 +15,8 @@ def model(
     lambda_s: float = typer.Option(None, help="Space smoothing weight for every vessel (default: AIC)."),
     lambda_r: float = typer.Option(None, help="Radius smoothing weight for every vessel (default: AIC)."),
     units: str = typer.Option("mm", help="Length unit of the file: mm, cm or m."),
+    radius_from: Optional[Path] = typer.Option(
+        None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
 ) -> None:
     """Fit penalized-spline vessels and parametric furcations to a centerline network."""
     import vascmesh.io as vio
@@ -23,7 +26,7 @@ def model(
 
     refuse_overwriting_inputs([source], [output])
     check_smoothing(lambda_s, lambda_r)
-    network = vio.read(source, units=units)
+    network = vio.read(source, units=units, radius_from=radius_from)
     fitted = fit(network, lambda_s=lambda_s, lambda_r=lambda_r)
     figures = summary(fitted)
     if output is not None:

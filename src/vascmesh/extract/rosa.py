@@ -445,7 +445,8 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         report["sections"] = int(all_xyz.shape[0])
         report["sections_in_joints_or_ends"] = int(all_xyz.shape[0] - sum(len(x) for x in chain_trusted))
         report["sections_psi_below_threshold"] = int((valid & (psi < linearity_threshold)).sum())
-    return net.with_warnings(*prep.warnings) if prep.warnings else net
+    warnings = tuple(surf.warnings) + tuple(prep.warnings)
+    return net.with_warnings(*warnings) if warnings else net
 
 
 _REFINE_ABOVE = 1.5  # level spacing / smallest radius above which the surface is subdivided (cerebral: 1.3)

@@ -41,7 +41,7 @@ def _module(path: Path, table: dict[str, str]):
     return importlib.import_module(f"vascmesh.io.{table[suffix]}")
 
 
-def read(path, units: str = "mm", inlet: int | None = None, **options):
+def read(path, units: str = "mm", inlet: int | None = None, radius_from=None, **options):
     """Read a centerline network from ``path``.
 
     Parameters
@@ -53,6 +53,10 @@ def read(path, units: str = "mm", inlet: int | None = None, **options):
         coordinates and radii are converted to millimetres.
     inlet : for formats without a flow direction, the index of the inlet point
         (default: the end point with the largest radius).
+    radius_from : a lumen surface (path or :class:`vascmesh.io.surface.Surface`, in the same
+        units as the centerline file): each point's radius is its distance to the surface's
+        wall (VMTK's MaximumInscribedSphereRadius), replacing any radius in the file; needed
+        for centerlines stored without a radius (CLI ``--radius-from SURFACE``).
 
     Returns
     -------
@@ -70,10 +74,25 @@ def read(path, units: str = "mm", inlet: int | None = None, **options):
         raise ReadError(path, "is a folder, not a file")
     check_regular(path, ReadError)  # a FIFO or a device would block or never end
     module = _module(path, _NETWORK_FORMATS)
+    from_wall = None
+    if radius_from is not None:
+        from vascmesh.io import radius
+
+        surface = radius.load(radius_from)  # as stored: the centerline's own units
+
+        def from_wall(points):
+            return radius.radius_from_surface(points, surface)
+
+        if module.__name__.endswith(".vmtk"):
+            options["radius_from"] = from_wall  # before merging and orienting, which use the radius
+            from_wall = None
     try:
         network = module.read(path, inlet=inlet, **options)
     except MemoryError:
         raise ReadError(path, "not enough memory for what the file holds (see vascmesh.limits)") from None
+    if from_wall is not None:
+        radii, notes = from_wall(network.positions)
+        network = network.replace(radii=radii, warnings=network.warnings + tuple(notes))
     from vascmesh.io.units import apply_units
 
     network = apply_units(network, units, path)

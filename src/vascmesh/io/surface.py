@@ -25,7 +25,7 @@ from vascmesh import limits
 from vascmesh.errors import ReadError
 from vascmesh.io import _vtkfile
 from vascmesh.io._files import read_bytes, read_text
-from vascmesh.io.units import TO_MM
+from vascmesh.io.units import TO_MM, surface_units_warning
 
 SURFACE_SUFFIXES = (".stl", ".vtp", ".vtk", ".ply", ".obj")
 
@@ -503,6 +503,8 @@ def read_surface(path, units: str = "mm") -> Surface:
     if scale != 1.0:
         points = points * scale
         warnings.append(f"converted from {units} to mm (x{scale:g})")
+    elif faces.size and (doubt := surface_units_warning(points, faces)):
+        warnings.append(doubt)
     top = limits.current().max_coordinate_mm
     far = np.abs(points).max(axis=1) > top if points.size else np.zeros(0, bool)
     if far.any():

@@ -111,10 +111,11 @@ def _radius_source(path: Path, dataset, radius_array: str | None):
         note = f"no radius array by name: took the only point array {name!r} as the radius"
         return values.astype(np.float64), "point", name, note
     listed = ", ".join(f"{kind} {name!r}" for kind, name in names) or "none"
-    wanted = f"array {radius_array!r}" if radius_array is not None else "a radius array"
+    wanted = f"array {radius_array!r}" if radius_array is not None else "radius array"
     raise ReadError(path, f"no {wanted} (expected point data {RADIUS_ARRAY!r} or a name containing "
-                          f"'radius'; the file has: {listed}); pass radius_array=NAME",
-                    element="point data")
+                          f"'radius'; the file has: {listed}); read it with --radius-from SURFACE (each "
+                          "point's radius becomes its distance to the lumen wall) or name the array "
+                          "(radius_array=NAME)", element="point data")
 
 
 def _line_edges(dataset) -> tuple[np.ndarray, np.ndarray]:
@@ -129,7 +130,8 @@ def _line_edges(dataset) -> tuple[np.ndarray, np.ndarray]:
     return edges, cell_of[:-1][same_cell]
 
 
-def read(path, inlet: int | None = None, radius_array: str | None = None, merge_rel_tol: float = 1e-6) -> Network:
+def read(path, inlet: int | None = None, radius_array: str | None = None, merge_rel_tol: float = 1e-6,
+         radius_from=None) -> Network:
     """Read VMTK centerlines (or any VTK polyline graph) from a ``.vtp`` or legacy ``.vtk`` file.
 
     Parameters
@@ -140,6 +142,9 @@ def read(path, inlet: int | None = None, radius_array: str | None = None, merge_
     radius_array : name of the radius array (default: see the module docstring).
     merge_rel_tol : points closer than ``merge_rel_tol`` x radius (in the file's
         length unit) are merged into one (the repeated VMTK trunk).
+    radius_from : optional callable ``positions -> (radii, warnings)`` giving the radius of
+        the file's points (:func:`vascmesh.io.radius.radius_from_surface`); used instead of
+        any radius array (centerlines stored as bare polylines).
 
     Returns
     -------
@@ -163,8 +168,12 @@ def read(path, inlet: int | None = None, radius_array: str | None = None, merge_
     edges, edge_cell = _line_edges(dataset)
     if edges.shape[0] == 0:
         raise ReadError(path, "no line or polyline cell with two points or more", element="LINES")
-    values, where, name, note = _radius_source(path, dataset, radius_array)
-    warnings = [note] if note else []
+    if radius_from is not None:
+        values, warnings = radius_from(positions)
+        values, warnings, where, name = np.asarray(values, np.float64), list(warnings), "point", "wall distance"
+    else:
+        values, where, name, note = _radius_source(path, dataset, radius_array)
+        warnings = [note] if note else []
     count = n if where == "point" else dataset.n_cells
     if values.shape[0] != count:
         raise ReadError(path, f"{values.shape[0]} values for {count} {where}s", element=f"{where} array {name!r}")
