@@ -1,5 +1,8 @@
 """polyMesh writing speed and memory: an O-grid tube of 400 k cells (the ICA's size), ASCII and binary.
 
+Also times the whole case (``write_case``: polyMesh, the measured non-orthogonality that
+picks the schemes, the dictionaries; steady, and pulsatile with a Womersley inlet).
+
 Targets (issue 5): under 1 s for 400 k cells; BraVa P1's 23.6 M cells in under 60 s and within the
 meshing budget (4 GB peak RSS for the whole pipeline). Run by hand:
 
@@ -84,6 +87,20 @@ def main() -> None:
             best = (wall, cpu, peak) if best is None or cpu < best[1] else best
         print(f"write_polymesh {fmt:6s} (HexMesh -> files): {best[0]:.3f} s wall, {best[1]:.3f} s CPU, "
               f"{size:.1f} MB, peak RSS {best[2]:.0f} MB")
+    # The whole case on top of the polyMesh: the plan (cap geometry, non-orthogonality of
+    # every internal face, flow rates) and the dictionaries.
+    from vascmesh.export.foam_case import CaseOptions, non_orthogonality
+
+    poly = openfoam.to_polymesh(mesh)
+    (worst, _), wall, cpu = _timed(lambda: non_orthogonality(poly))
+    print(f"non_orthogonality (every internal face): {wall:.3f} s wall, {cpu:.3f} s CPU, max {worst:.1f} deg")
+    del poly
+    for pulsatile in (False, True):
+        options = CaseOptions(solver="pimpleFoam", profile="womersley", cycles=1) if pulsatile else CaseOptions()
+        with tempfile.TemporaryDirectory() as tmp:
+            _, wall, cpu = _timed(lambda: openfoam.write_case(mesh, Path(tmp) / "case", options))
+        print(f"write_case {'pimpleFoam womersley' if pulsatile else 'simpleFoam'} (ASCII): {wall:.3f} s wall, "
+              f"{cpu:.3f} s CPU")
 
 
 if __name__ == "__main__":

@@ -219,6 +219,7 @@ def test_pulsatile_case_boundary_data(tmp_path):
     control = (case / "system/controlDict").read_text()
     assert "application     pimpleFoam;" in control and "adjustTimeStep  yes;" in control
     assert f"endTime         {2 * wave.period_s:.10g};" in control
+    assert f"writeInterval   {2 * wave.period_s / 8:.10g};" in control  # the end is a write time
     assert f"restartTime     {wave.period_s:.10g};" in control  # averages over the last cycle
     assert "backward" in (case / "system/fvSchemes").read_text()
     assert "timeVaryingMappedFixedValue" in (case / "0/U").read_text()

@@ -278,6 +278,9 @@ def test_pulsatile_options_run(foam, tmp_path, name, options):
     solve(foam, "pimpleFoam", case)
     report = case_report(case)
     assert report.flux_imbalance <= 1e-6
+    plotted = CliRunner().invoke(app, ["report", str(case), "--plot", str(tmp_path / "report.png")])
+    assert plotted.exit_code == 0, plotted.output[-2000:]
+    assert "TAWSS" in plotted.stdout and (tmp_path / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     inflow = report.series["Q_inlet_0"]
     period = meta["period_s"]
     if extra:  # the file's own flow (mL/s)

@@ -368,21 +368,26 @@ def non_orthogonality(poly, chunk: int = 1 << 18) -> tuple[float, float]:
     """(max, mean) non-orthogonality of the internal faces, degrees.
 
     The angle between each face's area vector and the vector from its owner's centre to
-    its neighbour's (cell centres: vertex means; OpenFOAM's volume-weighted centres
-    differ by a fraction of a degree on these hexahedra). Chunked: bounded memory.
+    its neighbour's. Cell centres are vertex means, computed once (float32: the angle
+    needs no more); OpenFOAM's volume-weighted centres differ by a fraction of a degree
+    on these hexahedra. A quad's area vector is half the cross product of its diagonals
+    (exactly the vector area OpenFOAM's triangle fan sums to). Chunked: 12 bytes per
+    cell and bounded working memory (400 k cells: 0.5 s).
     """
     n = poly.n_internal_faces
     if n == 0:
         return 0.0, 0.0
-    worst, total = 0.0, 0.0
     cells, points = poly.cells, poly.points
+    centres = np.empty((poly.n_cells, 3), dtype=np.float32)
+    for start in range(0, poly.n_cells, chunk):
+        centres[start:start + chunk] = points[cells[start:start + chunk]].mean(axis=1)
+    worst, total = 0.0, 0.0
     for start in range(0, n, chunk):
         stop = min(n, start + chunk)
-        s = poly.face_area_vectors(poly.face_vertices(slice(start, stop)))
-        own = points[cells[poly.owner[start:stop]]].mean(axis=1)
-        nei = points[cells[poly.neighbour[start:stop]]].mean(axis=1)
-        d = nei - own
-        cos = np.einsum("ij,ij->i", s, d) / (np.linalg.norm(s, axis=1) * np.linalg.norm(d, axis=1))
+        q = points[poly.face_vertices(slice(start, stop))]
+        s = np.cross(q[:, 2] - q[:, 0], q[:, 3] - q[:, 1])
+        d = (centres[poly.neighbour[start:stop]] - centres[poly.owner[start:stop]]).astype(np.float64)
+        cos = np.einsum("ij,ij->i", s, d) / np.sqrt(np.einsum("ij,ij->i", s, s) * np.einsum("ij,ij->i", d, d))
         angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
         worst = max(worst, float(angle.max()))
         total += float(angle.sum())
@@ -813,10 +818,12 @@ def _control_dict(plan: CasePlan) -> str:
             functions.append(templates.wss_average(last_cycle))
     if o.pulsatile:
         period = next(iter(plan.waveforms.values())).period_s
+        end_time = o.cycles * period
+        # Whole write intervals up to the end: the last time is always written.
+        writes = max(1, int(round(o.cycles * o.writes_per_cycle)))
         return templates.control_dict_pimple(
-            end_time=o.cycles * period, time_step=plan.time_step, adjustable=o.time_step is None,
-            max_courant=o.max_courant, write_interval=period / o.writes_per_cycle,
-            functions=functions)
+            end_time=end_time, time_step=plan.time_step, adjustable=o.time_step is None,
+            max_courant=o.max_courant, write_interval=end_time / writes, functions=functions)
     return templates.control_dict(int(o.iterations), 10, functions)
 
 

@@ -231,12 +231,15 @@ class CaseReport:
     anatomical_pressure_pa: dict[str, float]
     wss: WallShearStats | None
     series: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    wss_note: str = ""  # why ``wss`` is None
 
     def to_dict(self) -> dict:
         keys = ("case", "solver", "density", "time", "averaged_from", "pressure_pa", "flow_m3s", "split_percent",
                 "flux_imbalance", "anatomical_pressure_pa")
         out = {k: getattr(self, k) for k in keys}
         out["wss"] = None if self.wss is None else dict(self.wss.__dict__)
+        if self.wss_note:
+            out["wss_note"] = self.wss_note
         return out
 
     def lines(self) -> list[str]:
@@ -258,6 +261,8 @@ class CaseReport:
                        f"of {w.wall_area_mm2:.1f} mm2)")
             if w.osi_mean is not None:
                 out.append(f"  OSI: area-weighted mean {w.osi_mean:.4f}, max {w.osi_max:.4f}")
+        elif self.wss_note:
+            out.append(f"  wall shear stress: {self.wss_note}")
         return out
 
 
@@ -312,9 +317,14 @@ def case_report(case, low_wss_pa: float | None = None) -> CaseReport:
     split = {n: 100.0 * flow[n] / inflow for n in meta["outlets"]} if inflow > 0 else {}
     imbalance = abs(sum(flow.values())) / inflow if inflow > 0 else math.inf
     anatomical = {s["zone"]: rho * value(f"p_{s['zone']}") for s in meta.get("anatomical_sections") or []}
-    wss = wall_shear_stats(case, meta, threshold) if meta.get("wall") else None
+    wss, note = None, ""
+    if meta.get("wall"):
+        try:
+            wss = wall_shear_stats(case, meta, threshold)
+        except FormatError as exc:  # no field written yet: report the rest
+            note = str(exc)
     return CaseReport(str(case), meta["solver"], rho, end, start, pressure, flow, split, imbalance, anatomical, wss,
-                      series)
+                      series, note)
 
 
 def wall_shear_stats(case, meta: dict, threshold_pa: float) -> WallShearStats:
