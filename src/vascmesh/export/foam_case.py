@@ -24,6 +24,10 @@ Boundary conditions
 - Wall: noSlip.
 - A three-element (RCR) Windkessel outlet is not offered: OpenFOAM v1912 has no
   Windkessel boundary condition and Debian's build cannot compile ``coded`` ones.
+  v1912's ``exprFixedValue`` with ``storedVariables`` can integrate the RCR equation
+  explicitly (tried on a pulsatile tube: it runs and follows the ODE within 2 %, but the
+  explicit coupling makes the outlet pressure oscillate from one time step to the next),
+  so it is left out until it can be made stable.
 
 Numerics chosen from the mesh
 -----------------------------
