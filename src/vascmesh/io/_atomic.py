@@ -211,15 +211,6 @@ class Transaction:
             old.discard()
         self.steps.append(step)
 
-    def holds(self, path: Path) -> bool:
-        """True when ``path`` lies inside a folder staged by this transaction."""
-        path = _absolute(path)
-        for step in self.steps:
-            folder = step.temp if step.kind == "dir" else None
-            if folder is not None and (path == folder or folder in path.parents):
-                return True
-        return False
-
     def commit(self) -> None:
         if not self.steps:
             return
@@ -319,6 +310,12 @@ def _check_folder(path: Path) -> None:
         raise WriteError(f"{path}: is a folder; give a file name")
 
 
+def _inside_temporary(path) -> bool:
+    """True when ``path`` lies in a temporary folder (a case being built, or staged): such a
+    file is written at once, since its folder is renamed into place as a whole."""
+    return any(_TEMP.match(parent.name) for parent in _absolute(path).parents)
+
+
 def new_temp_dir(target) -> Path:
     """A new temporary folder beside ``target`` (mode 0777 minus the umask), named as a vascmesh temporary."""
     target = Path(target)
@@ -363,7 +360,7 @@ def atomic_path(path, suffix: str | None = None):
         _remove(holder)
         raise
     transaction = _CURRENT.get()
-    if transaction is not None and not transaction.holds(path):
+    if transaction is not None and not _inside_temporary(path):
         transaction.stage(_Step(temp, path, "file", holder))
         return
     try:
@@ -394,7 +391,7 @@ def commit_dir(temp, target) -> None:
     """
     step = _Step(Path(temp), Path(target), "dir")
     transaction = _CURRENT.get()
-    if transaction is not None and not transaction.holds(target):
+    if transaction is not None and not _inside_temporary(target):
         transaction.stage(step)
         return
     try:

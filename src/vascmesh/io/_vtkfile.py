@@ -126,11 +126,15 @@ def _counted_cells(path, values: np.ndarray, n_cells: int, what: str, line=None)
     bad = np.flatnonzero(counts < 0)
     if bad.size:
         raise ReadError(path, f"{what}: cell {int(bad[0])} has size {int(counts[bad[0]])}", line=line)
-    if starts.shape[0] != n_cells or int(starts[-1]) + 1 + int(counts[-1]) != size:
-        found = starts.shape[0]
-        raise ReadError(path, f"{what}: the header announces {n_cells} cells in {size} values, but the cell sizes "
-                              f"give {found} cell(s) that {'overrun' if int(starts[-1]) + 1 + int(counts[-1]) > size else 'do not fill'} "
-                              "them", line=line)
+    ends = starts + 1 + counts
+    over = np.flatnonzero(ends > size)
+    if over.size:
+        k = int(over[0])
+        raise ReadError(path, f"{what}: cell {k} claims {int(counts[k]):,} points, only {size - int(starts[k]) - 1:,} "
+                              f"values follow (the header announces {n_cells} cells in {size} values)", line=line)
+    if starts.shape[0] != n_cells or int(ends[-1]) != size:
+        raise ReadError(path, f"{what}: the header announces {n_cells} cells in {size} values, the cell sizes give "
+                              f"{starts.shape[0]} cells in {int(ends[-1])} values", line=line)
     keep = np.ones(size, dtype=bool)
     keep[starts] = False
     offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
