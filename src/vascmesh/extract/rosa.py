@@ -388,7 +388,8 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
             n = n if np.dot(positions[node] - c0, n) >= 0 else -n
             hit = _ray_hit(pts, prep.faces, c0, n)
             if np.isfinite(hit) and hit < 4 * rr + np.linalg.norm(positions[node] - c0):
-                positions[node] = c0 + hit * n
+                # just inside the cap (the wall itself is no lumen point)
+                positions[node] = c0 + max(hit - _CAP_INSET * rr, 0.5 * hit) * n
                 radii[node] = rr
                 radius_from_cut[node] = True
             break
@@ -427,6 +428,8 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         _, nn = cKDTree(out_xyz[others]).query(out_xyz[key_ids])
         out_r[key_ids] = out_r[others[nn]]
 
+    out_xyz, out_r, out_edges, bridged = _keep_inside(out_xyz, out_r, out_edges, prep)
+
     # --- orient from the inlet
     root = node_index[root_node]
     n_out = out_xyz.shape[0]
@@ -442,6 +445,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         report["level_spacing_mm"] = h
         report["subdivisions_for_the_skeleton"] = n_subdivide
         report["furcations_placed_by"] = placement
+        report["edges_bridged_inside"] = bridged
         report["sections"] = int(all_xyz.shape[0])
         report["sections_in_joints_or_ends"] = int(all_xyz.shape[0] - sum(len(x) for x in chain_trusted))
         report["sections_psi_below_threshold"] = int((valid & (psi < linearity_threshold)).sum())
@@ -449,6 +453,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     return net.with_warnings(*warnings) if warnings else net
 
 
+_CAP_INSET = 0.1  # radii: a closed end's point lies this far inside its cap
 _REFINE_ABOVE = 1.5  # level spacing / smallest radius above which the surface is subdivided (cerebral: 1.3)
 _LEVELS_PER_RADIUS = 1.5  # levels per smallest radius on a subdivided surface
 _REFINE_MAX_FACES = 2_000_000
@@ -500,6 +505,71 @@ def _retry_failed_cuts(cutter, sec, xyz, tangent, radius, owner, chains, positio
     for name in ("centroid", "radius", "mean_distance", "normal", "rosa_point", "valid", "inscribed", "lobe_ratio",
                  "aspect"):
         getattr(sec, name)[retry[better]] = getattr(again, name)[better]
+
+
+def _keep_inside(xyz, radius, edges, prep, step_r=0.25, clearance_r=0.25, trigger_r=0.02, rounds=3):
+    """No straight chord of the centerline leaves the lumen: bridge those that do inside it.
+
+    Every edge is sampled every ``step_r`` radii and the samples' signed distances to the wall
+    (:class:`vascmesh.io.radius.WallDistance`, negative inside the outward prepared
+    surface) are evaluated in one call.  An edge with a sample outside the lumen or closer to
+    the wall than ``trigger_r`` radii is replaced by a path through its samples, each pushed
+    along the distance gradient (central differences) until it lies ``clearance_r`` radii inside:
+    the chord bent inwards along the wall, towards the medial axis.  ``rounds`` passes.
+
+    Returns the new points, radii (interpolated along the edge), edges and the number of edges
+    bridged.
+    """
+    from vascmesh.io.radius import WallDistance
+
+    wall = WallDistance(prep.points, prep.faces)
+    bridged = 0
+    for _ in range(rounds):
+        a, b = xyz[edges[:, 0]], xyz[edges[:, 1]]
+        r_edge = 0.5 * (radius[edges[:, 0]] + radius[edges[:, 1]])
+        n = np.maximum(np.ceil(np.linalg.norm(b - a, axis=1) / (step_r * np.maximum(r_edge, 1e-300))), 2).astype(int)
+        e = np.repeat(np.arange(edges.shape[0]), n - 1)
+        t = (np.arange(e.shape[0]) - np.repeat(np.cumsum(n - 1) - (n - 1), n - 1) + 1) / n[e]
+        sample = a[e] + t[:, None] * (b - a)[e]
+        sample_r = radius[edges[e, 0]] * (1 - t) + radius[edges[e, 1]] * t
+        d = wall(sample)
+        bad_edge = np.unique(e[d > -trigger_r * sample_r])
+        if bad_edge.size == 0:
+            break
+        fix = np.isin(e, bad_edge)
+        p, pr, pe, pt = sample[fix], sample_r[fix], e[fix], t[fix]
+        moved = np.zeros(p.shape[0], dtype=bool)
+        for _ in range(4):
+            h = 0.05 * pr[:, None]
+            probes = np.concatenate([p] + [p + sgn * h * np.eye(3)[k] for k in range(3) for sgn in (1, -1)])
+            dist = wall(probes).reshape(7, -1)
+            grad = np.stack([(dist[1 + 2 * k] - dist[2 + 2 * k]) / (2 * h[:, 0]) for k in range(3)], 1)
+            grad /= np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-300)
+            push = np.maximum(dist[0] + clearance_r * pr, 0.0)
+            if not (push > 1e-3 * pr).any():
+                break
+            moved |= push > 1e-3 * pr
+            p = p - push[:, None] * grad
+        # only the samples that had to move become points (the rest of the chord was inside)
+        p, pr, pe, pt = p[moved], pr[moved], pe[moved], pt[moved]
+        if p.shape[0] == 0:
+            break
+        # the bridged edges: a -> pushed samples -> b, in order along each edge
+        new_ids = xyz.shape[0] + np.arange(p.shape[0])
+        xyz = np.concatenate([xyz, p])
+        radius = np.concatenate([radius, pr])
+        order = np.lexsort((pt, pe))
+        pe, new_ids = pe[order], new_ids[order]
+        first = np.r_[True, pe[1:] != pe[:-1]]
+        last = np.r_[pe[1:] != pe[:-1], True]
+        chain = np.stack([new_ids[:-1], new_ids[1:]], 1)[~last[:-1]]
+        head = np.stack([edges[pe[first], 0], new_ids[first]], 1)
+        tail = np.stack([new_ids[last], edges[pe[last], 1]], 1)
+        keep = np.ones(edges.shape[0], dtype=bool)
+        keep[np.unique(pe)] = False
+        edges = np.concatenate([edges[keep], head, chain, tail])
+        bridged += int(np.unique(pe).size)
+    return xyz, radius, edges, bridged
 
 
 def _mls_branch(start, centres, end, radius, spacing, bandwidth_r=1.0):

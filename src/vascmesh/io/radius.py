@@ -39,31 +39,42 @@ def _polydata(points: np.ndarray, faces: np.ndarray):
     return polydata
 
 
-def signed_wall_distance(points, surface_points, surface_faces) -> np.ndarray:
-    """Signed distance (mm) from each point to the nearest point of a triangle surface.
+class WallDistance:
+    """Signed distance to a triangle surface, its cell locator built once for many calls.
 
     Parameters
     ----------
-    points : (N, 3) query points.
     surface_points, surface_faces : the surface, (V, 3) and (F, 3); the sign is negative on the
         side the triangles' normals point away from (inside, for an outward-wound surface).
+    """
+
+    def __init__(self, surface_points, surface_faces):
+        from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
+
+        self._distance = vtkImplicitPolyDataDistance()
+        self._distance.SetInput(_polydata(surface_points, surface_faces))
+
+    def __call__(self, points) -> np.ndarray:
+        """(N,) signed distances of ``points`` (N, 3), in the units of the surface."""
+        from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+        from vtkmodules.vtkCommonCore import vtkDoubleArray
+
+        points = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        if points.shape[0] == 0:
+            return np.zeros(0)
+        out = vtkDoubleArray()
+        self._distance.FunctionValue(numpy_to_vtk(points, deep=True), out)
+        return vtk_to_numpy(out).astype(np.float64).copy()
+
+
+def signed_wall_distance(points, surface_points, surface_faces) -> np.ndarray:
+    """Signed distance from each point to the nearest point of a triangle surface (see :class:`WallDistance`).
 
     Returns
     -------
-    (N,) signed distances, in the units of the inputs.
+    (N,) signed distances, in the units of the inputs (negative inside an outward-wound surface).
     """
-    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-    from vtkmodules.vtkCommonCore import vtkDoubleArray
-    from vtkmodules.vtkFiltersCore import vtkImplicitPolyDataDistance
-
-    points = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-    if points.shape[0] == 0:
-        return np.zeros(0)
-    distance = vtkImplicitPolyDataDistance()
-    distance.SetInput(_polydata(surface_points, surface_faces))
-    out = vtkDoubleArray()
-    distance.FunctionValue(numpy_to_vtk(points, deep=True), out)
-    return vtk_to_numpy(out).astype(np.float64).copy()
+    return WallDistance(surface_points, surface_faces)(points)
 
 
 def _oriented(surface):
