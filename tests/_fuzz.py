@@ -233,6 +233,11 @@ def _nifti(gz: bool) -> dict:
 
 def seeds() -> list[Case]:
     """Small valid files of every format: the starting points of the mutations."""
+    return [dataclasses.replace(c, files=dict(c.files)) for c in _seeds()]
+
+
+@functools.lru_cache(maxsize=1)
+def _seeds() -> tuple[Case, ...]:
     out = [
         Case("swc", {"t.swc": SWC}, "t.swc", "network"),
         Case("ideal", {"i.txt": IDEAL}, "i.txt", "network"),
@@ -265,7 +270,7 @@ def seeds() -> list[Case]:
         Case("nii", _nifti(False), "img.nii", "image"),
         Case("nii-gz", _nifti(True), "img.nii.gz", "image"),
     ]
-    return out
+    return tuple(out)
 
 
 # -------------------------------------------------------------------------- mutation
@@ -286,7 +291,7 @@ _NUMBER = re.compile(rb"-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
 def mutate(rng: np.random.Generator, data: bytes, others: list[bytes]) -> bytes:
     """One random damage of ``data`` (see the module docstring)."""
     n = len(data)
-    kind = int(rng.integers(12))
+    kind = int(rng.integers(14))
     if n == 0:
         return bytes(rng.integers(0, 256, int(rng.integers(1, 64)), dtype=np.uint8))
     if kind == 0:  # flip bytes
@@ -318,6 +323,29 @@ def mutate(rng: np.random.Generator, data: bytes, others: list[bytes]) -> bytes:
             out = out[:m.start()] + value + out[m.end():]
             break
         return out
+    if kind in (12, 13):  # plausible numbers: scaled, negated or rounded (often still a valid file)
+        matches = list(_NUMBER.finditer(data[:65536]))
+        if not matches:
+            return data
+        out = bytearray()
+        last = 0
+        chosen = set(int(k) for k in rng.choice(len(matches), size=min(len(matches), int(rng.integers(1, 6))),
+                                                replace=False))
+        for k, m in enumerate(matches):
+            if k not in chosen:
+                continue
+            try:
+                value = float(m.group())
+            except ValueError:
+                continue
+            if kind == 12:
+                value *= float(10.0 ** rng.uniform(-2, 2)) * (-1 if rng.random() < 0.2 else 1)
+                text = f"{value:.6g}".encode()
+            else:
+                text = str(int(round(value)) + int(rng.integers(-2, 3))).encode()
+            out += data[last:m.start()] + text
+            last = m.end()
+        return bytes(out + data[last:])
     lines = data.split(b"\n")
     if kind == 8:  # hostile header line inserted
         at = int(rng.integers(min(len(lines), 12) + 1))
@@ -757,10 +785,22 @@ def cli_cases(base: list[Case], count: int, seed: int, commands=None) -> list[Ca
                                        "{dir}/s.png"]],
     }
     rng = np.random.default_rng(seed + 1)
+    centres = {}
+    for case in base:  # slice through the middle of each seed image
+        if case.kind == "image":
+            with tempfile.TemporaryDirectory() as folder:
+                for name, data in case.files.items():
+                    (Path(folder) / name).write_bytes(data)
+                from vascmesh import image
+
+                bounds = image.load(Path(folder) / case.target).bounds_mm
+                centres[case.id] = ",".join(f"{v:.6g}" for v in bounds.mean(axis=0))
     out = []
     for k, case in enumerate(mutated_cases(count, seed, base)):
         options = commands[case.kind.split(":")[0]]
         argv = options[int(rng.integers(len(options)))]
+        family = case.id.split("#", 1)[0]
+        argv = [centres.get(family, a) if a == "0,0,0" else a for a in argv]
         out.append(Case(case.id, case.files, case.target, "cli:" + json.dumps(argv)))
     return out
 

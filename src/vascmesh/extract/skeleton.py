@@ -159,7 +159,8 @@ def reeb_skeleton(points, faces, edges, g, h) -> ReebSkeleton:
     mid = 0.5 * (q_pos[seg_a[on_ring]] + q_pos[seg_b[on_ring]])
     seg_loop = loop_of_q[seg_a[on_ring]]
     perim = np.bincount(seg_loop, weights=seg_len, minlength=n_loops)
-    loop_c = np.stack([np.bincount(seg_loop, weights=seg_len * mid[:, k], minlength=n_loops) for k in range(3)], 1)
+    loop_c = np.stack([np.bincount(seg_loop, weights=seg_len * mid[:, k], minlength=n_loops) for k in range(3)],
+                      1).astype(float)  # bincount of nothing is int64
     loop_c /= np.maximum(perim, 1e-300)[:, None]
     band_vertex = band_of[:n]
     cnt = np.bincount(band_vertex, minlength=n_bands).astype(float)

@@ -276,6 +276,8 @@ def _ascii_face(tokens, props, k) -> list[int]:
             raise ValueError
         if j == k:
             out = [int(t) for t in tokens[at + 1:at + 1 + n]]
+            if any(not -(2**62) < v < 2**62 for v in out):
+                raise ValueError("index beyond 64-bit range")
         at += 1 + n
     if at != len(tokens):
         raise ValueError
