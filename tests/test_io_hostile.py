@@ -551,3 +551,13 @@ def test_obj_negative_indices_and_bad_indices(tmp_path):
     with pytest.raises(ReadError, match="vertex 4") as info:
         read_surface(path)
     assert info.value.line == 4
+
+
+def test_undirected_merge_that_closes_a_loop_is_reported_and_oriented(tmp_path):
+    """A node/edge pair whose last point lies on its first: merged, the loop reported, one inlet kept."""
+    (tmp_path / "p_nds.txt").write_text("0 0 0 1.2\n2 0 0 1.1\n2 2 0 1.0\n0 2 0 0.9\n0 0 0 0.8\n")
+    (tmp_path / "p_edg.txt").write_text("0 1\n1 2\n2 3\n3 4\n")
+    net = vascmesh.read(tmp_path / "p_nds.txt")
+    assert net.n_points == 4 and net.topology().loops == 1
+    assert any("closes 1 loop" in w for w in net.warnings)
+    assert net.topology().inlets.tolist() == [0]  # oriented from the largest radius: not a cycle without inlet

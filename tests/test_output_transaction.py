@@ -220,3 +220,21 @@ def test_write_png_refuses_other_suffixes(tmp_path):
     with pytest.raises(WriteError, match="name the file .png"):
         write_png(np.zeros((4, 4)), tmp_path / "s.jpg")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_journal_never_moves_a_file_onto_a_target_elsewhere(tmp_path):
+    """A crafted journal in a shared folder naming a target outside it is dropped, the target untouched."""
+    host, dead = _atomic._host(), _dead_pid()
+    victim = tmp_path / "home" / "important.txt"
+    victim.parent.mkdir()
+    victim.write_text("mine")
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    holder = shared / f".important.txt.vascmesh-{host}-{dead}-00000001.tmp"
+    holder.mkdir()
+    (holder / "important.txt").write_text("planted")
+    journal = shared / f".vascmesh-{host}-{dead}-00000002.commit"
+    journal.write_text(json.dumps({"steps": [[str(holder / "important.txt"), str(victim), "file", str(holder)]],
+                                   "journals": [str(journal)]}))
+    assert recover(shared) == []
+    assert victim.read_text() == "mine" and not journal.exists() and not holder.exists()

@@ -114,7 +114,8 @@ def recover(folder) -> list[Path]:
         return done
     for entry in entries:
         match = _JOURNAL.match(entry.name)
-        if match is None or match.group("host") != host or _alive(int(match.group("pid"))):
+        if match is None or match.group("host") != host or _alive(int(match.group("pid"))) or \
+                not _ours(Path(entry.path)):
             continue
         if match.group("part"):  # a journal being written when its process died: nothing was renamed
             with contextlib.suppress(OSError):
@@ -123,22 +124,41 @@ def recover(folder) -> list[Path]:
         done.extend(_roll_forward(Path(entry.path)))
     for entry in entries:
         match = _TEMP.match(entry.name)
-        if match is None or match.group("host") != host or _alive(int(match.group("pid"))):
+        if match is None or match.group("host") != host or _alive(int(match.group("pid"))) or \
+                not _ours(Path(entry.path)):
             continue
         _remove(Path(entry.path))
     return done
 
 
-def _roll_forward(journal: Path) -> list[Path]:
+def _ours(path: Path) -> bool:
     try:
+        return os.lstat(path).st_uid == os.getuid()
+    except OSError:
+        return False
+
+
+def _roll_forward(journal: Path) -> list[Path]:
+    """Complete the renames a journal lists.  Only a journal and temporaries of this user,
+    each temporary beside its target, are trusted: in a shared folder another user's
+    file must never be moved onto one of ours."""
+    try:
+        if not _ours(journal):
+            raise ValueError("another user's journal")
         record = json.loads(journal.read_text())
         steps = [_Step(Path(t), Path(d), str(k), Path(h) if h else None) for t, d, k, h in record["steps"]]
-        if any(not (is_temporary(s.temp) or is_temporary(s.temp.parent)) for s in steps):
-            raise ValueError("not a vascmesh journal")
+        for s in steps:
+            folder = s.temp if s.kind == "dir" else s.holder
+            if folder is None or not is_temporary(folder) or folder.parent != s.target.parent or \
+                    (s.kind != "dir" and s.temp.parent != folder) or (folder.exists() and not _ours(folder)):
+                raise ValueError("not a vascmesh journal")
         journals = [Path(p) for p in record["journals"]]
+        if any(not _JOURNAL.match(p.name) for p in journals):
+            raise ValueError("not a vascmesh journal")
     except (OSError, ValueError, KeyError, TypeError):
-        with contextlib.suppress(OSError):
-            journal.unlink()
+        if _ours(journal):  # unusable: drop it, touching nothing it names
+            with contextlib.suppress(OSError):
+                journal.unlink()
         return []
     done = []
     for step in steps:
