@@ -25,8 +25,19 @@ Richardson extrapolation of the inlet pressure from the three finest meshes (Cel
 al. 2008, J. Fluids Eng. 130:078001: apparent order by fixed-point iteration for
 non-uniform refinement ratios r = (N_fine / N_coarse)^(1/3)).
 
-Measured (2 shared cores, OpenFOAM v1912, this script's defaults), recorded in the
-issue's closing note.
+Measured (OpenFOAM v1912, one core of a shared 2-core machine, this script's defaults;
+seconds are wall time of simpleFoam):
+
+    resolution       cells  iterations  seconds  p_inlet Pa  p_anat Pa  split % (outlet 0/1/2)   WSS Pa
+    16:0.5:2,2       28960     107         21     1779.40    1763.85   58.602 / 16.273 / 25.125  5.6776
+    24:0.4:2,2       59928     111         32     1759.39    1744.44   58.532 / 16.320 / 25.149  5.6889
+    32:0.3:3,3      154368     132        232     1751.53    1736.85   58.478 / 16.378 / 25.144  5.7611
+    48:0.25:4,4     381216     174        919     1748.78    1734.57   58.458 / 16.418 / 25.124  5.7966
+
+    vs the finest: 29 k cells 1.75 % / 0.145 pp / 2.05 %; 60 k cells 0.61 % / 0.099 pp / 1.86 %
+    (the smallest within 1 % / 0.3 pp / 5 %); 154 k cells 0.16 % / 0.040 pp / 0.61 %.
+    Richardson (three finest): 1747.12 Pa, apparent order 3.25, finest within 0.095 %.
+    Flux imbalance 7e-9 to 7e-8; max non-orthogonality 51.8-55.9 degrees (plain corrected).
 """
 
 from __future__ import annotations
