@@ -28,6 +28,7 @@ from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 from vascmesh.errors import ExtractionError
+from vascmesh.extract._unique import unique
 
 
 @dataclass(eq=False)
@@ -76,11 +77,28 @@ def merge_duplicates(points: np.ndarray, faces: np.ndarray, epsilon: float):
     return merged / counts[:, None], label[faces], n - n_groups
 
 
+def unique_edges(faces: np.ndarray, n_points: int) -> np.ndarray:
+    """(M, 2) unique undirected edges of the triangles, sorted pairs in lexicographic order.
+
+    Through 1-D keys ``lo * n + hi`` (``np.unique(axis=0)`` sorts rows: ~10x slower, 2 s of a
+    190 k-vertex surface's pre-processing).
+    """
+    a = faces.reshape(-1)
+    b = faces[:, [1, 2, 0]].reshape(-1)
+    key = unique(np.minimum(a, b).astype(np.int64) * n_points + np.maximum(a, b))
+    return np.stack([key // n_points, key % n_points], axis=1)
+
+
 def _clean_faces(faces):
     """Drop triangles with a repeated vertex and repeated triangles (any winding)."""
     ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     faces = faces[ok]
-    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    tri = np.sort(faces, axis=1).astype(np.int64)
+    n = int(tri.max()) + 1 if tri.size else 1
+    if n < 2**21:  # one int64 key per triangle (n^3 < 2^63)
+        _, first = np.unique((tri[:, 0] * n + tri[:, 1]) * n + tri[:, 2], return_index=True)
+    else:
+        _, first = np.unique(tri, axis=0, return_index=True)
     return faces[np.sort(first)], int((~ok).sum()), int(ok.sum() - first.shape[0])
 
 
@@ -156,7 +174,7 @@ def boundary_loops(faces: np.ndarray, n_points: int) -> list[np.ndarray]:
     graph = sparse.coo_matrix((np.ones(src.shape[0]), (src, dst)), shape=(n_points, n_points))
     n_comp, label = csgraph.connected_components(graph, directed=False)
     loops = []
-    on = np.unique(np.concatenate([src, dst]))
+    on = unique(np.concatenate([src, dst]))
     for c in np.unique(label[on]).tolist():  # one per open end
         verts = on[label[on] == c]
         start = int(verts[0])
@@ -237,7 +255,7 @@ def preprocess(surface, epsilon_rel: float = 1e-6, cap_angle_deg: float = 3.0, c
         raise ExtractionError(f"{where}: fewer than 4 non-degenerate triangles")
 
     faces, n_flipped, n_nonmanifold, comp = make_winding_consistent(faces, points.shape[0])
-    n_edges_total = np.unique(np.sort(np.stack([faces.reshape(-1), faces[:, [1, 2, 0]].reshape(-1)], 1), 1), axis=0).shape[0]
+    n_edges_total = unique_edges(faces, points.shape[0]).shape[0]
     if n_nonmanifold > max(2, 0.01 * n_edges_total):
         raise ExtractionError(f"{where}: non-manifold surface: {n_nonmanifold} edges are shared by more than "
                               f"two triangles (of {n_edges_total}); repair the mesh first")
@@ -250,7 +268,7 @@ def preprocess(surface, epsilon_rel: float = 1e-6, cap_angle_deg: float = 3.0, c
         faces = faces[keep]
 
     # Outward: positive signed volume of the surface (closed) or of its cone to the centroid (open).
-    centre = points[np.unique(faces)].mean(axis=0)
+    centre = points[unique(faces)].mean(axis=0)
     p0, p1, p2 = (points[faces[:, k]] - centre for k in range(3))
     if np.einsum("ij,ij->i", p0, np.cross(p1, p2)).sum() < 0:
         faces = faces[:, [0, 2, 1]]
@@ -278,7 +296,7 @@ def preprocess(surface, epsilon_rel: float = 1e-6, cap_angle_deg: float = 3.0, c
         n_caps = int((cap_centre & np.isin(np.arange(n_points), faces[cap_faces])).sum())
         faces = faces[~cap_faces]
 
-    used = np.unique(faces)
+    used = unique(faces)
     old_to_new = np.full(n_points, -1, dtype=np.int64)
     old_to_new[used] = np.arange(used.shape[0])
     points = points[used]
@@ -293,7 +311,7 @@ def preprocess(surface, epsilon_rel: float = 1e-6, cap_angle_deg: float = 3.0, c
 
     loops = boundary_loops(faces, points.shape[0])
     _check_holes(where, points, faces, face_normals, loops, hole_tolerance)
-    edges = np.unique(np.sort(np.stack([faces.reshape(-1), faces[:, [1, 2, 0]].reshape(-1)], 1), 1), axis=0)
+    edges = unique_edges(faces, points.shape[0])
     report = {
         "vertices_in": vertices_in,
         "duplicates_merged": int(n_merged),
@@ -330,9 +348,7 @@ def subdivide(points: np.ndarray, faces: np.ndarray, edges: np.ndarray):
     new_points = np.concatenate([points, 0.5 * (points[edges[:, 0]] + points[edges[:, 1]])])
     new_faces = np.concatenate([np.stack([a, ab, ca], 1), np.stack([ab, b, bc], 1), np.stack([ca, bc, c], 1),
                                 np.stack([ab, bc, ca], 1)])
-    new_edges = np.unique(np.sort(np.stack([new_faces.reshape(-1), new_faces[:, [1, 2, 0]].reshape(-1)], 1), 1),
-                          axis=0)
-    return new_points, new_faces, new_edges
+    return new_points, new_faces, unique_edges(new_faces, new_points.shape[0])
 
 
 def _check_holes(where, points, faces, face_normals, loops, tolerance):

@@ -510,9 +510,9 @@ def _retry_failed_cuts(cutter, sec, xyz, tangent, radius, owner, chains, positio
 def _keep_inside(xyz, radius, edges, prep, step_r=0.25, clearance_r=0.25, trigger_r=0.02, rounds=3):
     """No straight chord of the centerline leaves the lumen: bridge those that do inside it.
 
-    Every edge is sampled every ``step_r`` radii and the samples' signed distances to the wall
-    (:class:`vascmesh.io.radius.WallDistance`, negative inside the outward prepared
-    surface) are evaluated in one call.  An edge with a sample outside the lumen or closer to
+    Every edge not covered by the wall-distance balls of its two ends is sampled every ``step_r``
+    radii and the samples' signed distances to the wall (:class:`vascmesh.io.radius.WallDistance`,
+    negative inside the outward prepared surface) are evaluated in one call.  An edge with a sample outside the lumen or closer to
     the wall than ``trigger_r`` radii is replaced by a path through its samples, each pushed
     along the distance gradient (central differences) until it lies ``clearance_r`` radii inside:
     the chord bent inwards along the wall, towards the medial axis.  ``rounds`` passes.
@@ -527,7 +527,13 @@ def _keep_inside(xyz, radius, edges, prep, step_r=0.25, clearance_r=0.25, trigge
     for _ in range(rounds):
         a, b = xyz[edges[:, 0]], xyz[edges[:, 1]]
         r_edge = 0.5 * (radius[edges[:, 0]] + radius[edges[:, 1]])
-        n = np.maximum(np.ceil(np.linalg.norm(b - a, axis=1) / (step_r * np.maximum(r_edge, 1e-300))), 2).astype(int)
+        # the ball of radius |d| about a point inside lies inside the lumen: an edge whose end
+        # balls cover it (|d_a| + |d_b| >= its length, both inside) needs no samples
+        d_end = wall(xyz)
+        length = np.linalg.norm(b - a, axis=1)
+        covered = (d_end[edges[:, 0]] < 0) & (d_end[edges[:, 1]] < 0) & (
+            -(d_end[edges[:, 0]] + d_end[edges[:, 1]]) >= length + 2 * trigger_r * r_edge)
+        n = np.where(covered, 1, np.maximum(np.ceil(length / (step_r * np.maximum(r_edge, 1e-300))), 2)).astype(int)
         e = np.repeat(np.arange(edges.shape[0]), n - 1)
         t = (np.arange(e.shape[0]) - np.repeat(np.cumsum(n - 1) - (n - 1), n - 1) + 1) / n[e]
         sample = a[e] + t[:, None] * (b - a)[e]
@@ -573,11 +579,13 @@ def _keep_inside(xyz, radius, edges, prep, step_r=0.25, clearance_r=0.25, trigge
 
 
 def _mls_branch(start, centres, end, radius, spacing, bandwidth_r=1.0):
-    """Interior points of one branch after 1-D MLS smoothing (quadratic, Gaussian width 1 r).
+    """Interior points of one branch after 1-D MLS smoothing of the centres (quadratic, Gaussian width 1 r).
 
     The trustworthy section centres are already about ``spacing`` radii apart, so the
     MLS step of Shi, Guo et al. only smooths here (it does not need to thin); the key
-    points ``start`` and ``end`` anchor the arc length but are not moved.
+    points ``start`` and ``end`` anchor the arc length but are not moved.  The radii are the
+    sections' own (area-equivalent, already smooth): a 1 r smoothing flattened a short 70 %
+    stenosis' throat radius by 10 % and a dilation's peak by 15 %.
     """
     from vascmesh.extract.curves import mls_resample
 
@@ -585,8 +593,7 @@ def _mls_branch(start, centres, end, radius, spacing, bandwidth_r=1.0):
         return centres, radius
     xyz = np.concatenate([start[None], centres, end[None]])
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])[1:-1]
-    fit = mls_resample(s, np.concatenate([centres, radius[:, None]], axis=1), s, bandwidth_r * radius)
-    return fit[:, :3], fit[:, 3]
+    return mls_resample(s, centres, s, bandwidth_r * radius), radius
 
 
 def _ray_hit(points, faces, origin, direction):

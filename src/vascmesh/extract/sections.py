@@ -34,6 +34,8 @@ from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
+from vascmesh.extract._unique import unique
+
 
 @dataclass(eq=False)
 class Sections:
@@ -148,7 +150,7 @@ class SectionCutter:
         sample, qid = sample[close], qid[close]
         # a long triangle has several samples near a query: keep each (query, triangle) pair once
         single = self.sample_single[sample]
-        pair = np.unique(qid[~single] * self.faces.shape[0] + self.sample_tri[sample[~single]])
+        pair = unique(qid[~single] * self.faces.shape[0] + self.sample_tri[sample[~single]])
         tri = np.concatenate([self.sample_tri[sample[single]], pair % self.faces.shape[0]])
         qid = np.concatenate([qid[single], pair // self.faces.shape[0]])
         corners = self.points[self.faces[tri]]  # (M, 3, 3)

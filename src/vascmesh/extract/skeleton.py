@@ -20,6 +20,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from vascmesh.extract._unique import unique
+
 
 @dataclass(eq=False)
 class ReebSkeleton:
@@ -148,8 +150,8 @@ def reeb_skeleton(points, faces, edges, g, h) -> ReebSkeleton:
     above = band_of[up]
     # unique (loop, band) pairs through 1-D keys (np.unique(axis=0) sorts rows: 10x slower)
     ring = ~on_arc
-    pair_key = np.unique(np.concatenate([loop_of_q[ring] * n_bands + below[ring],
-                                         loop_of_q[ring] * n_bands + above[ring]]))
+    pair_key = unique(np.concatenate([loop_of_q[ring] * n_bands + below[ring],
+                                      loop_of_q[ring] * n_bands + above[ring]]))
     pairs = np.stack([pair_key // n_bands, n_loops + pair_key % n_bands], 1)
     n_nodes = n_loops + n_bands
 
