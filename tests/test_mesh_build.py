@@ -288,7 +288,7 @@ def test_int32_connectivity_and_quality_of_the_assembled_cells():
     mesh = build(helix_tube(), nodes=16, density=0.5, counts=(2, 2))
     assert mesh.hexahedra.dtype == np.int32 and mesh.boundary_faces.dtype == np.int32
     np.testing.assert_allclose(mesh.cell_quality, scaled_jacobian(mesh.points, mesh.hexahedra), atol=1e-12)
-    assert set(mesh.timings) >= {"furcation blocks", "vessel sections", "vessel sweeps", "quality", "assembly"}
+    assert set(mesh.timings) >= {"furcation blocks", "vessel sweeps", "assembly"}
 
 
 def test_chunked_assembly_is_independent_of_the_chunk_size(monkeypatch, examples):
@@ -299,7 +299,7 @@ def test_chunked_assembly_is_independent_of_the_chunk_size(monkeypatch, examples
     import vascmesh.io as vio
     from vascmesh import model as vmodel
 
-    build_module = importlib.import_module("vascmesh.mesh.build")  # the module, not the function
+    build_module = importlib.import_module("vascmesh.mesh.assembly")
 
     fitted = vmodel.fit(vio.read(examples / "ideal_bifurcation.txt"))
     reference = build(fitted, nodes=16)
@@ -321,7 +321,7 @@ def test_sharp_bend_is_repaired_by_smoothing_the_section_normals():
     assert raw.min() < -0.2
     with pytest.raises(MeshError):  # proof that the raw sweep inverts: repair disabled
         import importlib
-        build_module = importlib.import_module("vascmesh.mesh.build")
+        build_module = importlib.import_module("vascmesh.mesh.parts")
         original = build_module.smooth_section_normals
         build_module.smooth_section_normals = lambda c, n, r: (n, None)
         try:

@@ -148,17 +148,17 @@ def test_ica_min_scaled_jacobian_target(ica):
 
 
 def test_block_optimisation_raises_the_minimum_and_keeps_the_shared_sections():
-    from vascmesh.mesh import furcation as fur
+    from vascmesh.mesh import blocks as blk, bifurcation as bif, furcation as fur
     from vascmesh.mesh.section import ogrid_template
 
     model = y_bifurcation(angle_deg=55.0)
     f = model.furcations[0]
     template = ogrid_template(24, (0.2, 0.4, 0.4), (2, 2))
     raw = fur.furcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35, optimise=False)
-    store, hexes, fixed, wall = fur.block_cells(raw, template)
+    store, hexes, fixed, wall = blk.block_cells(raw, template)
     before = store.points()
     opt = fur.furcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35)
-    store2, hexes2, _, _ = fur.block_cells(opt, template)
+    store2, hexes2, _, _ = blk.block_cells(opt, template)
     after = store2.points()
     np.testing.assert_array_equal(hexes, hexes2)
     sj_before, sj_after = scaled_jacobian(before, hexes), scaled_jacobian(after, hexes)
@@ -218,7 +218,7 @@ def test_tube_coordinates_round_trip_past_the_tube_ends():
     """Tube coordinates (tau, X, Y, Z) give every point back exactly, also points ahead
     of every normal plane of a bent tube and behind its start (which the first-normal-
     plane coordinates sent to tau = 1 or flattened onto the start plane)."""
-    from vascmesh.mesh.furcation import _Tube
+    from vascmesh.mesh.tube import TubeFrame as _Tube
 
     # a quarter circle of radius 3 in the xz plane, tube radius 0.5
     bend = Hermite4D(np.r_[0, 0, 0, 0.5], np.r_[3.0, 0, 3.0, 0.5], np.r_[0, 0, 4.7, 0], np.r_[4.7, 0, 0, 0])
@@ -241,7 +241,7 @@ def test_split_at_equal_arc_length_for_unequal_daughters():
     """The split section is placed at equal arc length along both tubes: with one daughter
     cut 3 times farther than the other, its tube parameter there is about 3 times smaller,
     and the split centres on both tubes are the same distance from the inlet."""
-    from vascmesh.mesh.furcation import _arc_parameters, _split_parameters
+    from vascmesh.mesh.bifurcation import arc_parameters as _arc_parameters, split_parameters as _split_parameters
 
     model = y_bifurcation(angle_deg=35.0, outlet_cut=2.0)
     f = model.furcations[0]
@@ -264,7 +264,7 @@ def test_separation_surface_stays_behind_short_outlets():
     crease runs past the outlet sections; the separation surface is stopped short of both
     outlet planes, which lifts the block's minimum scaled Jacobian (-0.59 -> -0.03 here;
     such a short narrow Y still inverts a few cells: build then repairs or refuses it)."""
-    from vascmesh.mesh import furcation as fur
+    from vascmesh.mesh import blocks as blk, bifurcation as bif, furcation as fur
     from vascmesh.mesh.section import ogrid_template
 
     f = y_bifurcation(angle_deg=20.0, outlet_cut=2.0, inlet_cut=1.0).furcations[0]
@@ -273,15 +273,15 @@ def test_separation_surface_stays_behind_short_outlets():
     def past_outlets(block):
         return max(((block.separation_upper - o.center) @ np.asarray(o.normal)).max() for o in f.outlets)
 
-    limited = fur.bifurcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35,
+    limited = bif.bifurcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35,
                                     separation_reach=0.6)
-    unlimited = fur.bifurcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35,
+    unlimited = bif.bifurcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35,
                                       separation_reach=np.inf)
     assert past_outlets(unlimited) > 0.1 > 0 > past_outlets(limited)
 
     def quality(**options):
         block = fur.furcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.35, **options)
-        store, hexes, _, _ = fur.block_cells(block, template)
+        store, hexes, _, _ = blk.block_cells(block, template)
         return scaled_jacobian(store.points(), hexes).min()
 
     assert quality() > quality(separation_reach=np.inf, split_fraction=1.2) + 0.3
@@ -295,14 +295,14 @@ def brava_model(shared_data):
 
 
 def _brava_blocks(model):
-    from vascmesh.mesh import furcation as fur
+    from vascmesh.mesh import blocks as blk, bifurcation as bif, furcation as fur
     from vascmesh.mesh.section import ogrid_template
 
     template = ogrid_template(48, (0.2, 0.4, 0.4), (4, 4))
     minima = {}
     for fid, f in enumerate(model.furcations):
         block = fur.furcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.25, apex=f.apex[0])
-        store, hexes, _, _ = fur.block_cells(block, template)
+        store, hexes, _, _ = blk.block_cells(block, template)
         # quality.scaled_jacobian: the Verdict definition, cross-checked against VTK elsewhere
         minima[fid] = float(scaled_jacobian(store.points(), hexes).min())
     return minima
@@ -329,7 +329,7 @@ def test_brava_every_bifurcation_block_min_quarter(brava_model, brava_blocks):
     """The blocks under 0.25 (8: the separation ends inside the lumen, worst 0.018) reach
     0.25 from a model with that furcation's outlets cut further past the apex
     (recut_outlets, the distances build tries), every block touched by the recut included."""
-    from vascmesh.mesh import furcation as fur
+    from vascmesh.mesh import blocks as blk, bifurcation as bif, furcation as fur
     from vascmesh.mesh.build import RECUT_OUTLET_RADII
     from vascmesh.mesh.section import ogrid_template
     from vascmesh.model.fit import recut_outlets
@@ -349,7 +349,7 @@ def test_brava_every_bifurcation_block_min_quarter(brava_model, brava_blocks):
                 if f is brava_model.furcations[k]:
                     continue
                 block = fur.furcation_block(f.inlet, f.outlets, f.tubes, f.daughters, template, 0.25, apex=f.apex[0])
-                store, hexes, _, _ = fur.block_cells(block, template)
+                store, hexes, _, _ = blk.block_cells(block, template)
                 worst = min(worst, float(scaled_jacobian(store.points(), hexes).min()))
             best = max(best, worst)
             if best >= 0.3:

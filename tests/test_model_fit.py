@@ -156,21 +156,54 @@ def test_derivatives_match_finite_differences(ica):
 # ------------------------------------------------------------------ editing
 def test_refit_larger_lambda_smoother_and_others_untouched(ica):
     model = fit(ica)
-    before = {v.id: v.evaluate(np.linspace(0, 1, 101)) for v in model.vessels}
+    original = {v.id: v.evaluate(np.linspace(0, 1, 101)) for v in model.vessels}
+    current = model
     for vid in (0, model.vessels[-1].id):  # the trunk (has daughters) and an outlet vessel
-        target = model.vessels[vid]
+        target = current.vessels[vid]
         k_before = integrated_squared_curvature(target)
-        refit_vessel(model, vid, lambda_s=target.lambda_s * 1e4)
-        assert integrated_squared_curvature(target) < k_before
-        for v in model.vessels:
+        snapshot = target.evaluate(np.linspace(0, 1, 101))
+        edit = refit_vessel(current, vid, lambda_s=target.lambda_s * 1e4)
+        assert vid in edit.vessels
+        new = edit.model
+        assert integrated_squared_curvature(new.vessels[vid]) < k_before
+        # the edited model is untouched, the other vessels' splines are unchanged
+        assert np.array_equal(current.vessels[vid].evaluate(np.linspace(0, 1, 101)), snapshot)
+        for v in new.vessels:
             if v.id != vid:
-                assert np.array_equal(v.evaluate(np.linspace(0, 1, 101)), before[v.id])
-        before[vid] = target.evaluate(np.linspace(0, 1, 101))
-        assert_continuous(model)
+                assert np.array_equal(v.control_points, current.vessels[v.id].control_points)
+        # only the furcations at the vessel's ends were rebuilt
+        ends = {f.id for f in current.furcations if vid in (f.parent, *f.daughters)}
+        assert set(edit.furcations) <= ends
+        assert_continuous(new)
+        current = new
     # back to AIC (with the trunk's end now pinned, so close to, not equal to, the first fit)
     aic_lambda = fit(ica).vessels[0].lambda_s
-    refit_vessel(model, 0)
-    assert 0.1 * aic_lambda < model.vessels[0].lambda_s < 10 * aic_lambda
+    back = refit_vessel(current, 0).model
+    assert 0.1 * aic_lambda < back.vessels[0].lambda_s < 10 * aic_lambda
+    for v in model.vessels:  # the first model is still exactly as fitted
+        assert np.array_equal(v.evaluate(np.linspace(0, 1, 101)), original[v.id])
+
+
+def test_refit_follows_a_moved_network_point(ica):
+    """refit_vessel(network=...) fits the vessel to the current data: a moved point pulls
+    the model toward it, locally."""
+    from vascmesh import edit as vedit
+
+    model = fit(ica)
+    topo = ica.topology()
+    vessel = model.vessels[-1]  # an outlet vessel
+    pts = topo.branch(vessel.branch)
+    p = int(pts[len(pts) // 2])
+    r = float(ica.radii[p])
+    moved = vedit.move_point(ica, p, ica.positions[p] + [0.0, 0.0, 1.5 * r]).network
+    edit = refit_vessel(model, vessel.id, network=moved)
+    from vascmesh.model.geometry import sample_polyline
+
+    before = sample_polyline(model.vessels[vessel.id], 2000)[0].nearest(moved.positions[p])[0][0]
+    after = sample_polyline(edit.model.vessels[vessel.id], 2000)[0].nearest(moved.positions[p])[0][0]
+    assert after < 0.5 * before, (before, after)
+    assert edit.model.network is moved and vessel.id in edit.vessels
+    assert_continuous(edit.model)
 
 
 def test_move_control_point_local_and_continuous(ica):
@@ -178,15 +211,20 @@ def test_move_control_point_local_and_continuous(ica):
     trunk = model.vessels[0]
     K = trunk.control_points.shape[0]
     snapshot = {v.id: v.control_points.copy() for v in model.vessels}
-    move_control_point(model, 0, K // 2, xyz=trunk.control_points[K // 2, :3] + [0.5, 0, 0], r=2.0)
-    assert trunk.control_points[K // 2, 3] == 2.0
-    for v in model.vessels[1:]:
+    edit = move_control_point(model, 0, K // 2, xyz=trunk.control_points[K // 2, :3] + [0.5, 0, 0], r=2.0)
+    assert edit.model.vessels[0].control_points[K // 2, 3] == 2.0
+    assert np.array_equal(model.vessels[0].control_points, snapshot[0])  # input untouched
+    for v in edit.model.vessels[1:]:
         assert np.array_equal(v.control_points, snapshot[v.id])
+        assert v is model.vessels[v.id] or v.id in edit.vessels
     # moving the end drags the daughters' pinned first control points along
-    move_control_point(model, 0, K - 1, xyz=trunk.control_points[-1, :3] + [0, 0.3, 0])
-    daughters = [v for v in model.vessels if v.start_point == trunk.end_point]
-    assert daughters and all(np.allclose(d.evaluate(0.0)[:, :3], trunk.evaluate(1.0)[:, :3]) for d in daughters)
-    assert_continuous(model)
+    new = edit.model
+    edit2 = move_control_point(new, 0, K - 1, xyz=new.vessels[0].control_points[-1, :3] + [0, 0.3, 0])
+    m2 = edit2.model
+    daughters = [v for v in m2.vessels if v.start_point == m2.vessels[0].end_point]
+    assert daughters and all(np.allclose(d.evaluate(0.0)[:, :3], m2.vessels[0].evaluate(1.0)[:, :3]) for d in daughters)
+    assert {d.id for d in daughters} <= set(edit2.vessels)
+    assert_continuous(m2)
 
 
 def test_edit_errors(ica):
@@ -229,7 +267,8 @@ def test_recut_outlets_longer_cuts_local_and_continuous(ica):
     before = {v.id: (v.t_start, v.t_end) for v in model.vessels}
     fid = 0
     f0 = model.furcations[fid]
-    new = recut_outlets(model, fid, 2.5)
+    edit = recut_outlets(model, fid, 2.5)
+    new = edit.model
     assert {v.id: (v.t_start, v.t_end) for v in model.vessels} == before  # caller's model untouched
     assert model.furcations[fid] is f0
     assert_continuous(new)
@@ -241,7 +280,7 @@ def test_recut_outlets_longer_cuts_local_and_continuous(ica):
         assert 1.0 * r < moved_mm < 3.0 * r, (d, moved_mm / r)
         assert np.allclose(new.furcations[fid].outlets[k].center, new_v.evaluate(new_v.t_start)[0, :3])
     changed = [k for k, f in enumerate(new.furcations) if f is not model.furcations[k]]
-    assert fid in changed
+    assert fid in changed and set(changed) == set(edit.furcations)
     for k in set(range(len(model.furcations))) - set(changed):
         assert new.furcations[k] is model.furcations[k]
     with pytest.raises(EditError, match="does not exist"):

@@ -1,21 +1,14 @@
 """Hexahedral meshing: O-grid sections swept along the vessels, furcation blocks, one conforming mesh.
 
-``build(model, ...)`` makes a :class:`HexMesh`; ``quality`` and ``deform_to_surface``
-(from the mesh-I/O modules) are re-exported when present.
+``build(model, ...)`` makes a :class:`HexMesh` from its parts (one per furcation block and
+per swept vessel); ``remesh(mesh, model_edit)`` rebuilds only the parts an edit touched;
+``correct(model, ...)`` makes the local model corrections that let any network mesh.
 """
 
-from vascmesh.mesh.build import build
+from vascmesh.mesh import quality
+from vascmesh.mesh.build import build, build_with, remesh
+from vascmesh.mesh.deform import deform_to_surface
 from vascmesh.mesh.hexmesh import HexMesh
+from vascmesh.mesh.parts import MeshOptions, MeshParts
 
-__all__ = ["build", "HexMesh"]
-
-try:  # written concurrently by the mesh-I/O engineer
-    from vascmesh.mesh import quality  # noqa: F401
-    __all__.append("quality")
-except ImportError:  # pragma: no cover
-    pass
-try:
-    from vascmesh.mesh.deform import deform_to_surface  # noqa: F401
-    __all__.append("deform_to_surface")
-except ImportError:  # pragma: no cover
-    pass
+__all__ = ["build", "build_with", "remesh", "HexMesh", "MeshOptions", "MeshParts", "quality", "deform_to_surface"]

@@ -1,10 +1,9 @@
 """HexMesh: the exchange object between meshing and export.
 
-Changes (second mesh-core pass): ``hexahedra`` and ``boundary_faces`` may be int32 --
-``vascmesh.mesh.build`` makes them int32 below 2**31 nodes (half the memory: 0.66 GB
-instead of 1.3 GB of connectivity for the 21 M cells of BraVa P1); consumers must
-accept int32 or int64 (cast at their boundary when they need int64). New optional
-attribute ``timings`` (set by ``build``).
+``hexahedra`` and ``boundary_faces`` may be int32 -- ``vascmesh.mesh.build`` makes them
+int32 below 2**31 nodes (half the memory: 0.66 GB instead of 1.3 GB of connectivity for
+the 21 M cells of BraVa P1); consumers must accept int32 or int64 (cast at their boundary
+when they need int64).
 
 Conventions (every producer and consumer relies on them)
 --------------------------------------------------------
@@ -20,12 +19,13 @@ Conventions (every producer and consumer relies on them)
   right-hand normal points out of the domain.
 - ``boundary_patch`` (F,) int: index into ``patch_names`` (``"wall"``,
   ``"inlet_0"``, ``"outlet_0"``, ``"outlet_1"``, ...).
-- ``cell_quality`` (H,) float64, optional attribute set by ``vascmesh.mesh.build``: the
-  scaled Jacobian of every cell computed during the build; :meth:`HexMesh.scaled_jacobian`,
-  the quality report and the writers reuse it (a HexMesh with moved points, e.g. from
+- ``cell_quality`` (H,) float64 or None, set by ``vascmesh.mesh.build``: the scaled
+  Jacobian of every cell computed during the build; :meth:`HexMesh.scaled_jacobian`, the
+  quality report and the writers reuse it (a HexMesh with moved points, e.g. from
   ``deform_to_surface``, is a new object without it).
-- ``timings`` dict, optional attribute set by ``vascmesh.mesh.build``: CPU seconds of
-  its stages (furcation blocks, vessel sections, vessel sweeps, quality, assembly).
+- ``timings`` dict, set by ``vascmesh.mesh.build``: CPU seconds of its stages.
+- ``parts``: the :class:`vascmesh.mesh.parts.MeshParts` the mesh was assembled from
+  (one part per furcation block and per swept vessel), for incremental remeshing.
 """
 
 from __future__ import annotations
@@ -47,6 +47,12 @@ class HexMesh:
     patch_names: list[str]
     repaired: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    #: (H,) scaled Jacobian of every cell as built, or None (a mesh whose points moved)
+    cell_quality: np.ndarray | None = None
+    #: CPU seconds of the build's stages
+    timings: dict = field(default_factory=dict)
+    #: the MeshParts it was assembled from (:mod:`vascmesh.mesh.parts`), or None
+    parts: object = field(default=None, repr=False)
 
     @property
     def n_cells(self) -> int:
@@ -68,7 +74,7 @@ class HexMesh:
     def scaled_jacobian(self) -> np.ndarray:
         """(H,) scaled Jacobian of every cell: the values ``build`` computed (``cell_quality``)
         when they are there for these cells, else computed now."""
-        known = getattr(self, "cell_quality", None)
+        known = self.cell_quality
         if known is not None and np.shape(known) == (self.n_cells,):
             return np.asarray(known, dtype=np.float64)
         from vascmesh.mesh.quality import scaled_jacobian

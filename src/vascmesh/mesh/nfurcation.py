@@ -1,8 +1,9 @@
 """n-furcation blocks (degree >= 3): the hexahedra of a furcation with three or more daughters.
 
-:mod:`vascmesh.mesh.furcation` keeps the bifurcation block and calls :func:`nfurcation_block`
-for degree >= 3. Two constructions; for a trifurcation both are built and the one with fewer
-inverted cells, then the higher minimum scaled Jacobian, is kept (:func:`block_rank`).
+:mod:`vascmesh.mesh.bifurcation` builds the bifurcation blocks, this module the blocks of
+degree >= 3 (:func:`geometric_block` dispatches on the degree). Two constructions; for a
+trifurcation both are built and the one with fewer inverted cells, then the higher minimum
+scaled Jacobian, is kept (:func:`vascmesh.mesh.blocks.block_quality`).
 
 Sector block (:func:`sector_block`, option (a) of the issue: non-planar trifurcations and the
 merged close bifurcations). Decomposing a trifurcation whose daughters leave together (three
@@ -43,8 +44,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vascmesh.errors import MeshError
 from vascmesh.geometry import any_perpendicular, unit
-from vascmesh.mesh.furcation import BifurcationBlock, DaughterSweep, _sphere_samples, bifurcation_block
+from vascmesh.mesh.bifurcation import BifurcationBlock, DaughterSweep, best_construction, bifurcation_block
+from vascmesh.mesh.blocks import block_quality
+from vascmesh.mesh.tube import SubCurve, TubeFrame, ray_exit, sphere_samples, tube_path
+from vascmesh.model.geometry import HermiteTube
 
 # n-furcations: where the virtual tube of a group of daughters may end (tube parameters,
 # tried in order) and how clear of the other group its outlet must be (x its radius).
@@ -52,19 +57,6 @@ GROUP_END_CANDIDATES = np.linspace(0.4, 0.85, 10)
 GROUP_END_CLEARANCE = 0.1
 
 
-class _HermiteTube:
-    """A cubic Hermite curve in (x, y, z, r): a tube from a section to an outlet section."""
-
-    def __init__(self, p0, d0, p1, d1):
-        self.p0, self.d0, self.p1, self.d1 = (np.asarray(a, dtype=float) for a in (p0, d0, p1, d1))
-
-    def evaluate(self, t, derivative: int = 0):
-        t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, 1.0)[:, None]
-        if derivative == 0:
-            h = (2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2)
-        else:
-            h = (6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t)
-        return h[0] * self.p0 + h[1] * self.d0 + h[2] * self.p1 + h[3] * self.d1
 
 
 class _GroupTube:
@@ -134,7 +126,7 @@ def _group_end(member_tubes, other_tubes, clearance: float = GROUP_END_CLEARANCE
     the first of GROUP_END_CANDIDATES where the virtual outlet's wall circle lies outside
     every tube of the other group by GROUP_END_CLEARANCE x its radius (else the block's
     separation surface would reach past the virtual outlet)."""
-    centers, radii = _sphere_samples(other_tubes)
+    centers, radii = sphere_samples(other_tubes)
     angle = 2 * np.pi * np.arange(24) / 24
     for end in GROUP_END_CANDIDATES:
         virtual = _GroupTube(member_tubes, end)
@@ -206,6 +198,14 @@ class NFurcationBlock:
                 outlets[self.members[j][k]] = out
         return {"inlet": ids["inlet"], "sweeps": sweeps, "outlets": outlets}
 
+    def all_tubes(self) -> list:
+        """The tubes of the first block and of every child block."""
+        found = self.first.all_tubes()
+        for child in self.children:
+            if child is not None:
+                found.extend(child.all_tubes())
+        return found
+
     def _turn(self, quarters):
         perm = np.arange(self.first.mirror.size)
         for _ in range(int(quarters) % 4):
@@ -223,8 +223,6 @@ def nfurcation_block(inlet, outlets, tubes, vessels, template, density, **option
     -------
     NFurcationBlock
     """
-    from vascmesh.errors import MeshError
-
     degree = len(tubes)
     if degree == 3:
         # Both constructions, kept by their unoptimised cells: (inverted cells, -min scaled
@@ -237,28 +235,20 @@ def nfurcation_block(inlet, outlets, tubes, vessels, template, density, **option
                 continue
         if not candidates:
             raise MeshError("trifurcation: neither the sector block nor the decomposition could be built")
-        return min(candidates, key=lambda b: block_rank(b, template))
+        return min(candidates, key=lambda b: _rank(b, template))
     return _decomposed_block(inlet, outlets, tubes, vessels, template, density, **options)
 
 
-def block_rank(block, template) -> tuple[int, float]:
-    """(number of cells with scaled Jacobian <= 0, -min scaled Jacobian) of a block's cells."""
-    from vascmesh.mesh.furcation import _LocalStore
-    from vascmesh.mesh.quality import swept_scaled_jacobian
-
-    store = _LocalStore()
-    ids = block.allocate(store)
-    pts = store.points()
-    quality = np.concatenate([swept_scaled_jacobian(pts[np.stack(rows)], template.quads) for rows in ids["sweeps"]])
-    return int((quality <= 0).sum()), -float(quality.min())
+def _rank(block, template) -> tuple[int, float]:
+    """Sort key of a block: (cells with scaled Jacobian <= 0, -min scaled Jacobian)."""
+    n_bad, worst = block_quality(block, template)
+    return n_bad, -worst
 
 
 def _decomposed_block(inlet, outlets, tubes, vessels, template, density, **options):
     """An n-furcation as successive bifurcation blocks (see the module docstring), the best
     of :data:`GROUP_CLEARANCES` (where the group's virtual tube ends decides how much room
     both blocks get; no single value suits every shape)."""
-    from vascmesh.errors import MeshError
-
     candidates = []
     for clearance in GROUP_CLEARANCES:
         try:
@@ -266,11 +256,11 @@ def _decomposed_block(inlet, outlets, tubes, vessels, template, density, **optio
                                              group_clearance=clearance, **options))
         except MeshError:
             continue
-        if block_rank(candidates[-1], template)[0] == 0:
+        if _rank(candidates[-1], template)[0] == 0:
             break
     if not candidates:
         raise MeshError(f"{len(tubes)}-furcation: no decomposition into bifurcation blocks could be built")
-    return min(candidates, key=lambda b: block_rank(b, template))
+    return min(candidates, key=lambda b: _rank(b, template))
 
 
 #: clearances (x the virtual outlet radius) tried, in order, for the end of a group's virtual tube.
@@ -279,7 +269,6 @@ GROUP_CLEARANCES = (0.1, 0.3, 0.2, 0.45)
 
 def _decomposition(inlet, outlets, tubes, vessels, template, density, group_clearance=GROUP_END_CLEARANCE,
                    **options):
-    from vascmesh.mesh.furcation import _nfurcation
     from vascmesh.model.base import Section
 
     degree = len(tubes)
@@ -304,16 +293,15 @@ def _decomposition(inlet, outlets, tubes, vessels, template, density, group_clea
             c1, n1, r1 = (np.asarray(outlets[k].center, float), unit(np.asarray(outlets[k].normal, float)),
                           float(outlets[k].radius))
             chord = float(np.linalg.norm(c1 - section.center))
-            sub_tubes.append(_HermiteTube(np.r_[section.center, section.radius], np.r_[chord * normal, r1 - section.radius],
+            sub_tubes.append(HermiteTube(np.r_[section.center, section.radius], np.r_[chord * normal, r1 - section.radius],
                                           np.r_[c1, r1], np.r_[chord * n1, r1 - section.radius]))
-        child = _nfurcation(section, [outlets[k] for k in members], sub_tubes, [vessels[k] for k in members],
+        child = geometric_block(section, [outlets[k] for k in members], sub_tubes, [vessels[k] for k in members],
                             template, density, **options)
         first_tubes.append(virtual); first_outlets.append(section); first_vessels.append(-1)
         children_specs.append(child)
     outlet_e1 = [None if c is None else c.inlet_e1 for c in children_specs]
     first = bifurcation_block(inlet, first_outlets, first_tubes, first_vessels, template, density,
                               outlet_e1=outlet_e1, **options)
-    first.quarter_turn = template.quarter_turn
     return NFurcationBlock(first=first, children=children_specs, members=groups, degree=degree)
 
 
@@ -365,7 +353,14 @@ class SectorBlock:
     right: np.ndarray
     mirror_y: np.ndarray
     mirror_x: np.ndarray
-    tubes: list = None
+    tubes: list
+    first_y: np.ndarray  # template nodes of the split section the "half" daughter takes
+    first_x: np.ndarray  # ... and the group's right and left daughters take
+    last_x: np.ndarray
+
+    def all_tubes(self) -> list:
+        """The tubes this block's wall lies on."""
+        return list(self.tubes)
 
     @property
     def top_daughters(self) -> list[DaughterSweep]:
@@ -465,9 +460,7 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     """
     from scipy.spatial import cKDTree
 
-    from vascmesh.errors import MeshError
     from vascmesh.mesh.frames import rotate_about
-    from vascmesh.mesh.furcation import _SubCurve, _Tube, _tube_path, ray_exit
     from vascmesh.mesh.quality import swept_scaled_jacobian
     from vascmesh.mesh.smoothing import sphere_projector
 
@@ -478,7 +471,7 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     c0 = np.asarray(inlet.center, dtype=float)
     n0 = unit(np.asarray(inlet.normal, dtype=float))
     r0 = float(inlet.radius)
-    centers, radii = _sphere_samples(tubes)
+    centers, radii = sphere_samples(tubes)
     if half is None:
         groups = daughter_groups(inlet, tubes)
         half = groups[0][0] if len(groups[0]) == 1 else groups[1][0]
@@ -608,30 +601,26 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     folded = ["half" if j == h else ("left" if j == p else "right") for j in range(3)]
     block = SectorBlock(inlet_e1=e1, inlet_normal=n0, inlet_center=c0, inlet=inlet_pts, trunk=np.stack(trunk),
                         separation1=sep1, separation2=sep2, daughters=[], folded=folded, upper=upper, right=right,
-                        mirror_y=mirror_y, mirror_x=mirror_x, tubes=list(tubes))
-    block.first_y = xy[:, 1] >= -1e-12
-    block.first_x = xy[:, 0] >= -1e-12
-    block.last_x = xy[:, 0] <= 1e-12
-    block.quarter_turn = template.quarter_turn
-    block.mirror = template.mirror
+                        mirror_y=mirror_y, mirror_x=mirror_x, tubes=list(tubes),
+                        first_y=xy[:, 1] >= -1e-12, first_x=xy[:, 0] >= -1e-12, last_x=xy[:, 0] <= 1e-12)
     firsts = block.first_sections(split_pts, sep1, sep2)
     # each daughter's sweep stays on its own tube (the union's nearest sphere can belong to
     # a neighbour where the tubes still overlap)
-    own = [sphere_projector(*_sphere_samples([_SubCurve(t, tau_split)])) for t in tubes]
+    own = [sphere_projector(*sphere_samples([SubCurve(t, tau_split)])) for t in tubes]
     for j in range(3):
         first = firsts[j]
-        sub = _SubCurve(tubes[j], tau_split)
+        sub = SubCurve(tubes[j], tau_split)
         t0 = unit(sub.evaluate(np.array([0.0]), 1)[0, :3])
         # The daughter's frame: the rotation about its tangent that best lines its folded
         # section's tube coordinates up with the template (least squares angle).
         e_start = unit(s1 - np.dot(s1, t0) * t0)
         for _ in range(2):
-            tube = _Tube(sub, e_start)
+            tube = TubeFrame(sub, e_start)
             start = tube.coordinates(first)
             X, Y = start[:, 1], start[:, 2]
             beta = np.arctan2(np.sum(xy[:, 0] * Y - xy[:, 1] * X), np.sum(xy[:, 0] * X + xy[:, 1] * Y))
             e_start = rotate_about(e_start, t0, beta)
-        tube = _Tube(sub, e_start)
+        tube = TubeFrame(sub, e_start)
         start = tube.coordinates(first)
         n_out = unit(np.asarray(outlets[j].normal, dtype=float))
         e1_out = unit(tube.u[-1] - np.dot(tube.u[-1], n_out) * n_out)
@@ -640,7 +629,7 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
         r_mean = float(np.mean(tube.radii))
         n_layers = max(3, int(np.ceil(layer_factor * tube.length_mm / (density * r_mean))))
         s = np.linspace(0.0, 1.0, n_layers + 1)[1:-1][:, None]
-        layers = _tube_path(tube, start, xy, rho, np.broadcast_to(s, (s.shape[0], n_nodes)))
+        layers = tube_path(tube, start, xy, rho, np.broadcast_to(s, (s.shape[0], n_nodes)))
         # Onto the surface, fully or halfway, unless that costs more than a fifth of the
         # sweep's worst scaled Jacobian (where the fold is tight the interpolated nodes are
         # the safer ones).
@@ -656,3 +645,25 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
                                              outlet_center=np.asarray(outlets[j].center, dtype=float),
                                              outlet_normal=n_out, outlet_radius=float(outlets[j].radius)))
     return block
+
+
+def geometric_block(inlet, outlets, tubes, vessels, template, density, apex=None, **options):
+    """The unoptimised block of a furcation: a bifurcation block (of the construction named
+    in ``options``, else the best of :data:`vascmesh.mesh.bifurcation.CONSTRUCTIONS`) or an
+    n-furcation block (degree >= 3).
+
+    Parameters are those of :func:`vascmesh.mesh.bifurcation.bifurcation_block`.
+
+    Raises
+    ------
+    MeshError : fewer than 2 daughters, or degenerate geometry.
+    """
+    degree = len(tubes)
+    if degree < 2:
+        raise MeshError(f"furcation at inlet centre {np.round(np.asarray(inlet.center), 3).tolist()} has "
+                        f"{degree} daughter(s): a furcation needs at least 2")
+    if degree > 2:
+        return nfurcation_block(inlet, outlets, tubes, vessels, template, density, **options)
+    if {"split_fraction", "separation_reach", "separation_bisects"} & set(options):
+        return bifurcation_block(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
+    return best_construction(inlet, outlets, tubes, vessels, template, density, apex, options)

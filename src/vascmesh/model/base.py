@@ -37,6 +37,7 @@ Additions made by the modeling side (no existing name changed its meaning):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,6 +111,14 @@ class VesselModel(Curve4D):
     degree: int = 3
     fixed_start: int = 0
     fixed_end: int = 0
+    #: the penalized least-squares problem the spline was fitted from (data, knots,
+    #: junction constraints, curvature record); a re-fit starts from it
+    problem: object = field(default=None, repr=False)
+    #: whether the vessel ends at a furcation (its downstream cut must leave room there)
+    feeds_furcation: bool = False
+    # cached BSplines and arc-length table, rebuilt when ``control_points`` is replaced
+    _cache: tuple | None = field(default=None, init=False, repr=False, compare=False)
+    _arc_cache: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def swept(self) -> bool:
@@ -122,7 +131,7 @@ class VesselModel(Curve4D):
 
         # The cache keeps the arrays themselves (compared by identity), so a replaced
         # array can never be confused with a freed one at the same address.
-        cache = getattr(self, "_cache", None)
+        cache = self._cache
         if cache is None or cache[0] is not self.control_points or cache[1] is not self.knots:
             spline = BSpline(self.knots, self.control_points, self.degree, extrapolate=False)
             cache = (self.control_points, self.knots, [spline, spline.derivative(1), spline.derivative(2)])
@@ -198,6 +207,13 @@ class NetworkModel:
     warnings: list[str] = field(default_factory=list)
     # [{"vessel", "t" (parameters of the data points left too far), "departure_radii"}]
     hairpins: list[dict] = field(default_factory=list)
+    #: the furcation groups (parent, daughters, merged internal vessels, cuts) that
+    #: ``furcations`` were built from, in the same order; local edits rebuild from them
+    groups: list = field(default_factory=list, repr=False)
+    #: CPU seconds of the fit
+    seconds: float = 0.0
+    #: what the modelling corrected (:class:`vascmesh.corrections.Correction`)
+    corrections: list = field(default_factory=list)
 
     def sample(self, spacing_mm: float = 0.5):
         """The model centerline as a Network: points every ``spacing_mm`` (at most) along
@@ -216,5 +232,31 @@ class NetworkModel:
 
         return sample_model(self, spacing_mm)
 
+    def copy(self) -> "NetworkModel":
+        """A new model sharing every vessel and furcation object with this one (lists
+        copied): edits replace the entries they change, so both stay valid."""
+        return dataclasses.replace(self, vessels=list(self.vessels), furcations=list(self.furcations),
+                                   warnings=list(self.warnings), hairpins=list(self.hairpins),
+                                   groups=list(self.groups), corrections=list(self.corrections))
+
     def __repr__(self) -> str:
         return f"NetworkModel({len(self.vessels)} vessels, {len(self.furcations)} furcations)"
+
+
+@dataclass(frozen=True, eq=False)
+class ModelEdit:
+    """The outcome of one model edit, like :class:`vascmesh.edit.EditResult` for networks.
+
+    Attributes
+    ----------
+    model : the new NetworkModel (the edited one is left untouched; unchanged vessels and
+        furcations are the same objects in both).
+    vessels : ids of the vessels whose spline or cut parameters changed.
+    furcations : ids of the furcations rebuilt.
+    description : one line saying what was done.
+    """
+
+    model: NetworkModel
+    vessels: tuple[int, ...] = ()
+    furcations: tuple[int, ...] = ()
+    description: str = ""

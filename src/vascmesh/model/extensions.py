@@ -47,12 +47,18 @@ def _derivative(spline):
 class ExtendedVesselModel(VesselModel):
     """A VesselModel whose spline carries straight flow extensions: knots of
     multiplicity ``degree`` at the junctions, where the curve is C1 in position and
-    the radius stops tapering (its derivative jumps to 0)."""
+    the radius stops tapering (its derivative jumps to 0).
+
+    ``extension_mm``: the (upstream, downstream) lengths added, mm; ``problem`` stays the
+    fitting problem of the unextended vessel, so a re-fit extends the new spline again.
+    """
+
+    extension_mm: tuple[float, float] = (0.0, 0.0)
 
     def _splines(self):
         from scipy.interpolate import BSpline
 
-        cache = getattr(self, "_cache", None)
+        cache = self._cache
         if cache is None or cache[0] is not self.control_points or cache[1] is not self.knots:
             spline = BSpline(self.knots, self.control_points, self.degree, extrapolate=False)
             first = _derivative(spline)
@@ -130,12 +136,14 @@ def extend_vessel(vessel: VesselModel, length_start_mm: float = 0.0,
 
     t_start = 0.0 if (a > 0 and vessel.t_start <= 0.0) else remap(vessel.t_start)
     t_end = 1.0 if (b > 0 and vessel.t_end >= 1.0) else remap(vessel.t_end)
-    values = {f.name: getattr(vessel, f.name) for f in dataclasses.fields(VesselModel)}
+    values = {f.name: getattr(vessel, f.name) for f in dataclasses.fields(VesselModel) if f.init}
     values.update(knots=new_knots, control_points=new_controls, t_start=t_start, t_end=t_end,
                   length_mm=vessel.length_mm + length_start_mm + length_end_mm,
                   fixed_start=vessel.fixed_start + (p if a > 0 else 0),
                   fixed_end=vessel.fixed_end + (p if b > 0 else 0))
-    return ExtendedVesselModel(**values)
+    previous = vessel.extension_mm if isinstance(vessel, ExtendedVesselModel) else (0.0, 0.0)
+    return ExtendedVesselModel(**values, extension_mm=(previous[0] + float(length_start_mm),
+                                                       previous[1] + float(length_end_mm)))
 
 
 def add_flow_extensions(model: NetworkModel, length_in_radii: float = 5.0) -> NetworkModel:

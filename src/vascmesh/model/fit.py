@@ -12,13 +12,14 @@ point stays free to follow its data.  Then each furcation is modelled upstream f
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 
 import numpy as np
 
 from vascmesh.errors import EditError, ModelError
 from vascmesh.model import spline
-from vascmesh.model.base import NetworkModel, VesselModel
+from vascmesh.model.base import ModelEdit, NetworkModel, VesselModel
 from vascmesh.model.furcation import CutConflict, Group, build_group, furcation_angles
 from vascmesh.model.geometry import Polyline, arc_at_t, vessel_arc
 
@@ -112,36 +113,59 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
     for b in _branch_order(topo):
         pts = topo.branch(b)
         vessel = VesselModel(id=b, branch=b, start_point=int(pts[0]), end_point=int(pts[-1]))
-        data = _branch_data(network, pts)
-        u, chord = spline.chord_parameter(data)
-        K = spline.n_control_points(data.shape[0], opts["control_ratio"], opts["max_control"])
-        knots = spline.clamped_knots(K)
-        fixed = {}
         parent = int(topo.branch_parent[b])
-        if parent >= 0 and vessels[parent] is not None:
-            pv = vessels[parent]
-            end = pv.evaluate(1.0)[0]
-            # Pin the position only: the furcation point's radius is the parent's, and
-            # forcing it on the daughter makes the radius overshoot (negative) when a
-            # thin daughter leaves a thick parent; the tubes carry the radius across.
-            data = data.copy()
-            data[0, :3] = end[:3]
-            data[0, 3] = data[1, 3]
-            fixed = {0: np.concatenate([end[:3], [np.nan]])}
-            vessel.fixed_start = 1
-        problem = spline.PSplineProblem(u=u, data=data, knots=knots, order=opts["penalty_order"], fixed=fixed)
-        vessel._problem = problem
-        _fit_vessel(vessel, problem, lambda_s, lambda_r, opts)
+        pv = vessels[parent] if parent >= 0 else None
+        vessel.problem, vessel.fixed_start = _vessel_problem(network, pts, pv, opts)
+        _fit_vessel(vessel, vessel.problem, lambda_s, lambda_r, opts)
         vessels[b] = vessel
-    model = NetworkModel(network=network, vessels=vessels, furcations=[], options=opts, warnings=[])
     for f in topo.furcations:
         for b in np.flatnonzero(topo.branch_end == f):
             vessels[int(b)].feeds_furcation = True
-    _initial_groups(model, topo)
+    model = NetworkModel(network=network, vessels=vessels, furcations=[], options=opts, warnings=[])
+    model.groups = _initial_groups(model, topo)
     _build_all_furcations(model)
     _find_hairpins(model)
+    _report_lambda_edges(model)
     model.seconds = time.process_time() - start
     return model
+
+
+def _vessel_problem(network, points: np.ndarray, parent_vessel, opts):
+    """The P-spline problem of the branch with ``points`` (network indices), its start pinned
+    to ``parent_vessel``'s end when it has one; returns (problem, number of pinned control
+    points)."""
+    data = _branch_data(network, points)
+    u, _ = spline.chord_parameter(data)
+    K = spline.n_control_points(data.shape[0], opts["control_ratio"], opts["max_control"])
+    knots = spline.clamped_knots(K)
+    fixed, pinned = {}, 0
+    if parent_vessel is not None:
+        end = parent_vessel.evaluate(1.0)[0]
+        # Pin the position only: the furcation point's radius is the parent's, and
+        # forcing it on the daughter makes the radius overshoot (negative) when a
+        # thin daughter leaves a thick parent; the tubes carry the radius across.
+        data = data.copy()
+        data[0, :3] = end[:3]
+        data[0, 3] = data[1, 3]
+        fixed = {0: np.concatenate([end[:3], [np.nan]])}
+        pinned = 1
+    return spline.PSplineProblem(u=u, data=data, knots=knots, order=opts["penalty_order"], fixed=fixed), pinned
+
+
+def _report_lambda_edges(model: NetworkModel) -> None:
+    """One warning per kind of smoothing choice left on an end of its grid."""
+    low = [v.id for v in model.vessels if v.problem is not None and
+           any(e[0] == "low" for e in v.problem.aic_edge.values())]
+    if low:
+        model.warnings.append(
+            f"vessel(s) {', '.join(map(str, low[:10]))}{' ...' if len(low) > 10 else ''}: the smoothing chosen by "
+            "AIC sits at the lowest lambda tried (the data are followed almost exactly); give --lambda-s / "
+            "--lambda-r to smooth more")
+    straight = [v.id for v in model.vessels if v.problem is not None and
+                v.problem.aic_edge.get("lambda_r", ("",))[0] == "high"]
+    if straight:
+        model.warnings.append(f"{len(straight)} vessel(s): the radius data show no resolvable variation along "
+                              "the vessel; the model radius is linear there (lambda_r at the top of its grid)")
 
 
 def _find_hairpins(model: NetworkModel) -> None:
@@ -149,11 +173,11 @@ def _find_hairpins(model: NetworkModel) -> None:
     than the tolerance (the data turn tighter than the lumen can): a hairpin."""
     model.hairpins = []
     for v in model.vessels:
-        record = getattr(v._problem, "curvature", None) or {}
+        record = (v.problem.curvature if v.problem is not None else None) or {}
         far = record.get("too_far")
         if far is None or not v.swept:
             continue
-        u = v._problem.u
+        u = v.problem.u
         inside = far & (u >= v.t_start) & (u <= v.t_end)
         over = record["over_bound_t"]
         over = over[(over >= v.t_start) & (over <= v.t_end)]
@@ -210,7 +234,9 @@ def check_model(model: NetworkModel, max_curvature_radius: float = 0.9, n: int =
     return problems
 
 
-def _initial_groups(model: NetworkModel, topo) -> None:
+def _initial_groups(model: NetworkModel, topo) -> list[Group]:
+    """One furcation group per furcation point with exactly one upstream branch, parents
+    before daughters."""
     groups = []
     by_start = {}
     for v in model.vessels:
@@ -224,7 +250,7 @@ def _initial_groups(model: NetworkModel, topo) -> None:
         groups.append(Group(point=int(f), parent=int(ending[0]), daughters=[(d, []) for d in daughters]))
     order = {b: i for i, b in enumerate(_branch_order(topo))}
     groups.sort(key=lambda g: order[g.parent])
-    model._groups = groups
+    return groups
 
 
 def _build_all_furcations(model: NetworkModel) -> None:
@@ -238,7 +264,7 @@ def _build_all_furcations(model: NetworkModel) -> None:
         warnings: list[str] = []
         furcations = []
         conflict = None
-        for fid, group in enumerate(model._groups):
+        for fid, group in enumerate(model.groups):
             try:
                 furcations.append(build_group(vessels, group, fid, model.options, warnings))
             except CutConflict:
@@ -246,7 +272,7 @@ def _build_all_furcations(model: NetworkModel) -> None:
                 break
         if conflict is None:
             break
-        upstream = next(g for g in model._groups if any(d == conflict.parent for d, _ in g.daughters))
+        upstream = next(g for g in model.groups if any(d == conflict.parent for d, _ in g.daughters))
         new_daughters = []
         for d, path in upstream.daughters:
             if d == conflict.parent:
@@ -255,7 +281,7 @@ def _build_all_furcations(model: NetworkModel) -> None:
                 new_daughters.append((d, path))
         upstream.daughters = new_daughters
         upstream.internal = upstream.internal + [conflict.parent] + conflict.internal
-        model._groups.remove(conflict)
+        model.groups.remove(conflict)
         model.warnings.append(
             f"furcations at points {upstream.point} and {conflict.point} are too close to be cut apart: "
             f"merged into one {len(new_daughters)}-furcation"
@@ -264,24 +290,37 @@ def _build_all_furcations(model: NetworkModel) -> None:
     model.warnings.extend(warnings)
 
 
-def _rebuild_furcations(model: NetworkModel, vessel_ids) -> None:
-    """Rebuild only the furcations touching ``vessel_ids`` (no merging during edits)."""
-    touched = set()
-    for fid, g in enumerate(model._groups):
+def _own_vessels(model: NetworkModel, vessel_ids) -> None:
+    """Replace the model's entries for ``vessel_ids`` by copies (the model must itself be a
+    copy): cut parameters set on them then leave the edited model's vessels untouched."""
+    for v in set(int(i) for i in vessel_ids):
+        model.vessels[v] = copy.copy(model.vessels[v])
+
+
+def _rebuild_furcations(model: NetworkModel, vessel_ids) -> list[int]:
+    """Rebuild, in ``model`` (a copy), the furcations touching ``vessel_ids`` (no merging
+    during edits); returns their ids.  Their groups and member vessels are copied first."""
+    touched = []
+    wanted = set(int(v) for v in vessel_ids)
+    for fid, g in enumerate(model.groups):
         members = {g.parent, *g.internal, *(d for d, _ in g.daughters)}
-        if members & set(vessel_ids):
-            touched.add(fid)
-    for fid in sorted(touched):
+        if members & wanted:
+            touched.append(fid)
+    for fid in touched:
+        group = copy.copy(model.groups[fid])
+        model.groups[fid] = group
+        _own_vessels(model, [group.parent, *group.internal, *(d for d, _ in group.daughters)])
         try:
-            model.furcations[fid] = build_group(model.vessels, model._groups[fid], fid, model.options, model.warnings,
-                                                 warm_start=True)
+            model.furcations[fid] = build_group(model.vessels, group, fid, model.options, model.warnings,
+                                                warm_start=True)
         except CutConflict:
             model.warnings.append(f"furcation {fid}: parent vessel now too short for its cuts; cuts kept")
+    return touched
 
 
-def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) -> NetworkModel:
-    """A model whose furcation ``furcation`` has its outlets cut ``outlet_cut_radii``
-    daughter radii past its apexes; every other furcation and every vessel spline unchanged.
+def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) -> ModelEdit:
+    """Cut furcation ``furcation``'s outlets ``outlet_cut_radii`` daughter radii past its
+    apexes; every other furcation and every vessel spline unchanged.
 
     Longer outlet cuts give the furcation block room behind the apex: its separation
     surface can then end on the true crease of the tubes instead of inside the lumen,
@@ -289,8 +328,7 @@ def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) 
     separation edge (scaled Jacobian near 0; BraVa P1 furcations 27, 51, 74).  Only the
     cut parameters change (``t_start`` of the daughters, ``t_end`` of the parent when
     its inlet cut has to move for a bent tube); a downstream furcation is rebuilt only where
-    a daughter no longer holds its inlet cut (:attr:`NetworkModel.furcations` entries that
-    changed are new objects), so the rest of the model stays as fitted.
+    a daughter no longer holds its inlet cut.
 
     Parameters
     ----------
@@ -300,7 +338,7 @@ def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) 
 
     Returns
     -------
-    NetworkModel, a new model object.
+    ModelEdit: the new model, the vessels whose cuts changed, the furcations rebuilt.
 
     Raises
     ------
@@ -308,47 +346,44 @@ def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) 
     ModelError : a vessel too short for the cuts (of this furcation, or of a downstream
         one whose inlet cut had to move).
     """
-    groups = getattr(model, "_groups", None)
-    if groups is None or not 0 <= furcation < len(model.furcations):
+    if not 0 <= furcation < len(model.furcations):
         raise EditError(f"furcation {furcation} does not exist (the model has {len(model.furcations)})")
     if not outlet_cut_radii > 0:
         raise EditError(f"outlet_cut_radii must be > 0, got {outlet_cut_radii}")
-    vessels = list(model.vessels)
-    new_groups = list(groups)
-    new_furcations = list(model.furcations)
+    new = model.copy()
     warnings: list[str] = []
     min_sweep = model.options["min_sweep_radii"]
+    changed_vessels: set[int] = set()
+    rebuilt: list[int] = []
     # The furcation, then each downstream one whose parent lost the room for its inlet
     # cut (that one's inlet cut moves downstream, as a fresh fit would place it).
     todo = [furcation]
     while todo:
         fid = todo.pop()
-        group = copy.copy(groups[fid])
+        group = copy.copy(new.groups[fid])
         if fid == furcation:
             group.outlet_cut_radii = float(outlet_cut_radii)
-        # only the vessels whose cut parameters build_group sets are copied
-        for v in [group.parent, *group.internal, *(d for d, _ in group.daughters)]:
-            vessels[v] = copy.copy(vessels[v])
+        members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
+        _own_vessels(new, members)
         try:
-            new_furcations[fid] = build_group(vessels, group, fid, model.options, warnings)
+            new.furcations[fid] = build_group(new.vessels, group, fid, model.options, warnings)
         except CutConflict as exc:
             raise ModelError(f"furcation {furcation}: outlet cuts {outlet_cut_radii:g} radii past the apex "
                              f"leave vessel {group.parent} too short for the cuts of furcation {fid}") from exc
-        new_groups[fid] = group
+        new.groups[fid] = group
+        changed_vessels.update(members)
+        rebuilt.append(fid)
         for d, _ in group.daughters:
-            dv = vessels[d]
+            dv = new.vessels[d]
             down = dv.downstream_furcation
             if down < 0:
                 continue
             room = float(arc_at_t(dv, dv.t_end) - arc_at_t(dv, dv.t_start))
             if room < min_sweep * float(dv.evaluate(1.0)[0, 3]) - 1e-9:
                 todo.append(down)
-    new = copy.copy(model)
-    new.vessels = vessels
-    new.furcations = new_furcations
-    new._groups = new_groups
-    new.warnings = list(model.warnings) + warnings
-    return new
+    new.warnings.extend(warnings)
+    return ModelEdit(new, tuple(sorted(changed_vessels)), tuple(sorted(rebuilt)),
+                     f"furcation {furcation}: outlets cut {outlet_cut_radii:g} radii past the apex")
 
 
 def _check_vessel(model: NetworkModel, vessel: int) -> VesselModel:
@@ -362,76 +397,143 @@ def _daughters_of(model: NetworkModel, vessel: int) -> list[int]:
     return [w.id for w in model.vessels if w.fixed_start and w.start_point == v.end_point and w.id != vessel]
 
 
-def _reconstrain_daughters(model: NetworkModel, vessel: int) -> list[int]:
-    """After the end of ``vessel`` moved, move each daughter's pinned first control point with it
-    (the daughter's far end is untouched: a clamped cubic's end depends only on its last two)."""
+def _reconstrain_daughters(model: NetworkModel, vessel: int) -> tuple[list[int], list[int]]:
+    """After the end of ``vessel`` moved, move each daughter's pinned first control point with
+    it (the daughter's far end is untouched: a clamped cubic's end depends only on its last
+    two), in ``model`` (a copy; the daughters and their problems are copied).
+
+    Returns (the daughters moved, those whose own downstream furcation must be rebuilt)."""
     pv = model.vessels[vessel]
-    changed = []
+    moved, downstream = [], []
+    end = pv.evaluate(1.0)[0]
     for d in _daughters_of(model, vessel):
-        dv = model.vessels[d]
-        prob = dv._problem
-        end = pv.evaluate(1.0)[0]
+        dv = copy.copy(model.vessels[d])
+        prob = copy.copy(dv.problem)
         P = dv.control_points.copy()
         P[0, :3] = end[:3]
         prob.fixed = {**prob.fixed, 0: np.concatenate([end[:3], [np.nan]])}
         prob.data = prob.data.copy()
         prob.data[0, :3] = end[:3]
+        dv.problem = prob
         dv.control_points = P
         dv.length_mm = float(vessel_arc(dv)[1][-1])
+        model.vessels[d] = dv
+        moved.append(d)
         # P0 only shapes the first degree + 1 knot spans: the daughter's own downstream
         # furcation needs a rebuild only when its inlet cut lies there.
         if dv.t_end < dv.knots[spline.DEGREE + 1]:
-            changed.append(d)
-    return changed
+            downstream.append(d)
+    return moved, downstream
 
 
-def refit_vessel(model: NetworkModel, vessel: int, lambda_s: float | None = None,
-                 lambda_r: float | None = None) -> NetworkModel:
-    """Re-fit one vessel with given smoothing weights (None = back to AIC), in place.
+def _edit_record(model: NetworkModel, new: NetworkModel, description: str) -> ModelEdit:
+    """The ModelEdit from ``model`` to ``new``: the entries that are new objects changed."""
+    vessels = tuple(i for i, (a, b) in enumerate(zip(model.vessels, new.vessels)) if a is not b)
+    furcations = tuple(i for i, (a, b) in enumerate(zip(model.furcations, new.furcations)) if a is not b)
+    return ModelEdit(new, vessels, furcations, description)
 
-    The vessel keeps its junction constraints: its start stays on its parent, and when it
-    has daughters its end point is kept, so no other vessel changes;
-    only the furcations at its two ends are rebuilt.
+
+def refit_vessel(model: NetworkModel, vessel: int, network=None, lambda_s: float | None = None,
+                 lambda_r: float | None = None) -> ModelEdit:
+    """Re-fit one vessel with given smoothing weights (None = back to AIC).
+
+    The vessel keeps its junction constraints: its start stays on its parent's end, and
+    when it has daughters its end point and end tangent are kept, so no other vessel
+    changes; only the furcations at its two ends are rebuilt.
 
     Parameters
     ----------
-    model : the NetworkModel (modified in place and returned).
+    model : the NetworkModel (left untouched).
     vessel : vessel id.
+    network : the current network (e.g. after ``vascmesh.edit.move_point``): the vessel is
+        fitted to its branch's points there (same topology as the model's network); None =
+        the data it was fitted to.
     lambda_s, lambda_r : smoothing weights (>= 0) or None.
+
+    Returns
+    -------
+    ModelEdit (new model, changed vessels, rebuilt furcations).
 
     Raises
     ------
-    EditError : unknown vessel or negative weight.
+    EditError : unknown vessel, negative weight, or a network of another topology.
     """
     v = _check_vessel(model, vessel)
     for name, lam in (("lambda_s", lambda_s), ("lambda_r", lambda_r)):
-        if lam is not None and not lam >= 0:
-            raise EditError(f"{name} must be >= 0, got {lam}")
-    prob = v._problem
-    fixed = dict(prob.fixed)
-    if _daughters_of(model, vessel):
-        fixed[v.control_points.shape[0] - 1] = v.control_points[-1].copy()
-        v.fixed_end = 1
-    trial = spline.PSplineProblem(prob.u, prob.data, prob.knots, prob.order, fixed)
-    _fit_vessel(v, trial, lambda_s, lambda_r, model.options)
-    _rebuild_furcations(model, [vessel])
-    return model
+        if lam is not None and not (np.isfinite(lam) and lam >= 0):
+            raise EditError(f"{name} must be a finite number >= 0, got {lam}")
+    if v.problem is None or v.branch < 0:
+        raise EditError(f"vessel {vessel} was not fitted to data: nothing to re-fit")
+    new = model.copy()
+    if network is not None:
+        topo = network.topology()
+        if topo.n_branches != model.network.topology().n_branches:
+            raise EditError(f"the network has {topo.n_branches} branches, the model {len(model.vessels)}: "
+                            "fit the edited network again (vascmesh.model.fit)")
+        parent = new.vessels[int(topo.branch_parent[v.branch])] if topo.branch_parent[v.branch] >= 0 else None
+        problem, _ = _vessel_problem(network, topo.branch(v.branch), parent, model.options)
+        new.network = network
+    else:
+        problem = copy.copy(v.problem)
+    fixed = dict(problem.fixed)
+    has_daughters = bool(_daughters_of(model, vessel))
+    if has_daughters:
+        fixed.update(spline.end_constraint(_fitted_controls(v)))
+    problem.fixed = fixed
+    w = _refitted(v, problem, lambda_s, lambda_r, model.options, fixed_end=2 if has_daughters else 0)
+    new.vessels[vessel] = w
+    _rebuild_furcations(new, [vessel])
+    _find_hairpins(new)
+    return _edit_record(model, new, f"refit vessel {vessel} (lambda_s {w.lambda_s:.3g}, lambda_r {w.lambda_r:.3g})")
 
 
-def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r: float | None = None) -> NetworkModel:
-    """Move one control point of a vessel (position and/or radius), in place.
+def _fitted_controls(vessel: VesselModel) -> np.ndarray:
+    """The control points of the fitted spline, without the flow extensions' straight
+    pieces (``degree`` control points each side)."""
+    from vascmesh.model.extensions import ExtendedVesselModel
+
+    P = vessel.control_points
+    if isinstance(vessel, ExtendedVesselModel):
+        p = vessel.degree
+        P = P[(p if vessel.extension_mm[0] > 0 else 0): P.shape[0] - (p if vessel.extension_mm[1] > 0 else 0)]
+    return P
+
+
+def _refitted(vessel: VesselModel, problem, lambda_s, lambda_r, options, fixed_end: int) -> VesselModel:
+    """A new VesselModel fitted from ``problem``, with ``vessel``'s identity and cuts; a
+    vessel with flow extensions gets the same extensions on its new spline (its furcation
+    end's cut is then set again by the furcation rebuild)."""
+    from vascmesh.model.extensions import ExtendedVesselModel, extend_vessel
+
+    values = {f.name: getattr(vessel, f.name) for f in dataclasses.fields(VesselModel) if f.init}
+    values.update(problem=problem, fixed_end=fixed_end)
+    w = VesselModel(**values)
+    _fit_vessel(w, problem, lambda_s, lambda_r, options)
+    if isinstance(vessel, ExtendedVesselModel):
+        w.t_start = 0.0 if vessel.extension_mm[0] > 0 else w.t_start
+        w.t_end = 1.0 if vessel.extension_mm[1] > 0 else w.t_end
+        w = extend_vessel(w, *vessel.extension_mm)
+    return w
+
+
+def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r: float | None = None) -> ModelEdit:
+    """Move one control point of a vessel (position and/or radius).
 
     When the last control point moves, the daughters' pinned first control points follow
     it; only this vessel, its daughters' first spans and the furcations around them change.
 
     Parameters
     ----------
-    model : the NetworkModel (modified in place and returned).
+    model : the NetworkModel (left untouched).
     vessel : vessel id.
     index : control point index (0 .. K-1); the first ``fixed_start`` points of a daughter
         are pinned to its parent and cannot be moved.
     xyz : new position (3,) in mm, or None to keep it.
     r : new radius in mm (> 0), or None to keep it.
+
+    Returns
+    -------
+    ModelEdit (new model, changed vessels, rebuilt furcations).
 
     Raises
     ------
@@ -439,28 +541,32 @@ def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r
     """
     v = _check_vessel(model, vessel)
     K = v.control_points.shape[0]
-    if not -K <= index < K:
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not -K <= index < K:
         raise EditError(f"vessel {vessel} has {K} control points, no index {index}")
-    index = index % K
+    index = int(index) % K
     if index < v.fixed_start:
         raise EditError(f"control point {index} of vessel {vessel} is pinned to its parent's end (C1 junction)")
-    if r is not None and not r > 0:
-        raise EditError(f"radius must be > 0 mm, got {r}")
+    if r is not None and not (np.isfinite(r) and r > 0):
+        raise EditError(f"radius must be a finite number > 0 mm, got {r}")
     P = v.control_points.copy()
     if xyz is not None:
         xyz = np.asarray(xyz, float).reshape(-1)
-        if xyz.shape != (3,):
-            raise EditError(f"xyz must be 3 numbers, got {xyz.size}")
+        if xyz.shape != (3,) or not np.isfinite(xyz).all():
+            raise EditError(f"xyz must be 3 finite numbers, got {xyz.tolist()}")
         P[index, :3] = xyz
     if r is not None:
         P[index, 3] = r
-    v.control_points = P
-    v.length_mm = float(vessel_arc(v)[1][-1])
+    new = model.copy()
+    w = copy.copy(v)
+    w.control_points = P
+    w.length_mm = float(vessel_arc(w)[1][-1])
+    new.vessels[vessel] = w
     touched = [vessel]
     if index == K - 1:
-        touched += _reconstrain_daughters(model, vessel)
-    _rebuild_furcations(model, touched)
-    return model
+        _, downstream = _reconstrain_daughters(new, vessel)
+        touched += downstream
+    _rebuild_furcations(new, touched)
+    return _edit_record(model, new, f"move control point {index} of vessel {vessel}")
 
 
 def sample_model(model: NetworkModel, spacing_mm: float):
@@ -538,7 +644,7 @@ def summary(model: NetworkModel) -> dict:
         "radius_rel_error": {"median": float(np.median(rre)), "p95": float(np.percentile(rre, 95))},
         "lambda_s": stats(ls),
         "lambda_r": stats(lr),
-        "seconds": float(getattr(model, "seconds", 0.0)),
+        "seconds": float(model.seconds),
         "hairpins": len(model.hairpins),
         "warnings": list(model.warnings),
     }

@@ -185,19 +185,69 @@ def tube_tangent_lengths(a, ta, b, tb):
     return float(la[best]), float(lb[best]), float(kr[best])
 
 
-def _hermite_tube(vessels, parent: int, t_in: float, daughter: int, t_out: float) -> HermiteTube:
-    """The tube from the parent's inlet section to a daughter's outlet section: cubic Hermite
-    whose end derivatives are the vessels' 4-D tangents (direction and radius slope per mm)
-    scaled by the lengths of :func:`tube_tangent_lengths`, so position, direction and radius
-    are continuous at both cuts and the tube bends as little as its ends allow."""
-    pv, dv = vessels[parent], vessels[daughter]
-    a, da = pv.evaluate(t_in)[0], pv.evaluate(t_in, 1)[0]
-    b, db = dv.evaluate(t_out)[0], dv.evaluate(t_out, 1)[0]
-    ta, tb = da / np.linalg.norm(da[:3]), db / np.linalg.norm(db[:3])
+#: the Hermite blend of a furcation tube reaches this many radii (at most) from the furcation
+#: point along the parent and along the daughter, tried in order until the tube bends no
+#: tighter than the bound (the last, infinite, spans the whole tube); beyond it the tube is
+#: the vessel itself.  Cuts within 6 radii (nearly all) get one Hermite over the whole
+#: tube: it smooths the kink the data make at the junction (ICA furcation 1: a 1.5-radius
+#: blend kept the kink and its block inverted, the whole-tube blend gives 0.49)
+BLEND_RADII = (6.0, 9.0, np.inf)
+
+
+def _hermite(a, ta, b, tb) -> HermiteTube:
     la, lb, kr = tube_tangent_lengths(a, ta, b, tb)
-    tube = HermiteTube(a, ta * la, b, tb * lb)
-    tube.max_curvature_radius = kr
-    return tube
+    return HermiteTube(a, ta * la, b, tb * lb, max_curvature_radius=kr)
+
+
+def _tangent4(vessel, t) -> tuple[np.ndarray, np.ndarray]:
+    e, d = vessel.evaluate(t)[0], vessel.evaluate(t, 1)[0]
+    return e, d / np.linalg.norm(d[:3])
+
+
+def _hermite_tube(vessels, parent: int, t_in: float, daughter: int, t_out: float, max_kr: float = 0.48):
+    """The tube from the parent's inlet section to a daughter's outlet section.
+
+    Near the furcation point the tube is a cubic Hermite blend whose end derivatives are
+    the vessels' 4-D tangents (direction and radius slope per mm) scaled by the lengths of
+    :func:`tube_tangent_lengths`, so position, direction and radius are continuous and it
+    bends as little as its ends allow.  The blend reaches :data:`BLEND_RADII` radii along
+    each vessel (the shortest that keeps curvature x radius under ``max_kr``); beyond, up
+    to the cuts, the tube is the vessels themselves (``max_curvature_radius`` is then the
+    blend's: the cut search controls it).  When the cuts are close (the usual
+    1-3 radii) the blend spans the whole tube (a plain Hermite tube); when the model had to
+    cut far from the furcation (a daughter leaving almost parallel to its sibling), a
+    single cubic over tens of radii would leave the tortuous vessel it stands for.
+    """
+    pv, dv = vessels[parent], vessels[daughter]
+    s_in = float(arc_at_t(pv, t_in))
+    s_out = float(arc_at_t(dv, t_out))
+    L = pv.length_mm
+    r_p = float(pv.evaluate(1.0)[0, 3])
+    r_d = float(dv.evaluate(0.0)[0, 3])
+    best = None
+    for k in BLEND_RADII:
+        b_p = min(k * r_p, L - s_in)
+        b_d = min(k * r_d, s_out)
+        whole = b_p >= L - s_in - 1e-9 and b_d >= s_out - 1e-9
+        t_a = t_in if b_p >= L - s_in - 1e-9 else float(t_at_arc(pv, L - b_p))
+        t_b = t_out if b_d >= s_out - 1e-9 else float(t_at_arc(dv, b_d))
+        a, ta = _tangent4(pv, t_a)
+        b, tb = _tangent4(dv, t_b)
+        blend = _hermite(a, ta, b, tb)
+        # the cuts control the blend's bending; the vessel pieces bend as the fit lets them
+        # anywhere along the vessel (their bound is the vessel's own)
+        kr = blend.max_curvature_radius
+        if whole:
+            tube = blend
+        else:
+            pieces = ([(pv, t_in, t_a)] if t_a > t_in else []) + [(blend, 0.0, 1.0)] + \
+                     ([(dv, t_b, t_out)] if t_out > t_b else [])
+            tube = JoinedCurve(pieces, max_curvature_radius=kr)
+        if best is None or kr < best[0]:
+            best = (kr, tube)
+        if kr <= max_kr or whole:
+            break
+    return best[1]
 
 
 def _data_tube(vessels, parent, t_in, path, daughter, t_reach):
@@ -291,31 +341,39 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
         inlet = _section(pv, t_in)
         s_out = np.maximum(s_out, [s_out_prev.get(d, 0.0) for d, _ in daughters])
     max_kr = 0.96 * options.get("max_curvature_radius", 0.5)
-    s_in_lo = max(s_lo, s_in - 4.0 * r_f)
+    s_in_lo = max(s_lo, s_in - 8.0 * r_f)
     _tube_cache: dict = {}
     # a daughter that feeds a furcation keeps room for that one's inlet cut (no merging
     # caused by a longer tube)
     s_bent_hi = np.array([max(s0, min(hi, vessels[d].length_mm - (beta + min_sweep) * float(vessels[d].evaluate(1.0)[0, 3])))
-                          if getattr(vessels[d], "feeds_furcation", False) else hi
+                          if vessels[d].feeds_furcation else hi
                           for (d, _), s0, hi in zip(daughters, s_out, s_hi)])
     for _ in range(40):
         s_out = np.minimum(s_out, s_hi)
         t_outs = [float(t_at_arc(vessels[d], s)) for (d, _), s in zip(daughters, s_out)]
         # only the tubes whose cuts moved are rebuilt (the length search is the costly part)
         tubes = [_tube_cache.get((d, t_in, to)) or _tube_cache.setdefault(
-                 (d, t_in, to), _hermite_tube(vessels, group.parent, t_in, d, to))
+                 (d, t_in, to), _hermite_tube(vessels, group.parent, t_in, d, to, max_kr))
                  for (d, _), to in zip(daughters, t_outs)]
         outlets = [_section(vessels[d], to) for (d, _), to in zip(daughters, t_outs)]
         kr = np.array([tb.max_curvature_radius for tb in tubes])
         bent = kr > max_kr
         radii = np.array([o.radius for o in outlets])
         room = s_out < s_bent_hi - 1e-9
-        pull = bool((bent & ~room).any()) and s_in > s_in_lo + 1e-9
+        # A bend of angle theta at the furcation point fits in a fillet of radius
+        # r / max_kr reaching (r / max_kr) tan(theta / 2) along both vessels: the inlet
+        # cut moves upstream with the outlet cut whenever the parent's share of the tube
+        # is the shorter one (in radii), not only when the outlet cannot move.
+        parent_span = (L_p - s_in) / r_f
+        daughter_span = s_out / radii
+        pull = (bool((bent & (~room | (daughter_span >= parent_span))).any())
+                and s_in > s_in_lo + 1e-9)
         if (bent & room).any() or pull:
             # the clearance check waits until the tubes are bent right (they change)
-            # kappa r falls about as 1 / chord: lengthen each bent tube's chord in proportion
+            # kappa r falls about as 1 / chord: lengthen each bent tube's chord in
+            # proportion, at most 2 radii a step (a cut never jumps past what it needs)
             chords = np.array([np.linalg.norm(o.center - inlet.center) for o in outlets])
-            step = np.maximum(0.25 * radii, chords * (np.minimum(kr / max_kr, 4.0) - 1.0))
+            step = np.clip(chords * (np.minimum(kr / max_kr, 4.0) - 1.0), 0.25 * radii, 2.0 * radii)
             s_out = np.where(bent & room, np.minimum(s_out + step, s_bent_hi), s_out)
             if pull:
                 s_in = max(s_in_lo, s_in - 0.5 * r_f)

@@ -21,7 +21,7 @@ def arc_table(curve, a: float = 0.0, b: float = 1.0, n: int = ARC_SAMPLES):
 
 def vessel_arc(vessel):
     """Cached arc-length table of a vessel (rebuilt when its control points change)."""
-    cache = getattr(vessel, "_arc_cache", None)
+    cache = vessel._arc_cache
     if cache is None or cache[0] is not vessel.control_points:
         t, s = arc_table(vessel)
         cache = (vessel.control_points, t, s)
@@ -112,11 +112,13 @@ class JoinedCurve(Curve4D):
     internal vessels, then the daughter [0, t_start].
     """
 
-    def __init__(self, pieces):
+    def __init__(self, pieces, max_curvature_radius: float = float("nan")):
         self.pieces = [(c, float(a), float(b)) for c, a, b in pieces]
         lengths = np.array([max(arc_table(c, a, b, 33)[1][-1], 1e-12) for c, a, b in self.pieces])
         self.breaks = np.concatenate([[0.0], np.cumsum(lengths) / lengths.sum()])
         self.length_mm = float(lengths.sum())
+        #: the largest curvature x radius along the curve, when the builder measured it
+        self.max_curvature_radius = float(max_curvature_radius)
 
     def evaluate(self, t, derivative: int = 0) -> np.ndarray:
         t = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, 1.0)
@@ -141,9 +143,11 @@ class HermiteTube(Curve4D):
     whatever the data do near the furcation point.
     """
 
-    def __init__(self, p0, d0, p1, d1):
+    def __init__(self, p0, d0, p1, d1, max_curvature_radius: float = float("nan")):
         self.p0, self.d0, self.p1, self.d1 = (np.asarray(a, float) for a in (p0, d0, p1, d1))
         self.length_mm = float(arc_table(self, 0.0, 1.0, 65)[1][-1])
+        #: the largest curvature x radius along the tube, when the builder measured it
+        self.max_curvature_radius = float(max_curvature_radius)
 
     def evaluate(self, t, derivative: int = 0) -> np.ndarray:
         t = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, 1.0)[:, None]

@@ -1,0 +1,121 @@
+"""Furcation blocks as hexahedra: node storage, cells, quality and node optimisation.
+
+Every furcation block (bifurcation, n-furcation, sector) has ``allocate(store,
+inlet_ids=None) -> {"inlet", "sweeps", "outlets", "crease"}``: its sections as rows of node
+ids in template order (consecutive rows make hexahedra), given by a :class:`NodeStore`.
+The functions here work on any block through that method.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vascmesh.mesh.tube import sphere_samples
+
+
+class NodeStore:
+    """Append-only node store: blocks of coordinates get contiguous ids; it remembers the
+    arrays it was given, so that new coordinates can be written back into them (in place:
+    the block optimisation)."""
+
+    def __init__(self):
+        self.arrays: list[np.ndarray] = []
+        self.count = 0
+
+    def add(self, xyz: np.ndarray) -> np.ndarray:
+        n = int(np.prod(xyz.shape[:-1]))
+        ids = np.arange(self.count, self.count + n, dtype=np.int64).reshape(xyz.shape[:-1])
+        self.arrays.append(xyz)
+        self.count += n
+        return ids
+
+    def points(self) -> np.ndarray:
+        """All nodes (count, 3), in id order."""
+        if not self.arrays:
+            return np.empty((0, 3))
+        return np.concatenate([np.asarray(a, dtype=np.float64).reshape(-1, 3) for a in self.arrays], axis=0)
+
+    def write_back(self, points: np.ndarray) -> None:
+        start = 0
+        for a in self.arrays:
+            n = int(np.prod(a.shape[:-1]))
+            a[...] = points[start:start + n].reshape(a.shape)
+            start += n
+
+
+def block_cells(block, template):
+    """The block's own node store, hexahedra (local ids), fixed and wall node masks.
+
+    Returns
+    -------
+    (store, hexahedra (H, 8), fixed (P,) bool, wall (P,) bool): the fixed nodes are the
+    inlet and outlet sections (shared with the vessels); the wall nodes those of the
+    template's wall in every row.
+    """
+    store = NodeStore()
+    ids = block.allocate(store)
+    quads = template.quads
+    hexes, wall = [], np.zeros(store.count, dtype=bool)
+    for sweep in ids["sweeps"]:
+        rows = np.stack(sweep)
+        wall[rows[:, template.wall].ravel()] = True
+        hexes.append(np.concatenate([rows[:-1][:, quads], rows[1:][:, quads]], axis=2).reshape(-1, 8))
+    # The crease (the separation surface's boundary, where the daughters' walls meet)
+    # is not held on the tubes: the wedge there makes the daughters' first wall cells
+    # thin, and letting the optimisation round it off is what lifts them (an apex
+    # smoothing; the crease is a line of the surface, so it stays within a fraction of a
+    # cell of it).
+    wall[np.asarray(ids.get("crease", []), dtype=np.int64)] = False
+    fixed = np.zeros(store.count, dtype=bool)
+    fixed[ids["inlet"]] = True
+    for out in ids["outlets"].values():
+        fixed[out] = True
+    return store, np.concatenate(hexes), fixed, wall
+
+
+def block_quality(block, template, fold_rows: int | None = None) -> tuple[int, float]:
+    """(number of cells with scaled Jacobian <= 0, minimum scaled Jacobian) of a block.
+
+    ``fold_rows``: only the cells of the last ``fold_rows`` section pairs of the trunk and
+    the first ``fold_rows`` of each daughter sweep (around the fold, where a bifurcation
+    block's poor cells are; the rest is swept along single tubes); None: all cells.
+    """
+    from vascmesh.mesh.quality import swept_scaled_jacobian
+
+    store = NodeStore()
+    ids = block.allocate(store)
+    pts = store.points()
+    n_bad, min_quality = 0, np.inf
+    for k, sweep in enumerate(ids["sweeps"]):
+        rows = np.stack(sweep)
+        if fold_rows is not None:
+            rows = rows[-fold_rows - 1:] if k == 0 else rows[:fold_rows + 1]
+        cell = swept_scaled_jacobian(pts[rows], template.quads)
+        n_bad += int((cell <= 0).sum())
+        min_quality = min(min_quality, float(cell.min()))
+    return n_bad, min_quality
+
+
+def optimise_block(block, template, centers: np.ndarray, radii: np.ndarray, **options) -> None:
+    """Raise the worst scaled Jacobians of a block in place (see
+    :func:`vascmesh.mesh.smoothing.optimise_hexahedra`); wall nodes stay on the union of
+    spheres ``centers`` (S, 3) mm, ``radii`` (S,) mm (the furcation surface)."""
+    from vascmesh.mesh.smoothing import optimise_hexahedra, sphere_projector
+
+    store, hexes, fixed, wall = block_cells(block, template)
+    pts = store.points()
+    new = optimise_hexahedra(pts, hexes, fixed, wall=wall, project=sphere_projector(centers, radii), **options)
+    store.write_back(new)
+
+
+def optimise_furcation_block(block, tubes, template) -> None:
+    """Optimise, in place, an unoptimised block (:func:`vascmesh.mesh.furcation.furcation_block`
+    with ``optimise=False``): :func:`optimise_block` with the wall held on the union of
+    spheres sampled along ``tubes`` and the tubes of its sub-blocks."""
+    centers, radii = sphere_samples(all_tubes(block, tubes))
+    optimise_block(block, template, centers, radii)
+
+
+def all_tubes(block, tubes) -> list:
+    """The real tubes and those of every sub-block (virtual group tubes, group tubes)."""
+    return list(tubes) + block.all_tubes()
