@@ -118,7 +118,7 @@ def test_pick_and_drag_a_point_update_undo(gui):
     page.click("#btn-update")
     state = server.wait(lambda s: s["history_length"] == 1 and s["pending"] == 0, what="Update")
     assert np.allclose(state["positions"][point], moved)
-    assert state["model_ready"]
+    server.wait(lambda s: s["model_ready"], what="the vessel refitted")
     page.focus("#view-wrap")
     page.keyboard.press("Control+z")
     state = server.wait(lambda s: s["history_length"] == 0, what="undo")

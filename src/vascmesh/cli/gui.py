@@ -21,13 +21,18 @@ def gui(
     open_browser: bool = typer.Option(False, "--open", help="Open the URL in the system browser."),
 ) -> None:
     """Serve the GUI (see, edit, model and mesh a network over its image) and print its URL."""
+    import contextvars
+
     from vascmesh.gui import serve
 
     if host not in ("127.0.0.1", "localhost", "::1"):
         typer.echo(f"warning: serving on {host}: anyone who reaches this address can read and write the working "
                    "folder through the GUI", err=True)
-    serve(source=source, port=port, host=host, workdir=workdir, units=units, restore=not new,
-          open_browser=open_browser)
+    # Every command runs in one output transaction that commits its files when it ends; a
+    # server runs until stopped, so it runs outside it (in an empty context) and each
+    # export commits its own files (vascmesh.gui.engine.export).
+    contextvars.Context().run(serve, source=source, port=port, host=host, workdir=workdir, units=units,
+                              restore=not new, open_browser=open_browser)
 
 
 def register(app: typer.Typer) -> None:

@@ -41,6 +41,8 @@ from vascmesh.gui.workdir import Workdir, WorkdirError
 INLINE_FIT_POINTS = 1200
 #: seconds between a change and its autosave
 AUTOSAVE_DELAY_S = 1.0
+#: seconds between the last of a burst of data edits and the model's refit
+MODEL_DELAY_S = 0.15
 #: clicks that move the mouse less than this (pixels) between press and release pick
 CLICK_PX = 4.0
 
@@ -297,10 +299,20 @@ class VascmeshApp:
         sc.set_visible("image", bool(s.show_image and self.image_slice is not None))
         sc.set_visible("cursor", bool(s.show_image and self.image is not None))
 
-    def _push(self) -> None:
-        """Send a new frame to the browser."""
-        if self.server.protocol:
-            self.ctrl.view_update()
+    def _push(self, now: bool = False) -> None:
+        """Send a new frame to the browser.
+
+        ``now``: render and publish at once even while the view is in an interaction (a
+        drag step), instead of at the protocol's next animation tick (up to 1/30 s later).
+        """
+        if not self.server.protocol:
+            return
+        publisher = getattr(self, "_publisher", None)
+        if now and publisher is not None:
+            publisher.app.InvalidateCache(self.scene.render_window)
+            publisher.push_render(self._view_id, True)
+            return
+        self.ctrl.view_update()
 
     # ============================================================ modelling
     def _ensure_model(self) -> None:
@@ -566,10 +578,34 @@ class VascmeshApp:
     def _after_change(self, redraw_model: bool = True) -> None:
         self._draw_network()
         if redraw_model:
-            self._ensure_model()
+            self._ensure_model_soon()
         self._update_info()
         self._push()
         self._autosave_soon()
+
+    def _ensure_model_soon(self) -> None:
+        """Compute the model a little after the last of a burst of edits (ten r presses
+        refit once); a model already known is drawn at once."""
+        if self.session is None or self.session.model is not None:
+            self._ensure_model()
+            return
+        self.scene.clear_model()
+        try:
+            loop = asyncio.get_event_loop()
+        except RuntimeError:
+            loop = None
+        if loop is None or not loop.is_running():
+            self._ensure_model()
+            return
+        if getattr(self, "_model_handle", None) is not None:
+            self._model_handle.cancel()
+
+        def run():
+            self._model_handle = None
+            with self.state:
+                self._ensure_model()
+
+        self._model_handle = loop.call_later(MODEL_DELAY_S, run)
 
     def undo(self) -> None:
         if self.drag is not None:
@@ -1102,18 +1138,46 @@ class VascmeshApp:
                 return web.Response(status=400, text=str(exc))
             return web.json_response(out)
 
+        async def render_times(request):
+            """Milliseconds of server renders (camera turned 2 degrees each), of the scene as shown and,
+            when the mesh has a level of detail, of the scene during camera motion (for benchmarks)."""
+            n = max(1, min(int(request.query.get("n", "5")), 50))
+            return web.json_response(self.render_times(n))
+
+        wslink_server.app.router.add_get("/vascmesh/api/render-times", render_times)
         wslink_server.app.router.add_get("/vascmesh/api/session", session_json)
         wslink_server.app.router.add_get("/vascmesh/api/project", project)
         wslink_server.app.router.add_get("/vascmesh/api/screenshot.png", screenshot)
         wslink_server.app.router.add_get("/vascmesh/download/{name:.+}", download)
 
+    def render_times(self, n: int = 5) -> dict:
+        """Render ``n`` frames turning the camera (then turn it back), still and in motion."""
+        scene = self.scene
+        camera = scene.renderer.GetActiveCamera()
+        out = {"window_size": list(scene.render_window.GetSize()), "mesh_faces": scene.mesh_faces,
+               "lod_faces": int(scene._mesh_lod.GetNumberOfCells()) if scene._mesh_lod is not None else None}
+        for label, moving in (("still_ms", False), ("motion_ms", True)):
+            scene.set_interacting(moving)
+            times = []
+            for _ in range(n):
+                camera.Azimuth(2.0)
+                start = time.perf_counter()
+                scene.render()
+                times.append(1000 * (time.perf_counter() - start))
+            camera.Azimuth(-2.0 * n)
+            out[label] = times
+        scene.set_interacting(False)
+        scene.render()
+        return out
+
     def _on_ready(self, **_kwargs) -> None:
         # Still frames are encoded asynchronously: the protocol re-sends a frame that was
         # not ready after 0.5 s; 20 ms makes a key press show within one frame time.
-        for method in ("viewport.image.push",):
-            pair = self.server.protocol.getRPCMethod(method)
-            if pair:
-                pair[0].delta_stale_time_before_render = 0.02
+        pair = self.server.protocol.getRPCMethod("viewport.image.push")
+        if pair:
+            self._publisher = pair[0]
+            self._publisher.delta_stale_time_before_render = 0.02
+            self._view_id = str(self.state["viewId"])
         if self._jobs:
             self._watch_jobs()
         self._push()
@@ -1302,6 +1366,11 @@ class VascmeshApp:
                 v3.VBtn(icon="mdi-crop-free", click=self.reset_camera, id="btn-reset-camera", size="small")
 
             with v3.VNavigationDrawer(width=370, permanent=True, id="drawer"):
+                with html.Div(classes="d-flex flex-wrap px-2 pt-1", id="panes"):
+                    html.Span("panes:", classes="text-caption mt-2 mr-1")
+                    for key, title in (("show_data", "data"), ("show_topology", "topology"), ("show_model", "model"),
+                                       ("show_mesh", "mesh"), ("show_image", "image")):
+                        checkbox(key, title, classes="mr-1")
                 with v3.VExpansionPanels(multiple=True, v_model=("open_panels", ["data", "topology", "model", "mesh", "image"]), variant="accordion"):
                     with v3.VExpansionPanel(title="Import / export / session", value="io"):
                         with v3.VExpansionPanelText():
@@ -1325,9 +1394,7 @@ class VascmeshApp:
                                        label="saved sessions", density="compact", hide_details=True,
                                        id="session-select")
                             v3.VBtn("Open session", click=self.open_session, size="small", id="btn-open-session")
-                    with v3.VExpansionPanel(value="data"):
-                        with v3.VExpansionPanelTitle():
-                            checkbox("show_data", "Data", click_stop=True)
+                    with v3.VExpansionPanel(value="data", title="Data"):
                         with v3.VExpansionPanelText():
                             slider("data_opacity", "opacity", 0, 1, 0.05)
                             slider("data_size", "size", 0.1, 2, 0.05)
@@ -1345,16 +1412,12 @@ class VascmeshApp:
                                         size="small", id="btn-add-branch", classes="ma-1")
                                 v3.VBtn("Crop", click=self.crop, size="small", id="btn-crop", classes="ma-1")
                                 v3.VBtn("Uncrop", click=self.uncrop, size="small", id="btn-uncrop", classes="ma-1")
-                    with v3.VExpansionPanel(value="topology"):
-                        with v3.VExpansionPanelTitle():
-                            checkbox("show_topology", "Topology", click_stop=True)
+                    with v3.VExpansionPanel(value="topology", title="Topology"):
                         with v3.VExpansionPanelText():
                             slider("topo_opacity", "opacity", 0, 1, 0.05)
                             slider("topo_size", "size", 0.2, 3, 0.1)
                             checkbox("topo_angles", "show angles (topology method)")
-                    with v3.VExpansionPanel(value="model"):
-                        with v3.VExpansionPanelTitle():
-                            checkbox("show_model", "Model", click_stop=True)
+                    with v3.VExpansionPanel(value="model", title="Model"):
                         with v3.VExpansionPanelText():
                             slider("model_opacity", "opacity", 0, 1, 0.05)
                             slider("model_size", "size", 0.2, 3, 0.1)
@@ -1370,9 +1433,7 @@ class VascmeshApp:
                                      v_if="info.selected_vessel !== null && info.selected_vessel !== undefined",
                                      classes="text-caption", id="lambda-info")
                             v3.VProgressLinear(indeterminate=True, v_if="model_busy", color="primary")
-                    with v3.VExpansionPanel(value="mesh"):
-                        with v3.VExpansionPanelTitle():
-                            checkbox("show_mesh", "Mesh", click_stop=True)
+                    with v3.VExpansionPanel(value="mesh", title="Mesh"):
                         with v3.VExpansionPanelText():
                             with html.Div(classes="d-flex"):
                                 v3.VTextField(v_model=("mesh_nodes",), label="nodes N", type="number",
@@ -1415,9 +1476,7 @@ class VascmeshApp:
                             slider("mesh_opacity", "opacity", 0, 1, 0.05)
                             html.Div("{{ (info.mesh_hexahedra || 0).toLocaleString() }} hexahedra",
                                      classes="text-caption", id="mesh-count")
-                    with v3.VExpansionPanel(value="image"):
-                        with v3.VExpansionPanelTitle():
-                            checkbox("show_image", "Image", click_stop=True)
+                    with v3.VExpansionPanel(value="image", title="Image"):
                         with v3.VExpansionPanelText():
                             v3.VSelect(v_model=("image_name",), items=("image_files",), label="image (NIfTI, "
                                        "MHA, NRRD)", density="compact", hide_details=True, id="image-select")
@@ -1601,7 +1660,7 @@ class _Interaction:
             app._cursor = xyz
             app._draw_cursor()
         app.timings["drag_step"] = time.perf_counter() - start
-        app._push()
+        app._push(now=True)
 
     def on_release(self, _obj, _event):
         app = self.app

@@ -433,10 +433,16 @@ def export(kind: str, target: Path, network=None, model=None, mesh_result: MeshR
     ------
     VascmeshError : nothing to export of that kind yet, or the writer failed.
     """
+    from vascmesh.io._atomic import output_transaction
+
+    with output_transaction():  # all the files of one export, or none
+        return _export(kind, Path(target), network, model, mesh_result)
+
+
+def _export(kind, target, network, model, mesh_result) -> list[Path]:
     import vascmesh
     from vascmesh.errors import VascmeshError
 
-    target = Path(target)
     if kind.startswith("centerline"):
         if network is None:
             raise VascmeshError("no network to export")

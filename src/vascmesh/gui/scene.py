@@ -284,6 +284,9 @@ class Scene:
         r.AddActor(self.cut_actor)
         self.slice_actor = vtk.vtkActor()
         self.slice_mapper = vtk.vtkPolyDataMapper()
+        # the slice is drawn slightly behind what lies in its plane (the cursor, the centerline)
+        self.slice_mapper.SetResolveCoincidentTopologyToPolygonOffset()
+        self.slice_mapper.SetRelativeCoincidentTopologyPolygonOffsetParameters(2.0, 4.0)
         self.slice_actor.SetMapper(self.slice_mapper)
         self.slice_actor.GetProperty().LightingOff()
         self.slice_texture = vtk.vtkTexture()
@@ -516,8 +519,8 @@ class Scene:
         region = np.asarray(faces.cell_data["region"])
         if parts is not None:
             keep = np.isin(region, np.asarray(sorted(parts), dtype=np.int64))
-            faces = faces.extract_cells(np.flatnonzero(keep)).extract_surface(pass_pointid=False,
-                                                                              pass_cellid=False)
+            faces = faces.extract_cells(np.flatnonzero(keep)).extract_surface(
+                algorithm="dataset_surface", pass_pointid=False, pass_cellid=False)
         sj = np.asarray(faces.cell_data["scaled_jacobian"])
         flags = np.asarray(faces.cell_data["quality_flag"])
         faces.cell_data["colour"] = quality_colours(sj, flags, colour)
