@@ -488,7 +488,9 @@ def anatomical_sections(poly, caps: Sequence[Cap], extension_radii: float, scale
             s = poly.face_area_vectors(quads)
             along = np.abs(s @ normal) / np.linalg.norm(s, axis=1)
             depth = -(poly.points[quads].mean(axis=1) - centre) @ normal
-            if along.min() < 0.999 or np.ptp(depth) > 1e-6 * max(target, 1.0):
+            # A swept straight extension has plane sections normal to the cap; a wall moved
+            # onto a surface (deform_to_surface) may tilt its outer faces a little.
+            if along.min() < 0.995 or np.ptp(depth) > 0.02 * cap.radius_m / scale:
                 break  # no longer a plane section normal to the cap: past the extension
             layer = float(depth.mean())
             if best is None or abs(layer - target) < abs(best[0] - target):
