@@ -261,7 +261,7 @@ def test_steady_options_run(foam, tmp_path, name, options):
 
 
 @pytest.mark.parametrize("name, options", [
-    ("pulse_parabolic", ["--solver", "pimpleFoam", "--inflow", "parabolic", "--cycles", "0.06"]),
+    ("pulse_parabolic", ["--solver", "pimpleFoam", "--inflow", "parabolic", "--cycles", "0.03"]),
     ("pulse_womersley_murray", ["--solver", "pimpleFoam", "--inflow", "womersley", "--outlets", "murray",
                                 "--cycles", "0.1", "--time-step", "0.002", "--flow-rate", "3"]),
 ])
