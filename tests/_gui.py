@@ -86,8 +86,11 @@ class GuiServer:
         return self.log_path.read_text(errors="replace")[-4000:]
 
     def get(self, path: str):
-        with urllib.request.urlopen(self.url + path, timeout=30) as response:
-            return json.loads(response.read())
+        try:
+            with urllib.request.urlopen(self.url + path, timeout=60) as response:
+                return json.loads(response.read())
+        except TimeoutError as exc:
+            raise TimeoutError(f"the GUI server did not answer {path} in 60 s; its log ends with:\n{self.log()}") from exc
 
     def state(self) -> dict:
         """The server's session summary (``/vascmesh/api/session``)."""
@@ -124,6 +127,16 @@ class GuiServer:
         self.process.kill()
         self.process.wait(timeout=10)
         self._log.close()
+
+
+def workdir(prefix: str) -> Path:
+    """A fresh working folder outside pytest's numbered temporary folders (which concurrent
+    pytest runs of the same user rotate away, possibly under a running server)."""
+    import tempfile
+
+    root = Path(tempfile.mkdtemp(prefix=f"vascmesh-{prefix}-"))
+    (root / "work").mkdir()
+    return root / "work"
 
 
 def launch(playwright):

@@ -9,6 +9,8 @@ pixels of a screenshot of the 3-D view.
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -24,9 +26,8 @@ CURVE = (20, 90, 170)
 
 
 @pytest.fixture(scope="module")
-def gui(tmp_path_factory):
-    work = tmp_path_factory.mktemp("gui") / "work"
-    work.mkdir()
+def gui():
+    work = G.workdir("gui")
     source = G.write_tree(work)
     server = G.GuiServer(work, source, extra=["--new"])
     from playwright.sync_api import sync_playwright
@@ -39,6 +40,7 @@ def gui(tmp_path_factory):
         finally:
             browser.close()
             server.stop()
+            shutil.rmtree(work.parent, ignore_errors=True)
 
 
 def _branches(source):
@@ -107,7 +109,7 @@ def test_pick_and_drag_a_point_update_undo(gui):
     before = np.array(server.state()["positions"][point])
     start = _point_on_page(gui, point)
     G.drag(page, start, (start[0] + 10, start[1] - 70))
-    state = server.wait(lambda s: s["pending"] == 1, what="a pending move")
+    state = server.wait(lambda s: s["pending"] == 1 and not s["dragging"], what="a pending move")
     assert state["selected_point"] == point
     moved = np.array(state["selected_point_xyz"])
     assert np.linalg.norm(moved - before) > 2.0 and abs(moved[2] - before[2]) < 1e-6  # in the view plane (z)

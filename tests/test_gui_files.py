@@ -9,6 +9,8 @@ in the slice's region.
 
 from __future__ import annotations
 
+import shutil
+
 from pathlib import Path
 
 import numpy as np
@@ -43,11 +45,10 @@ def _write_nifti(path: Path, network, spacing: float = 0.5) -> None:
 
 
 @pytest.fixture(scope="module")
-def gui(tmp_path_factory):
+def gui():
     import vascmesh
 
-    work = tmp_path_factory.mktemp("gui-files") / "work"
-    work.mkdir()
+    work = G.workdir("gui-files")
     source = G.write_tree(work)
     _write_nifti(work / "angio.nii.gz", vascmesh.read(source))
     server = G.GuiServer(work, source, extra=["--new"])
@@ -62,6 +63,7 @@ def gui(tmp_path_factory):
         finally:
             browser.close()
             handle["server"].stop()
+            shutil.rmtree(work.parent, ignore_errors=True)
 
 
 def _choose(page, select_id: str, text: str) -> None:
@@ -185,7 +187,7 @@ def test_session_survives_a_crash(gui):
     projected = server.project(point=[15])
     start = G.to_page(page, projected["point"][0], projected["window_size"])
     G.drag(page, start, (start[0], start[1] + 50))
-    server.wait(lambda s: s["pending"] == 1, what="pending")
+    server.wait(lambda s: s["pending"] == 1 and not s["dragging"], what="pending")
     page.click("#btn-update")
     state = server.wait(lambda s: s["history_length"] == 1, what="update")
     page.wait_for_timeout(1600)  # the autosave follows a change by a second

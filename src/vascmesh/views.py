@@ -464,6 +464,152 @@ def mesh_surface(mesh, caps: bool = True, scaled_jacobian=None, face_cells=None)
     return poly
 
 
+def _wall_edge_quads(template) -> np.ndarray:
+    """(N,) for each wall edge of an O-grid template, the quad (cell column) it bounds."""
+    quads = np.asarray(template.quads)
+    edges = np.asarray(template.wall_edges)
+    out = np.empty(edges.shape[0], dtype=np.int64)
+    for k, (a, b) in enumerate(edges.tolist()):
+        out[k] = int(np.flatnonzero(np.isin(quads, [a, b]).sum(axis=1) == 2)[0])
+    return out
+
+
+def part_surface(part, template):
+    """The boundary of one mesh part (:mod:`vascmesh.mesh.parts`): its wall faces, and the
+    inlet / outlet cap of a vessel part that starts at an inlet / ends at an outlet.
+
+    The faces are those the assembly makes (``[a[e0], a[e1], b[e1], b[e0]]`` between
+    consecutive sections over the template's wall edges, outward), on the part's own
+    nodes, so a part's surface is known without assembling the whole mesh.
+
+    Parameters
+    ----------
+    part : a ``VesselPart`` or ``FurcationPart``.
+    template : the parts' ``SectionTemplate`` (``MeshParts.template``).
+
+    Returns
+    -------
+    pyvista.PolyData of quads with cell arrays ``region_kind`` (0 vessel, 1 furcation),
+    ``region_id``, ``section``, ``scaled_jacobian`` (of the cell under the face),
+    ``quality_flag`` (see :func:`quality_flags`) and ``patch`` (0 wall, 1 cap).
+    """
+    edges = np.asarray(template.wall_edges)
+    quads = np.asarray(template.quads)
+    edge_quads = _wall_edge_quads(template)
+    n_nodes = template.n_nodes
+    vessel = hasattr(part, "vessel")
+    if vessel:
+        points = np.asarray(part.points).reshape(-1, 3)
+        sweeps = [np.arange(part.points.shape[0] * n_nodes).reshape(-1, n_nodes)]
+        qualities = [np.asarray(part.quality)]
+    else:
+        points = np.asarray(part.points)
+        sweeps = [np.asarray(rows) for rows in part.sweeps]
+        qualities = [np.asarray(q) for q in part.quality]
+    faces, sj, section, flag, patch = [], [], [], [], []
+    any_bad = any((q <= 0).any() for q in qualities)
+    first = 0
+    for rows, quality in zip(sweeps, qualities):
+        n_pairs = rows.shape[0] - 1
+        if n_pairs < 1:
+            continue
+        a, b = rows[:-1], rows[1:]
+        f = np.stack([a[:, edges[:, 0]], a[:, edges[:, 1]], b[:, edges[:, 1]], b[:, edges[:, 0]]], axis=-1)
+        faces.append(f.reshape(-1, 4))
+        q = quality[:, edge_quads]
+        sj.append(q.reshape(-1))
+        section.append(np.repeat(np.arange(first, first + n_pairs), edges.shape[0]))
+        bad_section = (quality <= 0).any(axis=1)
+        flag.append(np.repeat(bad_section if vessel else np.full(n_pairs, any_bad), edges.shape[0]))
+        patch.append(np.zeros(n_pairs * edges.shape[0], dtype=np.int64))
+        first += n_pairs
+    if vessel:
+        rows = sweeps[0]
+        quality = qualities[0]
+        for at_end, row, qrow, flip in ((part.upstream is None, rows[0], quality[0], True),
+                                        (part.downstream < 0, rows[-1], quality[-1], False)):
+            if at_end:
+                caps = row[quads][:, ::-1] if flip else row[quads]
+                faces.append(caps)
+                sj.append(qrow)
+                section.append(np.full(quads.shape[0], 0 if flip else first - 1))
+                flag.append(np.full(quads.shape[0], bool((qrow <= 0).any())))
+                patch.append(np.ones(quads.shape[0], dtype=np.int64))
+    faces = np.concatenate(faces) if faces else np.zeros((0, 4), dtype=np.int64)
+    used, inverse = np.unique(faces, return_inverse=True)
+    local = inverse.reshape(-1, 4).astype(np.int64)
+    poly = _poly(points[used], faces=np.column_stack([np.full(local.shape[0], 4, dtype=np.int64), local]).ravel())
+    n = local.shape[0]
+    poly.cell_data["region_kind"] = np.full(n, 0 if vessel else 1, dtype=np.int64)
+    poly.cell_data["region_id"] = np.full(n, int(part.vessel if vessel else part.furcation), dtype=np.int64)
+    poly.cell_data["section"] = np.concatenate(section).astype(np.int64) if section else np.zeros(0, dtype=np.int64)
+    poly.cell_data["scaled_jacobian"] = np.concatenate(sj).astype(np.float64) if sj else np.zeros(0)
+    poly.cell_data["quality_flag"] = np.concatenate(flag).astype(np.int64) if flag else np.zeros(0, dtype=np.int64)
+    poly.cell_data["patch"] = np.concatenate(patch) if patch else np.zeros(0, dtype=np.int64)
+    return poly
+
+
+def parts_surface(parts, cache: dict | None = None):
+    """The boundary of a whole mesh from its parts (:class:`vascmesh.mesh.parts.MeshParts`).
+
+    Parameters
+    ----------
+    parts : MeshParts (``HexMesh.parts`` of a mesh built with ``keep_parts=True``).
+    cache : optional dict (part object id -> its :func:`part_surface`) reused across calls:
+        a remesh shares its untouched parts with the mesh it came from, so only the new
+        parts are converted.  Entries of parts no longer present are dropped.
+
+    Returns
+    -------
+    pyvista.PolyData of quads, the cell arrays of :func:`part_surface`.
+    """
+    pv = _pv()
+    cache = {} if cache is None else cache
+    pieces, keep = [], {}
+    for part in list(parts.furcations) + list(parts.vessels.values()):
+        key = id(part)
+        entry = cache.get(key)
+        if entry is None or entry[0] is not part:
+            entry = (part, part_surface(part, parts.template))
+        keep[key] = entry
+        pieces.append(entry[1])
+    cache.clear()
+    cache.update(keep)
+    if not pieces:
+        return _poly(np.zeros((0, 3)))
+    offsets = np.cumsum([0] + [p.n_points for p in pieces])
+    points = np.concatenate([np.asarray(p.points) for p in pieces])
+    cells = []
+    for p, off in zip(pieces, offsets[:-1]):
+        c = np.asarray(p.faces).reshape(-1, 5).copy()
+        c[:, 1:] += off
+        cells.append(c)
+    poly = pv.PolyData(points, np.concatenate(cells).ravel())
+    for name in ("region_kind", "region_id", "section", "scaled_jacobian", "quality_flag", "patch"):
+        poly.cell_data[name] = np.concatenate([np.asarray(p.cell_data[name]) for p in pieces])
+    return poly
+
+
+def parts_quality(parts) -> dict:
+    """Scaled-Jacobian figures of a mesh from its parts: cells, min, mean, inverted cells, and
+    the parts holding inverted cells (``[(kind, id, cells, centre (3,))]``)."""
+    values = [np.asarray(q).ravel() for p in parts.furcations for q in p.quality]
+    values += [np.asarray(p.quality).ravel() for p in parts.vessels.values()]
+    allq = np.concatenate(values) if values else np.zeros(0)
+    bad = []
+    for p in parts.furcations:
+        n = sum(int((np.asarray(q) <= 0).sum()) for q in p.quality)
+        if n:
+            bad.append(("furcation", int(p.furcation), n, np.asarray(p.points).mean(axis=0)))
+    for p in parts.vessels.values():
+        n = int((np.asarray(p.quality) <= 0).sum())
+        if n:
+            bad.append(("vessel", int(p.vessel), n, np.asarray(p.points).reshape(-1, 3).mean(axis=0)))
+    return {"cells": int(allq.size), "min": float(allq.min()) if allq.size else float("nan"),
+            "mean": float(allq.mean()) if allq.size else float("nan"), "inverted": int((allq <= 0).sum()),
+            "invalid_parts": bad}
+
+
 def mesh_part(mesh, vessels=(), furcations=()):
     """The hexahedra of some vessels and furcations as a ``pyvista.UnstructuredGrid``.
 
@@ -598,6 +744,7 @@ __all__ = [
     "model_polydata", "model_curves", "model_curve_samples", "control_points", "control_polygons",
     "model_key_points",
     "model_sections", "model_angles",
-    "hex_grid", "boundary_face_cells", "quality_flags", "mesh_surface", "mesh_part", "plane_cells",
+    "hex_grid", "boundary_face_cells", "quality_flags", "mesh_surface", "part_surface", "parts_surface",
+    "parts_quality", "mesh_part", "plane_cells",
     "cells_grid", "region_centres", "image_slice_plane", "orientation_labels",
 ]

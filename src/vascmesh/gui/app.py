@@ -112,6 +112,7 @@ class VascmeshApp:
         self.mesh_result = None
         self.mesh_surface = None
         self.mesh_snapshot = None
+        self._surface_cache: dict = {}
         self._jobs: dict[int, dict] = {}
         self._autosave_handle = None
         self._restoring = False
@@ -393,7 +394,8 @@ class VascmeshApp:
                                  deform_surface=deform, deform_max_mm=float(s.deform_distance or 1.0))
 
     def run_mesh(self, incremental_from=None) -> None:
-        """Mesh the current model as a background job (a remesh when the mesh pane holds one)."""
+        """Mesh the current model: a remesh of the touched parts (in the server, a fraction of a
+        second) when the mesh shown is the previous state's, else a background job."""
         session = self.session
         if session is None:
             return
@@ -406,33 +408,36 @@ class VascmeshApp:
             self.say(str(exc), "error")
             return
         snapshot = session.current
-        for job_id, job in list(self._jobs.items()):
-            if job["kind"] in ("mesh", "remesh"):
-                self.worker.cancel()
-                self._jobs = {k: v for k, v in self._jobs.items() if v["kind"] not in ("mesh", "remesh", "fit")}
-                break
+        if any(job["kind"] == "mesh" for job in self._jobs.values()):
+            self.worker.cancel()
+            self._jobs = {}
+            self.state.model_busy = False
+            if session.model is None:
+                self._ensure_model()
         previous = self.mesh_result
-        edit = _model_edit_of(snapshot) if self.mesh_snapshot is snapshot.parent else None
-        if previous is not None and edit is not None and previous.params == params and engine.REMESH_IS_INCREMENTAL:
+        edit = snapshot.model_edit if (self.mesh_snapshot is not None and snapshot.parent is self.mesh_snapshot) \
+            else None
+        if edit is not None and engine.REMESH_IS_INCREMENTAL and engine.can_remesh(previous, params):
             start = time.perf_counter()
-            result = engine.remesh(previous, edit, params)
-            self._mesh_done(snapshot, {"result": result, "face_cells": views.boundary_face_cells(result.mesh)},
-                            start)
+            try:
+                result = engine.remesh(previous, edit, params)
+            except VascmeshError as exc:
+                self.say(f"remesh failed: {exc}", "error")
+                return
+            self.timings["remesh_parts"] = time.perf_counter() - start
+            self._mesh_done(snapshot, {"result": result}, start)
             return
-        kind = "remesh" if previous is not None and edit is not None and previous.params == params else "mesh"
-        payload = ({"previous": previous, "edit": edit, "params": params} if kind == "remesh"
-                   else {"model": session.model, "params": params})
         self.state.mesh_busy = True
         self.state.mesh_progress = 0
         self.state.mesh_stage = "starting"
         self.say(f"meshing ({params.nodes} nodes, density {params.density:g}) in the background; "
                  "the view stays usable", "output")
-        job = self.worker.submit(kind, payload)
-        self._jobs[job] = {"kind": kind, "snapshot": snapshot, "start": time.perf_counter()}
+        job = self.worker.submit("mesh", {"model": session.model, "params": params})
+        self._jobs[job] = {"kind": "mesh", "snapshot": snapshot, "start": time.perf_counter()}
         self._watch_jobs()
 
     def cancel_mesh(self) -> None:
-        if any(job["kind"] in ("mesh", "remesh") for job in self._jobs.values()):
+        if any(job["kind"] == "mesh" for job in self._jobs.values()):
             self.worker.cancel()
             self._jobs.clear()
             self.state.mesh_busy = False
@@ -445,23 +450,28 @@ class VascmeshApp:
         result = payload["result"]
         self.mesh_result = result
         self.mesh_snapshot = snapshot
-        self.mesh_surface = views.mesh_surface(result.mesh, face_cells=payload["face_cells"])
+        if result.parts is not None:
+            self.mesh_surface = views.parts_surface(result.parts, self._surface_cache)
+        else:
+            self.mesh_surface = views.mesh_surface(result.mesh)
         seconds = time.perf_counter() - start
         self.timings["mesh"] = seconds
-        quality = result.mesh.quality()
+        quality = result.quality()
         self.state.mesh_busy = False
         self.state.mesh_progress = 100
         self.state.mesh_stage = "done"
         self.state.corrections = [
             {"index": k, "text": c["message"], "fly": c.get("location") is not None}
             for k, c in enumerate(result.corrections)]
-        self.say(f"mesh: {result.mesh.n_cells:,} hexahedra, {self.mesh_surface.n_cells:,} boundary faces, "
-                 f"scaled Jacobian min {quality.min:.3f} mean {quality.mean:.3f}, "
-                 f"{quality.n_nonpositive} inverted cell(s) ({seconds:.1f} s)", "output")
         self.state.show_mesh = True
         self._draw_mesh()
         self._update_info()
         self._push()
+        self.timings["mesh_shown"] = time.perf_counter() - start
+        self._later(0.3, self.scene.prepare_level_of_detail)
+        self.say(f"mesh: {quality['cells']:,} hexahedra, {self.mesh_surface.n_cells:,} boundary faces, "
+                 f"scaled Jacobian min {quality['min']:.3f} mean {quality['mean']:.3f}, "
+                 f"{quality['inverted']} inverted cell(s) ({seconds:.2f} s)", "output")
 
     def _draw_mesh(self) -> None:
         if self.mesh_result is None or self.mesh_surface is None:
@@ -470,19 +480,16 @@ class VascmeshApp:
         s = self.state
         parts = None
         if s.mesh_parts_only and self.selection["parts"]:
-            index = {tuple(r): k for k, r in enumerate(self.mesh_result.mesh.regions)}
-            parts = set()
-            model = self.mesh_result.model
-            for v in self.selection["parts"]:
-                if ("vessel", v) in index:
-                    parts.add(index[("vessel", v)])
-                for f in model.furcations:
-                    if v == f.parent or v in f.daughters:
-                        parts.add(index.get(("furcation", f.id), -1))
-        plane = None
+            parts = {(0, int(v)) for v in self.selection["parts"]}
+            for f in self.mesh_result.model.furcations:
+                if parts & {(0, int(f.parent)), *((0, int(d)) for d in f.daughters)}:
+                    parts.add((1, int(f.id)))
+        cut = None
         if s.mesh_display == "section":
-            plane = (self._cursor_xyz(), self.scene.view_direction())
-        self.scene.show_mesh(self.mesh_result.mesh, self.mesh_surface, s.mesh_display, s.mesh_colour, parts, plane)
+            hexmesh = self.mesh_result.mesh
+            cells = views.plane_cells(hexmesh, self._cursor_xyz(), self.scene.view_direction())
+            cut = views.cells_grid(hexmesh, cells)
+        self.scene.show_mesh(self.mesh_surface, s.mesh_display, s.mesh_colour, parts, cut)
         self.scene.set_visible("mesh", bool(s.show_mesh))
         big = self.scene.mesh_faces > 300_000 and s.show_mesh
         s.interactive_ratio = 0.7 if big else 1.0
@@ -491,6 +498,7 @@ class VascmeshApp:
         self.mesh_result = None
         self.mesh_surface = None
         self.mesh_snapshot = None
+        self._surface_cache = {}
         self.scene.clear_mesh()
         self.state.corrections = []
 
@@ -522,13 +530,13 @@ class VascmeshApp:
         if job is None:
             return
         if event.kind == "progress":
-            if job["kind"] in ("mesh", "remesh"):
+            if job["kind"] == "mesh":
                 self.state.mesh_progress = int(round(100 * event.fraction))
                 self.state.mesh_stage = event.stage
             return
         del self._jobs[event.job]
         if event.kind == "error":
-            if job["kind"] in ("mesh", "remesh"):
+            if job["kind"] == "mesh":
                 self.state.mesh_busy = False
                 self.state.mesh_stage = "failed"
             else:
@@ -1019,6 +1027,17 @@ class VascmeshApp:
         self._store_settings()
         self.session.save(self.workdir.session_folder / "autosave")
 
+    def _later(self, seconds: float, function) -> None:
+        """Run ``function`` after ``seconds`` on the event loop (now when there is none)."""
+        try:
+            loop = asyncio.get_event_loop()
+        except RuntimeError:
+            loop = None
+        if loop is None or not loop.is_running():
+            function()
+            return
+        loop.call_later(seconds, function)
+
     def _autosave_soon(self) -> None:
         try:
             loop = asyncio.get_event_loop()
@@ -1047,13 +1066,13 @@ class VascmeshApp:
             "loaded": True, "source": session.source, "n_points": net.n_points, "n_edges": net.n_edges,
             "n_branches": topo.n_branches, "n_furcations": int(topo.furcations.size),
             "history_length": session.index, "can_undo": session.can_undo, "can_redo": session.can_redo,
-            "pending": len(self.pending), "mode": self.state.mode,
+            "pending": len(self.pending), "dragging": self.drag is not None, "mode": self.state.mode,
             "selected_point": self.selection["point"], "selected_branch": self.selection["branch"],
             "selected_vessel": self.selection["vessel"],
             "selected_control": list(self.selection["control"]) if self.selection["control"] else None,
             "model_ready": session.model is not None,
             "n_vessels": len(session.model.vessels) if session.model is not None else 0,
-            "mesh_hexahedra": self.mesh_result.mesh.n_cells if self.mesh_result is not None else 0,
+            "mesh_hexahedra": self.mesh_result.quality()["cells"] if self.mesh_result is not None else 0,
             "mesh_faces": self.scene.mesh_faces,
             "image": self.state.image_name if self.image is not None else None,
         }
@@ -1084,9 +1103,10 @@ class VascmeshApp:
             v, k = self.selection["control"]
             out["selected_control_xyz"] = session.model.vessels[v].control_points[k, :3].tolist()
         if self.mesh_result is not None:
-            quality = self.mesh_result.mesh.quality()
-            out["mesh"] = {"hexahedra": self.mesh_result.mesh.n_cells, "min_scaled_jacobian": quality.min,
-                           "inverted": quality.n_nonpositive, "display": self.state.mesh_display,
+            quality = self.mesh_result.quality()
+            out["mesh"] = {"hexahedra": quality["cells"], "min_scaled_jacobian": quality["min"],
+                           "inverted": quality["inverted"], "display": self.state.mesh_display,
+                           "assembled": self.mesh_result.assembled,
                            "colour": self.state.mesh_colour, "params": self.mesh_result.params.to_dict(),
                            "corrections": [c["message"] for c in self.mesh_result.corrections]}
         out["mesh_busy"] = bool(self.state.mesh_busy)
@@ -1708,7 +1728,7 @@ class _Interaction:
             elif mode == "mesh" and modifier and app.mesh_result is not None:
                 region = scene.pick_mesh_region(x, y)
                 if region is not None:
-                    kind, rid = app.mesh_result.mesh.regions[region]
+                    kind, rid = ("vessel", region[1]) if region[0] == 0 else ("furcation", region[1])
                     vessel = rid if kind == "vessel" else app.mesh_result.model.furcations[rid].parent
                     parts = app.selection["parts"]
                     parts.symmetric_difference_update({int(vessel)})

@@ -10,8 +10,11 @@ changing.  How the pieces are used:
   alone (:func:`touched_vessels`, :func:`model_after_edit`); any other edit refits the
   whole network (:func:`model_for`) and re-applies the per-vessel smoothing the user
   chose;
-- meshing rebuilds the whole mesh: :data:`REMESH_IS_INCREMENTAL` is False, so the
-  application runs every remesh as a background job, like a first mesh.
+- a mesh is kept as its parts (``HexMesh.parts``); after a model edit :func:`remesh`
+  rebuilds only the parts the edit touched (:func:`remesh_parts`) and the viewer draws
+  the mesh from its parts (:func:`vascmesh.views.parts_surface`), so a remesh shows
+  without assembling the whole mesh; the assembled HexMesh (for export, the volume
+  section display) is made when first asked for (:attr:`MeshResult.mesh`).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 
 #: whether :func:`remesh` rebuilds only the touched parts (fast enough to run in the
 #: server process) or the whole mesh (run as a background job)
-REMESH_IS_INCREMENTAL = False
+REMESH_IS_INCREMENTAL = True
 
 #: suffixes read as vessel surfaces (a centerline is extracted from them with ROSA);
 #: ``.vtp`` / ``.vtk`` files are surfaces when they hold polygons and no lines
@@ -80,25 +83,60 @@ class ModelEdit:
     furcations: list = field(default_factory=list)
 
 
-@dataclass
 class MeshResult:
     """A mesh with the model actually meshed and the corrections made on the way.
 
     Attributes
     ----------
-    mesh : HexMesh.
     model : the NetworkModel that was meshed (with its flow extensions, if any).
     corrections : list of dicts ``{"kind", "message", "vessel", "furcation",
         "location" ((3,) mm or None)}`` for the message bar.
     params : the MeshParams used.
     seconds : wall seconds of the build.
+    parts : the mesh's :class:`vascmesh.mesh.parts.MeshParts` (None for a deformed mesh).
+    mesh : the assembled HexMesh (assembled from the parts when first asked for).
     """
 
-    mesh: object
-    model: object
-    corrections: list
-    params: MeshParams
-    seconds: float = 0.0
+    def __init__(self, model, corrections, params, seconds=0.0, parts=None, mesh=None):
+        self.model = model
+        self.corrections = corrections
+        self.params = params
+        self.seconds = seconds
+        self.parts = parts
+        self._mesh = mesh
+
+    @property
+    def mesh(self):
+        if self._mesh is None:
+            from vascmesh.mesh.assembly import assemble
+
+            self._mesh = assemble(self.parts, self.model.vessels)
+            self._mesh.repaired = [c["message"] for c in self.corrections if c["kind"] == "mesh_repair"]
+        return self._mesh
+
+    @property
+    def assembled(self) -> bool:
+        return self._mesh is not None
+
+    def quality(self) -> dict:
+        """``{"cells", "min", "mean", "inverted"}`` of the scaled Jacobian (from the parts when
+        the mesh is not assembled)."""
+        from vascmesh import views
+
+        if self.parts is not None:
+            q = views.parts_quality(self.parts)
+            return {k: q[k] for k in ("cells", "min", "mean", "inverted")}
+        report = self._mesh.quality()
+        return {"cells": self._mesh.n_cells, "min": report.min, "mean": report.mean,
+                "inverted": report.n_nonpositive}
+
+    def __getstate__(self):
+        # between processes the parts are enough (the assembly is redone where needed):
+        # half the bytes of a whole-brain mesh
+        state = dict(self.__dict__)
+        if state.get("parts") is not None:
+            state["_mesh"] = None
+        return state
 
 
 # ------------------------------------------------------------------ loading
@@ -339,7 +377,7 @@ def mesh(model, params: MeshParams, progress=None) -> MeshResult:
 
     Returns
     -------
-    MeshResult.
+    MeshResult (with its parts, unless deformed).
 
     Raises
     ------
@@ -347,28 +385,51 @@ def mesh(model, params: MeshParams, progress=None) -> MeshResult:
     """
     import time
 
-    from vascmesh.mesh import build
+    from vascmesh.mesh import MeshOptions, build_with
 
     start = time.perf_counter()
-    meshed = model
-    if params.extensions_radii and params.extensions_radii > 0:
-        from vascmesh.model.extensions import add_flow_extensions
-
-        meshed = add_flow_extensions(model, length_in_radii=params.extensions_radii)
+    meshed = _with_extensions(model, params)
     report = progress or (lambda stage, fraction: None)
-    hexmesh = build(meshed, nodes=params.nodes, density=params.density, layers=tuple(params.layers),
-                    counts=tuple(params.counts), grading=params.grading, allow_invalid=True, progress=report)
-    corrections = [{"kind": "mesh_repair", "message": text, "vessel": None, "furcation": None, "location": None}
-                   for text in hexmesh.repaired]
+    options = MeshOptions(params.nodes, params.density, tuple(params.layers), tuple(params.counts), params.grading)
+    hexmesh = build_with(meshed, options, allow_invalid=True, progress=report, keep_parts=True)
     if params.deform_surface:
         from vascmesh.mesh.deform import deform_to_surface
 
         report("deforming onto the surface", 0.0)
-        hexmesh, deformation = deform_to_surface(hexmesh, params.deform_surface, params.deform_max_mm)
-        corrections.append({"kind": "deformed", "message": f"wall deformed onto {Path(params.deform_surface).name}: "
-                            f"{_deform_summary(deformation)}", "vessel": None, "furcation": None, "location": None})
-    corrections += invalid_regions(hexmesh)
-    return MeshResult(hexmesh, meshed, corrections, params, time.perf_counter() - start)
+        deformed, deformation = deform_to_surface(hexmesh, params.deform_surface, params.deform_max_mm)
+        corrections = _corrections(hexmesh.parts) + [
+            {"kind": "deformed", "message": f"wall deformed onto {Path(params.deform_surface).name}: "
+             f"{_deform_summary(deformation)}", "vessel": None, "furcation": None, "location": None}]
+        corrections += invalid_regions(deformed)
+        return MeshResult(meshed, corrections, params, time.perf_counter() - start, parts=None, mesh=deformed)
+    return MeshResult(meshed, _corrections(hexmesh.parts), params, time.perf_counter() - start,
+                      parts=hexmesh.parts, mesh=hexmesh)
+
+
+def _with_extensions(model, params: MeshParams):
+    if params.extensions_radii and params.extensions_radii > 0:
+        from vascmesh.model.extensions import add_flow_extensions
+
+        return add_flow_extensions(model, length_in_radii=params.extensions_radii)
+    return model
+
+
+def _corrections(parts) -> list[dict]:
+    """The repairs the mesher made and the parts left with inverted cells, for the message bar."""
+    from vascmesh import views
+
+    out = [{"kind": "mesh_repair", "message": f"furcation {p.furcation}: {p.repair}", "vessel": None,
+            "furcation": int(p.furcation), "location": np.asarray(p.points).mean(axis=0).tolist()}
+           for p in parts.furcations if p.repair is not None]
+    out += [{"kind": "mesh_repair", "message": p.repair, "vessel": int(p.vessel), "furcation": None,
+             "location": np.asarray(p.points).reshape(-1, 3).mean(axis=0).tolist()}
+            for p in parts.vessels.values() if p.repair is not None]
+    for kind, rid, cells, centre in views.parts_quality(parts)["invalid_parts"]:
+        where = "its sections in red" if kind == "vessel" else "the whole block in red"
+        out.append({"kind": "invalid_cells", "message": f"{kind} {rid}: {cells} inverted cell(s), {where}",
+                    "vessel": rid if kind == "vessel" else None, "furcation": rid if kind == "furcation" else None,
+                    "location": np.asarray(centre).tolist()})
+    return out
 
 
 def _deform_summary(deformation) -> str:
@@ -378,7 +439,7 @@ def _deform_summary(deformation) -> str:
 
 
 def invalid_regions(hexmesh) -> list[dict]:
-    """One correction entry per vessel / furcation holding inverted cells, with where it is."""
+    """One correction entry per vessel / furcation of an assembled mesh holding inverted cells."""
     from vascmesh import views
 
     quality = hexmesh.quality()
@@ -390,20 +451,80 @@ def invalid_regions(hexmesh) -> list[dict]:
     for (kind, rid), cells in quality.invalid_by_region.items():
         k = index.get((kind, rid))
         location = centres[k].tolist() if k is not None else None
-        sections = quality.invalid_sections.get((kind, rid), [])
-        where = f"{len(sections)} section(s)" if kind == "vessel" else "the whole block"
-        out.append({"kind": "invalid_cells", "message": f"{kind} {rid}: {cells.size} inverted cell(s), {where} in red",
+        out.append({"kind": "invalid_cells", "message": f"{kind} {rid}: {cells.size} inverted cell(s)",
                     "vessel": rid if kind == "vessel" else None, "furcation": rid if kind == "furcation" else None,
                     "location": location})
     return out
 
 
-def remesh(previous: MeshResult, edit: ModelEdit, params: MeshParams | None = None, progress=None) -> MeshResult:
-    """The mesh of ``edit.model`` reusing what ``previous`` meshed where nothing changed.
+def can_remesh(previous: MeshResult | None, params: MeshParams) -> bool:
+    """Whether :func:`remesh` can reuse ``previous`` (its parts, the same parameters, no deformation)."""
+    return (previous is not None and previous.parts is not None and previous.params == params
+            and not params.deform_surface)
 
-    Today the whole mesh is rebuilt (see :data:`REMESH_IS_INCREMENTAL`).
+
+def remesh_parts(previous_parts, edit):
+    """The parts of ``edit.model``'s mesh, rebuilding only those the edit touched.
+
+    The rule of :func:`vascmesh.mesh.remesh` (the furcations in ``edit.furcations``
+    rebuilt, the vessels in ``edit.vessels`` and those joining a rebuilt furcation swept
+    again, every other part reused) without its assembly of the whole mesh, which a
+    viewer drawing the parts does not need (0.86 of BraVa P1's 0.96 s remesh).
+
+    Raises
+    ------
+    MeshError : the edit changed the number of furcations (mesh again).
     """
-    return mesh(edit.model, params or previous.params, progress)
+    from vascmesh.errors import MeshError
+    from vascmesh.mesh.parts import MeshParts, build_furcation, is_swept, sweep_vessel
+
+    model = edit.model
+    if len(model.furcations) != len(previous_parts.furcations):
+        raise MeshError(f"the edit changed the furcations ({len(previous_parts.furcations)} -> "
+                        f"{len(model.furcations)}): mesh again")
+    parts = MeshParts(options=previous_parts.options, template=previous_parts.template,
+                      furcations=list(previous_parts.furcations))
+    rebuilt = sorted(set(int(f) for f in edit.furcations))
+    for fid in rebuilt:
+        parts.furcations[fid] = build_furcation(fid, model.furcations[fid], parts.template, parts.options.density)
+    touched = set(int(v) for v in edit.vessels)
+    for fid in rebuilt:
+        f = model.furcations[fid]
+        touched |= {f.parent, *f.daughters}
+    for vid, part in previous_parts.vessels.items():
+        if vid not in touched:
+            parts.vessels[vid] = part
+    outlet_of = parts.outlet_of()
+    for v in model.vessels:
+        if v.id in touched and is_swept(v):
+            up = outlet_of.get(v.id)
+            upstream = None if up is None else (parts.furcations[up[0]], up[1])
+            downstream = parts.furcations[v.downstream_furcation] if v.downstream_furcation >= 0 else None
+            parts.vessels[v.id] = sweep_vessel(v, parts.template, parts.options.density, upstream, downstream)
+    parts.vessels = {v.id: parts.vessels[v.id] for v in model.vessels if v.id in parts.vessels}
+    return parts
+
+
+def remesh(previous: MeshResult, edit: ModelEdit, params: MeshParams | None = None, progress=None) -> MeshResult:
+    """The mesh of ``edit.model`` reusing every part of ``previous`` the edit did not touch.
+
+    Falls back to a whole :func:`mesh` when ``previous`` cannot be reused
+    (:func:`can_remesh`) or the edit changed the furcations.
+    """
+    import time
+
+    from vascmesh.errors import MeshError
+
+    params = params or previous.params
+    if not can_remesh(previous, params):
+        return mesh(edit.model, params, progress)
+    start = time.perf_counter()
+    meshed = _with_extensions(edit.model, params)
+    try:
+        parts = remesh_parts(previous.parts, ModelEdit(meshed, list(edit.vessels), list(edit.furcations)))
+    except MeshError:
+        return mesh(edit.model, params, progress)
+    return MeshResult(meshed, _corrections(parts), params, time.perf_counter() - start, parts=parts)
 
 
 # ----------------------------------------------------------------- exporting
@@ -467,7 +588,7 @@ def _export(kind, target, network, model, mesh_result) -> list[Path]:
 
 
 __all__ = [
-    "REMESH_IS_INCREMENTAL", "MeshParams", "ModelEdit", "MeshResult", "EXPORTS",
+    "REMESH_IS_INCREMENTAL", "MeshParams", "ModelEdit", "MeshResult", "EXPORTS", "can_remesh", "remesh_parts",
     "is_surface_file", "load", "extract", "load_any", "fit", "check", "refit_vessel",
     "move_control_point", "touched_vessels", "model_after_edit", "model_for", "remap_lambdas", "branch_map", "mesh", "invalid_regions", "remesh",
     "export",

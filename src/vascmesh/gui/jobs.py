@@ -45,16 +45,9 @@ class Event:
 
 def _run(kind: str, payload: dict, progress):
     from vascmesh.gui import engine
-    from vascmesh import views
 
     if kind == "mesh":
-        result = engine.mesh(payload["model"], payload["params"], progress=progress)
-        progress("matching the surface to its cells", 1.0)
-        return {"result": result, "face_cells": views.boundary_face_cells(result.mesh)}
-    if kind == "remesh":
-        result = engine.remesh(payload["previous"], payload["edit"], payload["params"], progress=progress)
-        progress("matching the surface to its cells", 1.0)
-        return {"result": result, "face_cells": views.boundary_face_cells(result.mesh)}
+        return {"result": engine.mesh(payload["model"], payload["params"], progress=progress)}
     if kind == "fit":
         progress("fitting the model", 0.0)
         return {"model": engine.model_for(**payload)}
@@ -120,7 +113,7 @@ class Worker:
         return self._process.is_alive()
 
     def submit(self, kind: str, payload: dict) -> int:
-        """Queue a job (``"mesh"``, ``"remesh"``, ``"fit"``); returns its id."""
+        """Queue a job (``"mesh"``, ``"fit"``); returns its id."""
         if not self._process.is_alive():
             self._start()
         job = next(self._ids)

@@ -164,10 +164,17 @@ class _Splats:
 
 
 class _Lines:
-    """Polylines (a pyvista PolyData) with per-cell colours."""
+    """Polylines (a pyvista PolyData) with per-cell colours.
 
-    def __init__(self, renderer, name: str, width: float = 1.5):
+    ``front``: drawn in front of the spheres they run through (a depth offset), so that a
+    branch or a curve inside the data spheres stays visible.
+    """
+
+    def __init__(self, renderer, name: str, width: float = 1.5, front: bool = False):
         self.mapper = vtk.vtkPolyDataMapper()
+        if front:
+            self.mapper.SetResolveCoincidentTopologyToPolygonOffset()
+            self.mapper.SetRelativeCoincidentTopologyLineOffsetParameters(0.0, -60000.0)
         self.actor = vtk.vtkActor()
         self.actor.SetMapper(self.mapper)
         self.actor.GetProperty().SetLineWidth(width)
@@ -263,9 +270,9 @@ class Scene:
         self.data_points = _Splats(r, "data")
         self.data_lines = _Lines(r, "data", 1.5)
         self.topo_points = _Splats(r, "topology")
-        self.topo_lines = _Lines(r, "topology", 3.0)
+        self.topo_lines = _Lines(r, "topology", 3.0, front=True)
         self.topo_labels = _Labels(r, (0.55, 0.0, 0.45))
-        self.model_curves = _Lines(r, "model", 3.0)
+        self.model_curves = _Lines(r, "model", 3.0, front=True)
         self.model_controls = _Splats(r, "model")
         self.model_polygon = _Lines(r, "model", 1.0)
         self.model_sections = _Lines(r, "model", 2.0)
@@ -312,7 +319,6 @@ class Scene:
             self.set_visible(name, False)
         self.network = None
         self.model = None
-        self.mesh = None
         self._curve_offsets = None
         self._control_offsets = None
         self._mesh_full = None
@@ -501,33 +507,39 @@ class Scene:
             splats.set(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
 
     # --------------------------------------------------------------- mesh
-    def show_mesh(self, hexmesh, surface, display: str = "default", colour: str = "quality", parts=None,
-                  plane=None) -> None:
+    def show_mesh(self, surface, display: str = "default", colour: str = "quality", parts=None,
+                  cut=None) -> None:
         """Draw the mesh pane.
 
         Parameters
         ----------
-        hexmesh : HexMesh; surface : its :func:`vascmesh.views.mesh_surface`.
+        surface : the mesh boundary (:func:`vascmesh.views.parts_surface` or
+            :func:`vascmesh.views.mesh_surface`).
         display : ``"default"`` (coloured faces, edges when small enough), ``"solid"``,
-            ``"wireframe"``, ``"section"`` (cells crossed by ``plane``, the wall faint).
+            ``"wireframe"``, ``"section"`` (the cells of ``cut``, the wall faint).
         colour : ``"quality"``, ``"check"`` or ``"plain"`` (see :func:`quality_colours`).
-        parts : None (whole mesh) or a set of region indices to show.
-        plane : (origin, normal) for the section display.
+        parts : None (whole mesh) or a set of (region_kind, region_id) to show.
+        cut : for the section display, the cells a plane crosses (:func:`vascmesh.views.cells_grid`).
         """
-        self.mesh = hexmesh
         faces = surface
-        region = np.asarray(faces.cell_data["region"])
+        kind = np.asarray(faces.cell_data["region_kind"])
+        rid = np.asarray(faces.cell_data["region_id"])
         if parts is not None:
-            keep = np.isin(region, np.asarray(sorted(parts), dtype=np.int64))
+            wanted = np.array(sorted(parts), dtype=np.int64).reshape(-1, 2)
+            keep = np.zeros(faces.n_cells, dtype=bool)
+            for k, i in wanted:
+                keep |= (kind == k) & (rid == i)
             faces = faces.extract_cells(np.flatnonzero(keep)).extract_surface(
                 algorithm="dataset_surface", pass_pointid=False, pass_cellid=False)
         sj = np.asarray(faces.cell_data["scaled_jacobian"])
         flags = np.asarray(faces.cell_data["quality_flag"])
         faces.cell_data["colour"] = quality_colours(sj, flags, colour)
-        self._mesh_face_region = np.asarray(faces.cell_data["region"])
+        self._mesh_face_region = np.column_stack([np.asarray(faces.cell_data["region_kind"]),
+                                                  np.asarray(faces.cell_data["region_id"])])
         self._mesh_full = faces
-        self._mesh_lod = self._level_of_detail(faces) if faces.n_cells > LOD_FACES else None
-        self.mesh_mapper.SetInputData(self._mesh_lod if self._interacting and self._mesh_lod is not None else faces)
+        self._mesh_lod = None
+        self._lod_pending = faces.n_cells > LOD_FACES
+        self.mesh_mapper.SetInputData(faces)
         self.mesh_mapper.SetScalarModeToUseCellFieldData()
         self.mesh_mapper.SelectColorArray("colour")
         self.mesh_mapper.SetColorModeToDirectScalars()
@@ -537,17 +549,22 @@ class Scene:
         prop.SetRepresentationToWireframe() if display == "wireframe" else prop.SetRepresentationToSurface()
         prop.SetEdgeVisibility(display == "default" and faces.n_cells <= LOD_FACES)
         prop.SetOpacity(0.25 if display == "section" else self._mesh_opacity())
-        self.set_visible("mesh_cut", display == "section" and plane is not None)
-        if display == "section" and plane is not None:
-            cells = views.plane_cells(hexmesh, plane[0], plane[1])
-            grid = views.cells_grid(hexmesh, cells)
-            grid.cell_data["colour"] = quality_colours(np.asarray(grid.cell_data["scaled_jacobian"]),
-                                                       np.asarray(grid.cell_data["quality_flag"]), colour)
-            self.cut_mapper.SetInputData(grid)
+        self.set_visible("mesh_cut", display == "section" and cut is not None)
+        if display == "section" and cut is not None:
+            cut.cell_data["colour"] = quality_colours(np.asarray(cut.cell_data["scaled_jacobian"]),
+                                                      np.asarray(cut.cell_data["quality_flag"]), colour)
+            self.cut_mapper.SetInputData(cut)
             self.cut_mapper.SetScalarModeToUseCellFieldData()
             self.cut_mapper.SelectColorArray("colour")
             self.cut_mapper.SetColorModeToDirectScalars()
             self.cut_mapper.ScalarVisibilityOn()
+
+    def prepare_level_of_detail(self) -> None:
+        """Make the camera-motion copy of a big mesh surface (about 0.3 s for 0.5 M faces),
+        when it is not made yet: called once the still frame is out."""
+        if getattr(self, "_lod_pending", False) and self._mesh_full is not None:
+            self._mesh_lod = self._level_of_detail(self._mesh_full)
+            self._lod_pending = False
 
     def _mesh_opacity(self) -> float:
         return getattr(self, "mesh_opacity", 1.0)
@@ -565,8 +582,8 @@ class Scene:
         return lod
 
     def clear_mesh(self) -> None:
-        self.mesh = None
         self._mesh_full = self._mesh_lod = None
+        self._lod_pending = False
         self.mesh_mapper.SetInputData(vtk.vtkPolyData())
         self.cut_mapper.SetInputData(vtk.vtkUnstructuredGrid())
         self.set_visible("mesh_cut", False)
@@ -574,6 +591,8 @@ class Scene:
     def set_interacting(self, interacting: bool) -> None:
         """Camera motion started / stopped: swap a big mesh for its level of detail."""
         self._interacting = bool(interacting)
+        if interacting:
+            self.prepare_level_of_detail()
         if self._mesh_full is not None and self._mesh_lod is not None:
             self.mesh_mapper.SetInputData(self._mesh_lod if interacting else self._mesh_full)
 
@@ -760,7 +779,7 @@ class Scene:
         return self._pick_polyline(pts, self._curve_offsets, x, y)
 
     def pick_mesh_region(self, x, y):
-        """Mesh region index (into ``mesh.regions``) of the surface face under (x, y), or None."""
+        """(region_kind, region_id) (0 vessel, 1 furcation) of the mesh face under (x, y), or None."""
         if self._mesh_full is None or not self.mesh_actor.GetVisibility():
             return None
         picker = vtk.vtkCellPicker()
@@ -776,7 +795,7 @@ class Scene:
         cell = picker.GetCellId()
         if cell < 0:
             return None
-        return int(self._mesh_face_region[cell])
+        return tuple(int(v) for v in self._mesh_face_region[cell])
 
     def screenshot(self) -> np.ndarray:
         """The current frame as (rows, cols, 3) uint8, top row first."""
