@@ -397,6 +397,32 @@ def coarse_arch(r_arch=6.0, bend=24.0, branch_r=(3.5, 2.7, 3.0), branch_length=9
     return generate(_tilted(branches), coarse_edge=edge or min(branch_r), grid_step=min(branch_r) / 3.0)
 
 
+def aorto_iliac(grid_step=1.55, loop_subdivisions=2) -> Generated:
+    """An abdominal aorta (r 11 -> 8 mm) with coeliac, mesenteric and renal branches and two iliacs,
+    smoothed by Loop subdivision: 190 k vertices with the defaults (the speed benchmark's surface)."""
+    aorta = (_line([0, 0, 0], [0, 0, -150], 300), np.linspace(11.0, 8.0, 300))
+    branches = [aorta]
+    for z, d, r, length in ((-30, [0, 1, -0.3], 3.5, 35), (-45, [0, 1, -0.6], 3.5, 50),
+                            (-60, [1, 0, -0.1], 3.0, 45), (-62, [-1, 0, -0.1], 3.0, 45)):
+        d = np.asarray(d, float) / np.linalg.norm(d)
+        p = np.array([0.0, 0.0, z])
+        branches.append((_line(p, p + length * d), np.full(200, r)))
+    end = np.array([0.0, 0.0, -150.0])
+    for sx in (1, -1):
+        d = np.array([sx * np.sin(np.radians(25)), 0.0, -np.cos(np.radians(25))])
+        branches.append((_line(end, end + 110.0 * d, 300), np.linspace(6.5, 5.0, 300)))
+    case = generate(_tilted(branches), grid_step=grid_step)
+    if loop_subdivisions:
+        import vtk
+
+        loop = vtk.vtkLoopSubdivisionFilter()
+        loop.SetInputData(_polydata(case.points, case.faces))
+        loop.SetNumberOfSubdivisions(loop_subdivisions)
+        loop.Update()
+        case.points, case.faces = _arrays(loop.GetOutput())
+    return case
+
+
 CASES = {
     "stenosis_50": lambda: stenosis(0.5),
     "stenosis_70": lambda: stenosis(0.7),

@@ -4,31 +4,47 @@ Pipeline (``rosa``):
 
 1. pre-processing (:mod:`vascmesh.extract.preprocess`, Shi, Guo et al.);
 2. skeleton connection (:mod:`vascmesh.extract.skeleton`): Reeb graph of the
-   geodesic distance from the inlet end, one tree by construction;
+   geodesic distance from the inlet end, one tree by construction.  Levels every
+   two median edges; where that exceeds 1.5 x the smallest radius (of the open
+   rims; closed surfaces: of the smallest skeleton loops) the surface is subdivided
+   for the skeleton (flat, so unchanged) until there are 1.5 levels per smallest
+   radius: on a coarse surface (edges as long as the branches' radii) two outlet
+   rims otherwise share a band and a false furcation joins two vessels;
 3. every open boundary loop gets exactly one end of the skeleton, which is never
    pruned (an open end is ground truth that a vessel ends there, however short
    the branch); other spurs shorter than 2 radii are pruned; the inlet is the
    largest open end (closed surfaces: the end of largest radius; or the end
    nearest ``inlet``);
-4. every branch is resampled every ``spacing`` radii and each sample is moved by
-   ROSA iterations on its cutting plane (:mod:`vascmesh.extract.sections`):
-   plane normal = smallest-eigenvalue eigenvector of the normals' covariance,
+4. every branch is resampled every ``spacing`` local radii (the skeleton's loop
+   radius, median-filtered, within [0.5, 1] x the branch's median) and each sample
+   is moved by ROSA iterations on its cutting plane (:mod:`vascmesh.extract.sections`):
+   plane normal = smallest-variance direction of the cut's surface normals,
    position = the section centroid; radius = area-equivalent radius of the cut
-   (unbiased by how the mesh spreads its vertices around the ring);
+   (unbiased by how the mesh spreads its vertices around the ring).  A cut that
+   finds no closed section is retried from the plane of the open rim it is near, or
+   of the nearest closed section of its branch;
 5. a section is trusted as a tube section when its contour is closed, round
    (area radius ~ mean distance), has no lobes (largest inscribed circle at its
    centre: a figure-8 across two daughters has them off-centre, where VMTK's
    inscribed-sphere ridge has already split), its inscribed circle fills it
    (>= 0.75 of the area radius) and the PCA linearity psi of the Laplacian-
    smoothed centres is >= 0.4 (Tagliasacchi's joint test; with one point per
-   section it rarely fires: the shape tests do most of the work); a walk from
-   each branch's middle drops samples that slid into a neighbouring daughter;
-6. each furcation is placed where the upstream branch's last trusted section
-   is (the ridge split), then moved to the least-squares point of the incident
-   branches' axis lines when that lies within 1 r of it (without a ridge split:
-   within 3 r); closed ends where the last section's axis leaves the cap;
-7. the trusted centres of each branch are smoothed by 1-D quadratic MLS
-   (width 1 r; a quadratic does not pull bends inwards as Laplacian smoothing does).
+   section it rarely fires: the shape tests do most of the work).  The continuity
+   walk (:mod:`vascmesh.extract.walk`) keeps the trusted sections that continue
+   each branch's longest continuous run through any radius change, skipping up to
+   two samples but never a lobed, unfilled one; skipped samples are cut again with
+   planes interpolated between their neighbours;
+6. each furcation is placed where the upstream branch's last kept section is (the
+   ridge split) when the cuts beyond it show two lobes forming, refined to the
+   least-squares point of the incident branches' axis lines (from their round
+   sections) when that lies within 0.5 r of it; otherwise (an aneurysm or a bulge
+   at the junction took the trunk's last sections) at that point of the converging
+   axes when it lies further down the trunk's own axis.  Closed ends lie 0.1 r
+   inside the cap, where the last section's axis leaves it;
+7. the kept centres of each branch are smoothed by 1-D quadratic MLS (width 1 r;
+   a quadratic does not pull bends inwards as Laplacian smoothing does), radii are
+   the sections' own; finally no edge leaves the lumen: edges that come within
+   0.02 r of the wall (checked against the exact wall distance) are bent inside it.
 """
 
 from __future__ import annotations
@@ -184,7 +200,10 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     # one band.  The surface is then subdivided (flat, so unchanged) until the levels are
     # _LEVELS_PER_RADIUS per smallest radius (that of the smallest open rim; closed: of the
     # 5 % smallest skeleton loops); sections are still cut on the original surface.
-    r_small = float(loop_radius.min()) if loops else float(np.percentile(sk.radii[:sk.n_loops], 5))
+    if loops:
+        r_small = float(loop_radius.min())
+    else:
+        r_small = float(np.percentile(sk.radii[:sk.n_loops], 5)) if sk.n_loops else np.inf
     n_subdivide = 0
     if h > _REFINE_ABOVE * r_small:
         while (2.0 * float(np.median(edge_len)) / 2 ** n_subdivide > r_small / _LEVELS_PER_RADIUS
@@ -199,7 +218,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         g_fine = geodesic_distance(fine_pts, fine_edges, sources)
         h = max(h / 2 ** n_subdivide, 0.004 * prep.diagonal_mm)
         sk = reeb_skeleton(fine_pts, fine_faces, fine_edges, g_fine, h)
-        sk.vertex_node = sk.vertex_node[:pts.shape[0]]
+        sk.vertex_node = sk.vertex_node[:pts.shape[0]]  # the original vertices keep their ids
     if sk.n_loops < 3:
         raise ExtractionError(f"{where}: no tube found (the surface has {sk.n_loops} iso-contours); "
                               "is it a vessel surface?")
