@@ -29,6 +29,12 @@ chromium:
 demo: venv
 	$(VENV)/bin/vascmesh demo --output demo-output
 
+# The GUI on the bundled example, served on 127.0.0.1 only (open the printed URL); the
+# working folder (imports, exports, uploads, autosaved session) is demo-output/gui.
+GUI_PORT ?= 8080
+gui: venv
+	$(VENV)/bin/vascmesh gui examples/ideal_bifurcation.txt --workdir demo-output/gui --host 127.0.0.1 --port $(GUI_PORT)
+
 test: venv openfoam chromium
 	$(PY) -m pytest -q
 
