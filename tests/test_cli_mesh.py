@@ -94,27 +94,35 @@ def test_bad_parameters_are_usage_errors(tmp_path):
     assert not (tmp_path / "x.vtu").exists()
 
 
-def test_inverted_mesh_is_not_written_without_allow_invalid(tmp_path):
+def test_hairpin_is_corrected_written_and_refused_when_strict(tmp_path):
+    """The U-turn cannot be swept as it is: the mesh is written valid, with the correction
+    listed; --strict refuses it and writes nothing."""
     source = hairpin(tmp_path / "hairpin.swc")
     out = tmp_path / "hairpin.vtu"
-    result = invoke("mesh", source, "-o", out, "--nodes", 16, "--surface", tmp_path / "wall.vtp")
-    assert result.exit_code == 1
-    assert isinstance(result.exception, MeshError)
-    assert "not written" in str(result.exception) and "--allow-invalid" in str(result.exception)
-    assert result.exception.regions  # names the vessels / furcations at fault
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["hairpin.swc"]  # nothing else
-
+    result = invoke("mesh", source, "-o", out, "--nodes", 16, "--surface", tmp_path / "wall.vtp", "--json")
+    assert result.exit_code == 0, result.output
+    record = json.loads(result.stdout)
+    assert record["scaled_jacobian"]["n_nonpositive"] == 0
+    assert {c["kind"] for c in record["corrections"]} & {"bend_smoothed", "radius_bounded"}
+    assert all(c["point_ids"] for c in record["corrections"])
+    assert out.exists() and (tmp_path / "wall.vtp").exists()
+    out2 = tmp_path / "strict.vtu"
+    result = invoke("mesh", source, "-o", out2, "--nodes", 16, "--strict")
+    assert result.exit_code == 1 and "--strict" in str(result.exception)
+    assert not out2.exists()
 
 
 def test_inverted_cells_are_refused_then_written_and_reported_with_allow_invalid(tmp_path, monkeypatch):
-    """A model made to follow the hairpin (no curvature bound) gives inverted cells: the CLI
-    refuses them at the mesh check, and writes them, reported, only with --allow-invalid."""
+    """A model made to follow the hairpin (no curvature bound) and left uncorrected gives
+    inverted cells: the CLI refuses them at the mesh check, and writes them, reported,
+    only with --allow-invalid."""
     import functools
 
+    import vascmesh.mesh.correct
     import vascmesh.model
 
     monkeypatch.setattr(vascmesh.model, "fit", functools.partial(vascmesh.model.fit, max_curvature_radius=None))
-    monkeypatch.setattr(vascmesh.model, "check_model", lambda model: [])
+    monkeypatch.setattr(vascmesh.mesh.correct, "VESSEL_MAX_KR", 1e9)
     source = hairpin(tmp_path / "hairpin.swc")
     out = tmp_path / "hairpin.vtu"
     result = invoke("mesh", source, "-o", out, "--nodes", 16)
@@ -136,10 +144,11 @@ def test_console_script_refuses_with_one_line_and_exit_1(tmp_path):
     script = Path(sys.executable).with_name("vascmesh")
     if not script.exists():
         pytest.skip("console script not installed")
-    run = subprocess.run([str(script), "mesh", str(source), "-o", str(tmp_path / "h.msh"), "--nodes", "16"],
-                         capture_output=True, text=True, timeout=120, cwd=REPO)
+    run = subprocess.run([str(script), "mesh", str(source), "-o", str(tmp_path / "h.msh"), "--nodes", "16",
+                          "--strict"], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert run.returncode == 1
-    assert run.stderr.strip().startswith("error:") and "--allow-invalid" in run.stderr
+    assert run.stderr.strip().startswith("error:") and "--strict" in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "h.msh").exists()
 
 

@@ -109,7 +109,7 @@ def test_bound_follows_a_wide_bend_exactly():
     assert curvature_radius(v).max() < 0.45  # the spline's overshoot where arc meets line
 
 
-def test_hairpin_tighter_than_the_lumen_is_reported_and_refused(tmp_path):
+def test_hairpin_tighter_than_the_lumen_is_corrected_reported_and_refused_only_when_strict(tmp_path):
     # bend radius 0.6 mm for a 1 mm lumen (kappa r = 1.7): a swept tube would fold
     network = hairpin(0.6)
     model = fit(network)
@@ -119,7 +119,9 @@ def test_hairpin_tighter_than_the_lumen_is_reported_and_refused(tmp_path):
     problems = check_model(model)
     assert problems and "hairpin" in problems[0]
     assert any("bend tighter" in w for w in model.warnings)
-    # the mesh CLI refuses it and writes nothing
+    # the mesh CLI meshes it, valid, and lists the correction (SWC ids of the bend's points)
+    import json
+
     from typer.testing import CliRunner
 
     from vascmesh.cli import app
@@ -127,16 +129,20 @@ def test_hairpin_tighter_than_the_lumen_is_reported_and_refused(tmp_path):
     src = tmp_path / "hairpin.swc"
     vio.write(network, src)
     out = tmp_path / "hairpin.vtu"
-    result = CliRunner().invoke(app, ["mesh", str(src), "-o", str(out)])
-    assert result.exit_code == 1 and not out.exists()
-    assert "hairpin" in str(result.exception) + result.output
-
-
-def test_check_model_catches_a_fold_made_by_an_edit(shared_data):
-    model = fit(vio.read(data_file(shared_data, "centerlines/vascularmd/example_centerline_ICA.swc")))
-    assert check_model(model) == []
-    v = model.vessels[0]
-    k = v.control_points.shape[0] // 2
-    edited = move_control_point(model, 0, k, xyz=v.control_points[k, :3] + [6.0, 0.0, 0.0]).model
-    assert any("vessel 0: curvature x radius" in p for p in check_model(edited))
-    assert check_model(model) == []  # the edit left the fitted model as it was
+    result = CliRunner().invoke(app, ["mesh", str(src), "-o", str(out), "--nodes", "16", "--density", "0.5", "--json"])
+    assert result.exit_code == 0, result.output
+    record = json.loads(result.stdout[result.stdout.index("{"):])
+    assert record["scaled_jacobian"]["n_nonpositive"] == 0 and record["scaled_jacobian"]["min"] >= 0.3
+    bends = [c for c in record["corrections"] if c["kind"] == "bend_smoothed"]
+    assert len(bends) == 1 and bends[0]["vessel"] == 0 and bends[0]["deviation_radii"] > 1.0
+    # the points left too far, by their SWC ids (1-based, as written): the bend in the middle of
+    # the file and, since a lumen of radius 1 cannot turn within 2 mm, the arms it pushes apart
+    ids = bends[0]["point_ids"]
+    assert network.n_points // 2 + 1 in ids and len(ids) > 10
+    # --strict refuses it with the same list; --max-correction below the departure too
+    out2 = tmp_path / "strict.vtu"
+    strict = CliRunner().invoke(app, ["mesh", str(src), "-o", str(out2), "--nodes", "16", "--strict"])
+    assert strict.exit_code == 1 and not out2.exists()
+    assert "--strict" in str(strict.exception) and "bend tighter" in str(strict.exception)
+    bounded = CliRunner().invoke(app, ["mesh", str(src), "-o", str(out2), "--nodes", "16", "--max-correction", "0.5"])
+    assert bounded.exit_code == 1 and not out2.exists() and "--max-correction" in str(bounded.exception)

@@ -17,11 +17,16 @@ Each step changes the data only where a defect is found, and returns a
    back-tracking points (the path turns back by more than 120 degrees between two short
    segments) are moved onto the midpoint of their neighbours.
 
-:func:`condition` runs the three in that order.
+4. :func:`extend_short_ends`: an inlet or outlet branch shorter than
+   ``MIN_END_BRANCH_RADII`` radii leaves no room for the furcation it joins; it is
+   prolonged straight along its end direction to that length (as a flow extension is).
+
+:func:`condition` runs the four in that order.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +47,8 @@ JITTER_PATH_OVER_CHORD = 1.1
 #: than ``BACKTRACK_SEGMENT_RADII`` radii is a tracing back-track
 BACKTRACK_ANGLE_DEG = 120.0
 BACKTRACK_SEGMENT_RADII = 3.0
+#: an inlet / outlet branch shorter than this many radii is prolonged to it
+MIN_END_BRANCH_RADII = 4.0
 #: a correction that moves no point further than this fraction of the radius is not reported
 REPORT_FROM_RADII = 0.05
 
@@ -80,6 +87,11 @@ def condition(network: Network, inlet: int | None = None, smooth: bool = True) -
     if smooth:
         network, made = smooth_points(network)
         corrections += made
+    network, made = extend_short_ends(network)
+    corrections += made
+    if corrections:
+        network = dataclasses.replace(network, corrections=tuple(network.corrections) + tuple(corrections),
+                                      _shared_topology=network.topology())
     return Conditioned(network, tuple(corrections))
 
 
@@ -212,7 +224,7 @@ def cut_loops(network: Network) -> tuple[Network, list[Correction]]:
     # the tree's edges point away from the inlets, along the shortest paths
     tree_edges = np.where((pred[e[:, 1]] == e[:, 0])[:, None], e, e[:, ::-1])[keep]
     cut = Network(network.positions, network.radii, tree_edges, network.warnings, network.source,
-                  network.point_ids, network.id_name)
+                  network.point_ids, network.id_name, network.corrections)
     # trim the new dead ends: walk back from each cut end while within one radius
     corrections = []
     drop = np.zeros(n, dtype=bool)
@@ -356,4 +368,69 @@ def smooth_points(network: Network) -> tuple[Network, list[Correction]]:
             length_mm=float(np.ptp(arc[sel])) if sel.size > 1 else float(2 * half[worst]),
             location=tuple(pos[worst].tolist())))
     out = network.replace(positions=positions, warnings=network.warnings + tuple(c.message for c in corrections))
+    return out, corrections
+
+
+# ------------------------------------------------------------------- short ends
+def extend_short_ends(network: Network) -> tuple[Network, list[Correction]]:
+    """Prolong inlet and outlet branches shorter than ``MIN_END_BRANCH_RADII`` radii.
+
+    A branch from a furcation to an outlet (or from an inlet to a furcation) must hold
+    the furcation's cut and a swept piece; a stub shorter than that (a 5-point SWC whose
+    daughter is 0.9 radius long) gets new points straight ahead of its end (behind its
+    start for an inlet branch), spaced by half its end radius, with its end radius.
+
+    Returns
+    -------
+    (network, corrections): one ``"end_extended"`` correction per prolonged branch, its
+    deviation the added length.
+    """
+    topo = network.topology()
+    if topo.n_branches == 0:
+        return network, []
+    pos, rad = network.positions, network.radii
+    new_pos, new_rad, new_edges, new_ids, corrections = [], [], [], [], []
+    count = network.n_points
+    for b in range(topo.n_branches):  # per branch (hundreds), not per point
+        pts = topo.branch(b)
+        start, end = int(pts[0]), int(pts[-1])
+        at_outlet = topo.out_degree[end] == 0 and topo.out_degree[start] >= 2
+        at_inlet = topo.in_degree[start] == 0 and topo.out_degree[end] >= 2
+        if not (at_outlet or at_inlet):
+            continue
+        length = float(np.linalg.norm(np.diff(pos[pts], axis=0), axis=1).sum())
+        tip = end if at_outlet else start
+        r = float(rad[tip])
+        need = MIN_END_BRANCH_RADII * r - length
+        if need <= 1e-9 or r <= 0:
+            continue
+        inner = pts[-2] if at_outlet else pts[1]
+        direction = pos[tip] - pos[inner]
+        norm = float(np.linalg.norm(direction))
+        if norm <= 0:
+            continue
+        direction /= norm
+        n_new = max(1, int(np.ceil(need / (0.5 * r))))
+        steps = need * np.arange(1, n_new + 1) / n_new
+        xyz = pos[tip] + steps[:, None] * direction
+        ids = count + np.arange(n_new)
+        chain = np.concatenate([[tip], ids])
+        pairs = np.column_stack([chain[:-1], chain[1:]])
+        new_edges.append(pairs if at_outlet else pairs[:, ::-1])
+        new_pos.append(xyz)
+        new_rad.append(np.full(n_new, r))
+        new_ids.append(np.full(n_new, -1, dtype=np.int64))
+        count += n_new
+        what = "outlet" if at_outlet else "inlet"
+        corrections.append(Correction(
+            kind="end_extended", stage="input", branch=int(b), point_ids=point_ids_of(network, [tip]),
+            deviation_mm=need, deviation_radii=need / r, length_mm=need, location=tuple(pos[tip].tolist()),
+            message=(f"branch {b}: {what} branch {length:.3g} mm long (< {MIN_END_BRANCH_RADII:g} radii) prolonged "
+                     f"straight by {need:.3g} mm beyond {network.describe_points([tip])} so its furcation fits "
+                     f"(remove it with vascmesh edit --remove-branch {b} if it is an artefact)")))
+    if not corrections:
+        return network, []
+    out = Network(np.vstack([pos, *new_pos]), np.concatenate([rad, *new_rad]),
+                  np.vstack([network.edges, *new_edges]), network.warnings + tuple(c.message for c in corrections),
+                  network.source, np.concatenate([network.file_ids, *new_ids]), network.id_name, network.corrections)
     return out, corrections

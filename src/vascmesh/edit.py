@@ -208,7 +208,7 @@ def _rebuild(net: Network, topo, keep_point: np.ndarray, keep_branch: np.ndarray
     pairs, branch_of_pair = _branch_pairs(topo)
     edges = old_to_new[pairs[keep_branch[branch_of_pair]]]
     new = Network(net.positions[keep_point], net.radii[keep_point], edges, net.warnings, net.source,
-                  net.file_ids[keep_point], net.id_name)
+                  net.file_ids[keep_point], net.id_name, net.corrections)
     return EditResult(new, changed_points=_EMPTY, removed_points=np.flatnonzero(~keep_point),
                       old_to_new=old_to_new, topology_changed=True, description=description,
                       branch_map=_branch_map(topo, new, old_to_new, np.flatnonzero(keep_branch)))
@@ -343,7 +343,7 @@ def resample(net: Network, spacing_mm: float) -> EditResult:
     positions = np.concatenate([net.positions[keep], xyz])
     radii = np.concatenate([net.radii[keep], r])
     ids = np.concatenate([net.file_ids[keep], np.full(xyz.shape[0], -1, dtype=np.int64)])
-    new = Network(positions, radii, edges, net.warnings, net.source, ids, net.id_name)
+    new = Network(positions, radii, edges, net.warnings, net.source, ids, net.id_name, net.corrections)
     return EditResult(new, changed_points=new_index, removed_points=bp[interior],
                       old_to_new=old_to_new, topology_changed=True,
                       description=f"resample every branch at {spacing:g} mm",
@@ -406,6 +406,42 @@ def remove_branch(net: Network, branch) -> EditResult:
         raise EditError(f"removing branch {ids.tolist()} would remove the whole network")
     return keep_branches(net, ~removed, keep_isolated=True,
                          description=f"remove branch {ids.tolist()} and everything downstream")
+
+
+def remove_and_crop(net: Network, remove=(), crop=None) -> EditResult:
+    """Remove branches (with everything downstream) and / or crop to branches, in one edit.
+
+    Parameters
+    ----------
+    remove : branch ids (of ``net``) removed with their subtrees.
+    crop : branch ids kept with their paths to the inlet (None: no crop); a cropped branch
+        may not be removed.
+
+    Returns
+    -------
+    EditResult (with ``branch_map``).
+
+    Raises
+    ------
+    EditError : an unknown branch id, a branch both cropped and removed, or nothing left.
+    """
+    topo = net.topology()
+    keep = np.ones(topo.n_branches, dtype=bool)
+    remove = [] if remove is None else list(remove)
+    for b in (_branch_ids(net, remove) if remove else []):
+        keep[topo.downstream_branches(int(b))] = False
+    if crop is not None:
+        wanted = np.zeros(topo.n_branches, dtype=bool)
+        for b in _branch_ids(net, crop).tolist():
+            if not keep[b]:
+                raise EditError(f"branch {b} is given to --crop but removed by --remove-branch")
+            while b >= 0 and not wanted[b]:
+                wanted[b] = True
+                b = int(topo.branch_parent[b])
+        keep &= wanted
+    parts = ([f"remove branch {remove} and everything downstream"] if remove else []) + \
+            ([f"crop to branches {list(crop)} and their paths to the inlet"] if crop is not None else [])
+    return keep_branches(net, keep, keep_isolated=crop is None, description="; ".join(parts) or "no change")
 
 
 def keep_branches(net: Network, keep, keep_isolated: bool = False, description: str = "") -> EditResult:

@@ -45,6 +45,8 @@ class Network:
         ids, graph vertex ids...), used in every message a user reads; None = the
         0-based point index.  Points made by vascmesh (resampling, model samples) get -1.
     id_name : how the file calls those ids in messages ("SWC id", "point", ...).
+    corrections : what input conditioning changed (:class:`vascmesh.corrections.Correction`,
+        :func:`vascmesh.condition.condition`); kept by edits, like ``warnings``.
 
     Examples
     --------
@@ -61,6 +63,7 @@ class Network:
     source: str | None = None
     point_ids: np.ndarray | None = None
     id_name: str = "point"
+    corrections: tuple = ()
     _shared_topology: object = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
@@ -170,7 +173,7 @@ class Network:
             self.edges if edges is None else edges,
             self.warnings if warnings is None else tuple(warnings),
             self.source if source is None else source,
-            point_ids, self.id_name,
+            point_ids, self.id_name, self.corrections,
             _shared_topology=self._topology if same_graph else None,
         )
 
@@ -188,7 +191,8 @@ class Network:
         e = old_to_new[self.edges]
         e = e[(e >= 0).all(axis=1)]
         ids = None if self.point_ids is None else self.point_ids[keep]
-        net = Network(self.positions[keep], self.radii[keep], e, self.warnings, self.source, ids, self.id_name)
+        net = Network(self.positions[keep], self.radii[keep], e, self.warnings, self.source, ids, self.id_name,
+                      self.corrections)
         if self.point_ids is None:
             net = net.replace(point_ids=np.flatnonzero(keep))
         return net, old_to_new

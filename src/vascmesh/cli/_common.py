@@ -102,3 +102,58 @@ def refuse_overwriting_inputs(inputs, outputs) -> None:
                                      "name")
                 if target.is_dir() and os.path.realpath(target) in Path(os.path.realpath(source)).parents:
                     raise WriteError(f"{output}: refusing to replace the folder holding the input {source}")
+
+
+def read_model_options(path: Path | None) -> dict:
+    """Per-vessel smoothing overrides from a small options file (``--model-options``).
+
+    The file (``.toml``, ``.yaml`` / ``.yml`` or ``.json``) holds
+    ``vessels = {ID = {lambda_s = .., lambda_r = ..}}``; returns ``{vessel id: (lambda_s,
+    lambda_r)}`` (None where a weight is not given).
+
+    Raises
+    ------
+    ReadError : unreadable file, unknown suffix, or a value that is not a number >= 0.
+    """
+    from vascmesh.errors import ReadError
+
+    if path is None:
+        return {}
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ReadError(path, f"cannot read: {exc.strerror}") from exc
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".toml":
+            import tomllib
+
+            data = tomllib.loads(text)
+        elif suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text)
+        elif suffix == ".json":
+            data = json.loads(text)
+        else:
+            raise ReadError(path, f"unknown suffix {suffix!r} (use .toml, .yaml or .json)")
+    except ReadError:
+        raise
+    except Exception as exc:  # the parsers' own error types differ; each names the place
+        raise ReadError(path, f"not valid {suffix[1:].upper()}: {exc}") from None
+    vessels = (data or {}).get("vessels", {}) if isinstance(data, dict) else None
+    if not isinstance(vessels, dict):
+        raise ReadError(path, "expected a 'vessels' table: {ID: {lambda_s: .., lambda_r: ..}}")
+    out = {}
+    for key, value in vessels.items():
+        if not isinstance(value, dict) or not str(key).lstrip("-").isdigit():
+            raise ReadError(path, f"vessel {key!r}: expected an integer id and a table of lambda_s / lambda_r")
+        pair = []
+        for name in ("lambda_s", "lambda_r"):
+            v = value.get(name)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ReadError(path, f"vessel {key}: {name} must be a number >= 0, got {v!r}")
+            pair.append(None if v is None else float(v))
+        out[int(key)] = tuple(pair)
+    return out

@@ -27,13 +27,13 @@ def demo(
     from rich.table import Table
 
     import vascmesh
-    from vascmesh import edit
+    from vascmesh import edit, pipeline
 
     console = Console()
     output.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
 
-    network = vascmesh.read(example)
+    network = pipeline.load(example)
     topo = network.topology()
     table = Table(title=escape(f"{example.name}: topology"), show_header=False)
     for key in ("points", "branches", "furcations", "inlets", "outlets", "trees", "loops"):
@@ -52,15 +52,14 @@ def demo(
     vascmesh.write(edited, output / "edited.swc")
     vascmesh.write(edited, output / "edited.vtp")
 
-    from vascmesh import mesh as vmesh
-    from vascmesh import model as vmodel
-
-    model = vmodel.fit(edited)
-    vascmesh.write(model, output / "model.vtp")
+    model = pipeline.fit(edited)
     console.print(f"model: {len(model.vessels)} vessels, {len(model.furcations)} furcations")
 
-    hexmesh = vmesh.build(model, nodes=nodes)
-    quality = hexmesh.quality()
+    result = pipeline.mesh(model, nodes=nodes)
+    vascmesh.write(result.model, output / "model.vtp")  # the model the mesh was built from
+    for c in result.corrections:
+        console.print(f"corrected: {c.message}", markup=False, highlight=False)
+    hexmesh, quality = result.mesh, result.quality
     console.print(f"mesh: {hexmesh.n_cells} hexahedra, {hexmesh.n_points} points, "
                   f"scaled Jacobian min {quality.min:.3f} mean {quality.mean:.3f}, "
                   f"{quality.n_nonpositive} invalid; patches {hexmesh.patch_face_counts()}")
@@ -69,7 +68,7 @@ def demo(
     from vascmesh.export.openfoam import write_case
 
     write_case(hexmesh, output / "openfoam-case")
-    console.print(f"wrote {', '.join(sorted(p.name for p in output.iterdir()))} in {output}/ "
+    console.print(f"wrote {', '.join(sorted(p.name for p in output.iterdir() if not p.name.startswith('.')))} in {output}/ "
                   f"({time.perf_counter() - t0:.1f} s)", markup=False)
 
 

@@ -57,7 +57,6 @@ def edit_network(network, rotations=(), remove=(), crop=None, resample_mm=None):
     import numpy as np
 
     from vascmesh import edit
-    from vascmesh.errors import EditError
 
     applied = []
     for branch, angle, axis in rotations:
@@ -68,29 +67,14 @@ def edit_network(network, rotations=(), remove=(), crop=None, resample_mm=None):
                         "axis": [float(v) for v in used_axis], "moved_points": int(result.changed_points.size)})
 
     if remove or crop:
-        topo = network.topology()
-        keep = np.ones(topo.n_branches, dtype=bool)
-        if remove:
-            for b in remove:
-                edit._branch_id(network, b)
-                keep[topo.downstream_branches(b)] = False
-        if crop:
-            wanted = np.zeros(topo.n_branches, dtype=bool)
-            for b in crop:
-                edit._branch_id(network, b)
-                if not keep[b]:
-                    raise EditError(f"branch {b} is given to --crop but removed by --remove-branch")
-                while b >= 0 and not wanted[b]:
-                    wanted[b] = True
-                    b = int(topo.branch_parent[b])
-            keep &= wanted
-        result = edit.keep_branches(network, keep, keep_isolated=not crop)
+        result = edit.remove_and_crop(network, remove, crop)
         network = result.network
         if remove:
             applied.append({"edit": "remove_branch", "branches": list(remove)})
         if crop:
             applied.append({"edit": "crop", "branches": list(crop)})
         applied[-1]["removed_points"] = int(result.removed_points.size)
+        applied[-1]["branch_map"] = result.branch_map.tolist()
 
     if resample_mm is not None:
         result = edit.resample(network, resample_mm)

@@ -1,5 +1,8 @@
 """``vascmesh mesh IN -o mesh.vtu``: centerlines -> model -> hexahedral mesh -> files.
 
+The command runs :mod:`vascmesh.pipeline` (the same policy as the API and the GUI): local
+defects are corrected and listed (``--json``: ``corrections``), ``--strict`` refuses any
+correction and ``--max-correction R`` those departing more than R radii from the data.
 An inverted mesh (cells with scaled Jacobian <= 0) is never written without
 ``--allow-invalid``: the command exits with status 1 and a message naming the
 vessels / furcations at fault, and writes nothing.
@@ -15,7 +18,7 @@ from typing import Optional
 import typer
 
 from vascmesh.cli._case_options import case_option_declarations, case_options_from_cli
-from vascmesh.cli._common import parse_floats, parse_ints, print_json, refuse_overwriting_inputs
+from vascmesh.cli._common import parse_floats, parse_ints, print_json, read_model_options, refuse_overwriting_inputs
 
 _CASE = case_option_declarations()
 
@@ -80,6 +83,20 @@ def mesh(
         None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     msh_version: str = typer.Option("2.2", "--msh-version", help="Gmsh format version for .msh: 2.2 or 4.1."),
     json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+    inlet: Optional[int] = typer.Option(None, "--inlet", help="File id of the inlet point (SWC id, VMTK point id); "
+                                        "default: each tree's root, or its widest terminal if the root is mid-vessel."),
+    strict: bool = typer.Option(False, "--strict", help="Refuse the network if it needs any correction "
+                                "(the error lists them)."),
+    max_correction: Optional[float] = typer.Option(None, "--max-correction", metavar="R",
+                                                   help="Refuse corrections that depart more than R local radii "
+                                                   "from the data."),
+    lambda_s: Optional[float] = typer.Option(None, "--lambda-s", help="Space smoothing of every vessel "
+                                             "(default: AIC held within 0.2 r of the data)."),
+    lambda_r: Optional[float] = typer.Option(None, "--lambda-r", help="Radius smoothing of every vessel "
+                                             "(default: AICc)."),
+    model_options: Optional[Path] = typer.Option(None, "--model-options", metavar="FILE",
+                                                 help="TOML / YAML / JSON file of per-vessel smoothing: "
+                                                 "{vessels: {ID: {lambda_s: .., lambda_r: ..}}}."),
     # CFD case and solver formats (vascmesh.cli._case_options builds the CaseOptions)
     solver: str = _CASE["solver"], inflow: str = _CASE["inflow"], velocity: Optional[str] = _CASE["velocity"],
     flow_rate: Optional[str] = _CASE["flow_rate"], total_flow_rate: Optional[float] = _CASE["total_flow_rate"],
@@ -118,42 +135,30 @@ def mesh(
         raise typer.BadParameter("--deform-to needs --max-distance MM")
     seconds = {"model": 0.0, "mesh": 0.0, "write": 0.0}
 
+    from vascmesh import pipeline
+    from vascmesh.limits import check_smoothing
+
+    check_smoothing(lambda_s, lambda_r)
+    vessel_lambdas = read_model_options(model_options)
     with _Progress(enabled=True) as progress:
         start = time.perf_counter()
         progress.stage("reading and modelling")
-        network = io.read(source, units=units, radius_from=radius_from)
-        from vascmesh.model import fit
-
-        model = fit(network)
-        # (modeling) refuse a model whose data bend tighter than the lumen (hairpin) or that
-        # folds (curvature x radius near 1): the swept mesh would invert or misplace the wall
-        from vascmesh.model import check_model
-
-        model_problems = check_model(model)
-        if model_problems and not allow_invalid:
-            regions = [("vessel", h["vessel"]) for h in model.hairpins] or [("model", 0)]
-            raise MeshError(f"{output}: not written: the model of {source.name} cannot be meshed faithfully: "
-                            f"{'; '.join(model_problems[:5])} -- rerun with --allow-invalid to mesh it anyway",
-                            regions=regions)
-        if extensions is not None:
-            from vascmesh.model.extensions import add_flow_extensions
-
-            model = add_flow_extensions(model, length_in_radii=extensions)
+        network = pipeline.load(source, units=units, inlet=inlet, radius_from=radius_from)
+        model = pipeline.fit(network, lambda_s=lambda_s, lambda_r=lambda_r, vessel_lambdas=vessel_lambdas)
         seconds["model"] = time.perf_counter() - start
 
         start = time.perf_counter()
         progress.stage("meshing", 0.0)
-        from vascmesh.mesh import build
-
         try:
-            hexmesh = build(model, nodes=nodes, density=density, layers=layer_values, counts=count_values,
-                            grading=grading, allow_invalid=allow_invalid,
-                            progress=lambda stage, fraction: progress.stage(f"meshing: {stage}", fraction))
+            result = pipeline.mesh(model, nodes=nodes, density=density, layers=layer_values, counts=count_values,
+                                   grading=grading, extensions=extensions, strict=strict,
+                                   max_correction=max_correction, allow_invalid=allow_invalid, keep_parts=False,
+                                   progress=lambda stage, fraction: progress.stage(f"meshing: {stage}", fraction))
         except MeshError as exc:
             if not exc.regions:
                 raise
-            raise MeshError(f"{output}: not written: {exc} -- rerun with --allow-invalid to write the "
-                            "mesh anyway", regions=exc.regions) from None
+            raise MeshError(f"{output}: not written: {exc}", regions=exc.regions) from None
+        hexmesh = result.mesh
         deform_record = None
         if deform_to is not None:
             progress.stage("deforming onto the surface")
@@ -164,12 +169,12 @@ def mesh(
         progress.stage("checking quality")
         from vascmesh.mesh.quality import report
 
-        quality = report(hexmesh)  # reuses the scaled Jacobian build() computed
+        quality = report(hexmesh) if deform_record is not None else result.quality
         seconds["mesh"] = time.perf_counter() - start
         if quality.n_nonpositive and not allow_invalid:
             raise MeshError(f"{output}: not written: {quality.n_nonpositive} cells have a scaled Jacobian <= 0 "
                             f"(min {quality.min:.3g}) in {quality.describe_invalid()}; "
-                            "rerun with --allow-invalid to write them anyway",
+                            "rerun with --allow-invalid to write them anyway (flagged per cell)",
                             regions=list(quality.invalid_by_region))
 
         start = time.perf_counter()
@@ -204,6 +209,11 @@ def mesh(
         "scaled_jacobian": {"min": quality.min, "mean": quality.mean, "n_nonpositive": quality.n_nonpositive},
         "repaired": list(hexmesh.repaired),
         "invalid_regions": quality.invalid_regions,
+        "corrections": result.corrections_json(),
+        "corrected_length_mm": pipeline.corrections_within(result.corrections, network)["length_mm"],
+        "network_length_mm": float(network.length_mm),
+        "largest_correction_radii": float(max((c.deviation_radii for c in result.corrections), default=0.0)),
+        "warnings": list(model.warnings),
         "seconds": seconds,
         "peak_memory_mb": _peak_memory_mb(),
     }
@@ -220,6 +230,12 @@ def mesh(
                   highlight=False, soft_wrap=True, markup=False)
     for line in record["repaired"]:
         console.print(f"repaired: {line}", highlight=False, soft_wrap=True, markup=False)
+    for c in result.corrections:
+        console.print(f"corrected: {c.message}", highlight=False, soft_wrap=True, markup=False)
+    if result.corrections:
+        console.print(f"{len(result.corrections)} correction(s), the largest {record['largest_correction_radii']:.2f} "
+                      "radii from the data (--max-correction R refuses larger ones, --strict any)",
+                      highlight=False, soft_wrap=True, markup=False)
     if quality.n_nonpositive:
         console.print(f"[yellow]warning:[/] written with {quality.n_nonpositive} invalid cells "
                       f"({quality.describe_invalid()}) because of --allow-invalid", highlight=False, soft_wrap=True)

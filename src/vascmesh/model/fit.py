@@ -320,21 +320,29 @@ def _rebuild_furcations(model: NetworkModel, vessel_ids) -> list[int]:
 
 def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) -> ModelEdit:
     """Cut furcation ``furcation``'s outlets ``outlet_cut_radii`` daughter radii past its
-    apexes; every other furcation and every vessel spline unchanged.
+    apexes (see :func:`adjust_cuts`)."""
+    return adjust_cuts(model, furcation, outlet_cut_radii=outlet_cut_radii)
+
+
+def adjust_cuts(model: NetworkModel, furcation: int, outlet_cut_radii: float | None = None,
+                inlet_cut_radii: float | None = None) -> ModelEdit:
+    """Move one furcation's cuts: its outlets ``outlet_cut_radii`` daughter radii past its
+    apexes and / or its inlet ``inlet_cut_radii`` parent radii upstream of the furcation
+    point; every other furcation and every vessel spline unchanged.
 
     Longer outlet cuts give the furcation block room behind the apex: its separation
     surface can then end on the true crease of the tubes instead of inside the lumen,
     where the daughters' first cells would each get half of the 360 deg around the
-    separation edge (scaled Jacobian near 0; BraVa P1 furcations 27, 51, 74).  Only the
-    cut parameters change (``t_start`` of the daughters, ``t_end`` of the parent when
-    its inlet cut has to move for a bent tube); a downstream furcation is rebuilt only where
-    a daughter no longer holds its inlet cut.
+    separation edge (scaled Jacobian near 0; BraVa P1 furcations 27, 51, 74).  A longer
+    inlet cut gives a daughter that turns sharply room to turn on the parent's side.  Only
+    the cut parameters change (``t_start`` of the daughters, ``t_end`` of the parent); a
+    downstream furcation is rebuilt only where a daughter no longer holds its inlet cut.
 
     Parameters
     ----------
     model : the NetworkModel; left untouched (the new model shares its vessel splines).
     furcation : furcation id.
-    outlet_cut_radii : outlet cut distance downstream of the apex, in daughter radii (> 0).
+    outlet_cut_radii, inlet_cut_radii : the new distances (> 0), or None to keep them.
 
     Returns
     -------
@@ -348,8 +356,9 @@ def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) 
     """
     if not 0 <= furcation < len(model.furcations):
         raise EditError(f"furcation {furcation} does not exist (the model has {len(model.furcations)})")
-    if not outlet_cut_radii > 0:
-        raise EditError(f"outlet_cut_radii must be > 0, got {outlet_cut_radii}")
+    for name, value in (("outlet_cut_radii", outlet_cut_radii), ("inlet_cut_radii", inlet_cut_radii)):
+        if value is not None and not value > 0:
+            raise EditError(f"{name} must be > 0, got {value}")
     new = model.copy()
     warnings: list[str] = []
     min_sweep = model.options["min_sweep_radii"]
@@ -362,14 +371,17 @@ def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) 
         fid = todo.pop()
         group = copy.copy(new.groups[fid])
         if fid == furcation:
-            group.outlet_cut_radii = float(outlet_cut_radii)
+            if outlet_cut_radii is not None:
+                group.outlet_cut_radii = float(outlet_cut_radii)
+            if inlet_cut_radii is not None:
+                group.inlet_cut_radii = float(inlet_cut_radii)
         members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
         _own_vessels(new, members)
         try:
             new.furcations[fid] = build_group(new.vessels, group, fid, model.options, warnings)
         except CutConflict as exc:
-            raise ModelError(f"furcation {furcation}: outlet cuts {outlet_cut_radii:g} radii past the apex "
-                             f"leave vessel {group.parent} too short for the cuts of furcation {fid}") from exc
+            raise ModelError(f"furcation {furcation}: these cuts leave vessel {group.parent} too short for the "
+                             f"cuts of furcation {fid}") from exc
         new.groups[fid] = group
         changed_vessels.update(members)
         rebuilt.append(fid)
@@ -382,8 +394,9 @@ def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) 
             if room < min_sweep * float(dv.evaluate(1.0)[0, 3]) - 1e-9:
                 todo.append(down)
     new.warnings.extend(warnings)
-    return ModelEdit(new, tuple(sorted(changed_vessels)), tuple(sorted(rebuilt)),
-                     f"furcation {furcation}: outlets cut {outlet_cut_radii:g} radii past the apex")
+    what = ", ".join(f"{n} {v:g} radii" for n, v in (("outlets cut", outlet_cut_radii),
+                                                       ("inlet cut", inlet_cut_radii)) if v is not None)
+    return ModelEdit(new, tuple(sorted(changed_vessels)), tuple(sorted(rebuilt)), f"furcation {furcation}: {what}")
 
 
 def _check_vessel(model: NetworkModel, vessel: int) -> VesselModel:

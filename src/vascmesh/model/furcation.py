@@ -49,9 +49,10 @@ class Group:
     daughters: list = field(default_factory=list)  # [(vessel id, [internal vessel ids])]
     internal: list = field(default_factory=list)
     cuts: tuple | None = None  # (inlet arc mm, {daughter: outlet arc mm}) of the last build
-    # this furcation's own outlet cut distance in daughter radii (None: the model option);
-    # set by :func:`vascmesh.model.fit.recut_outlets` where the mesher needs longer cuts
+    # this furcation's own outlet / inlet cut distances in radii (None: the model options);
+    # set by :func:`vascmesh.model.fit.adjust_cuts` where the mesher needs longer cuts
     outlet_cut_radii: float | None = None
+    inlet_cut_radii: float | None = None
 
 
 class CutConflict(Exception):
@@ -277,7 +278,7 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
     (cuts then never shorten during an edit session; a fresh fit finds the shortest).
     Raises CutConflict when the parent cannot hold the inlet cut.
     """
-    beta = options["inlet_cut_radii"]
+    beta = options["inlet_cut_radii"] if group.inlet_cut_radii is None else group.inlet_cut_radii
     alpha = options["outlet_cut_radii"] if group.outlet_cut_radii is None else group.outlet_cut_radii
     min_sweep = options["min_sweep_radii"]
     pv = vessels[group.parent]

@@ -1,0 +1,311 @@
+"""Corrections that let any network mesh: each local, measured and reported.
+
+A real network has a few places the mesher cannot follow as they are: a hairpin tighter
+than the lumen, a daughter leaving backwards, two daughters that stay fused for several
+radii, a thin parent feeding thick daughters.  :func:`correct` finds them part by part
+and changes the model there only, least first:
+
+1. the data the fit had to leave (the hairpins of :attr:`NetworkModel.hairpins`): reported;
+2. a vessel whose centerline bends tighter than its lumen (curvature x radius over
+   :data:`VESSEL_MAX_KR`): its radius lowered there (:func:`vascmesh.model.adjust.bound_vessel_radius`);
+3. a furcation whose block does not reach :data:`TARGET` (minimum scaled Jacobian): the
+   ladder :data:`FURCATION_LADDER` -- longer outlet cuts, a longer inlet cut, both, then a
+   thinner junction -- each tried on that furcation (and the ones it moves), the first
+   that reaches the target kept, else the best.
+
+Every change is a :class:`vascmesh.corrections.Correction` with the file's point ids and
+its largest departure from the data in mm and in radii.  The blocks built on the way are
+returned, so :func:`vascmesh.mesh.build.build_with` does not build them again.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vascmesh.corrections import Correction, point_ids_of
+from vascmesh.errors import EditError, MeshError, ModelError
+from vascmesh.mesh.parts import MeshOptions, build_furcation, is_swept
+from vascmesh.model.adjust import bound_vessel_radius, scale_furcation_radius
+from vascmesh.model.fit import adjust_cuts
+from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline
+
+#: the minimum scaled Jacobian every block should reach (the solver's checks pass there)
+TARGET = 0.3
+#: swept vessels are kept under this curvature x radius (a swept tube folds at 1)
+VESSEL_MAX_KR = 0.8
+#: the furcation corrections, least first: (kind, options)
+FURCATION_LADDER = (
+    ("outlets_recut", {"outlet_cut_radii": 2.0}),
+    ("outlets_recut", {"outlet_cut_radii": 3.0}),
+    ("outlets_recut", {"outlet_cut_radii": 4.0}),
+    ("inlet_moved", {"inlet_cut_radii": 3.5}),
+    ("outlets_recut", {"outlet_cut_radii": 5.0}),
+    ("cuts_moved", {"outlet_cut_radii": 4.0, "inlet_cut_radii": 4.0}),
+    ("inlet_moved", {"inlet_cut_radii": 6.0}),
+    ("radius_scaled", {"factor": 0.85}),
+    ("radius_scaled", {"factor": 0.7}),
+    ("radius_scaled", {"factor": 0.7, "outlet_cut_radii": 4.0}),
+    ("radius_scaled", {"factor": 0.55, "outlet_cut_radii": 4.0, "inlet_cut_radii": 4.0}),
+)
+
+
+@dataclass
+class Corrected:
+    """The corrected model, what was corrected, and the furcation blocks built for it."""
+
+    model: object
+    corrections: list = field(default_factory=list)
+    furcation_parts: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+def _branch_points(model, vessel):
+    v = model.vessels[vessel]
+    if v.branch < 0 or model.network is None:
+        return np.zeros(0, dtype=np.int64)
+    return model.network.topology().branch(v.branch)
+
+
+def _points_between(model, vessel, t_lo, t_hi):
+    """Network points of a vessel's branch whose nearest point on the vessel's centerline
+    lies in [t_lo, t_hi]."""
+    pts = _branch_points(model, vessel)
+    if pts.size == 0:
+        return pts
+    poly, t = sample_polyline(model.vessels[vessel], 400)
+    _, _, f = poly.nearest(model.network.positions[pts])
+    u = np.interp(f, np.arange(t.size), t)
+    return pts[(u >= t_lo - 1e-9) & (u <= t_hi + 1e-9)]
+
+
+def _hairpins(model) -> list[Correction]:
+    out = []
+    network = model.network
+    for h in model.hairpins:
+        v = model.vessels[h["vessel"]]
+        t = np.asarray(h["t"], dtype=float)
+        lo, hi = float(t.min()), float(t.max())
+        pts = _points_between(model, v.id, lo, hi)
+        r = float(np.mean(v.evaluate(np.linspace(lo, hi, 5))[:, 3]))
+        length = float(arc_at_t(v, hi) - arc_at_t(v, lo)) + 2.0 * r
+        where = network.describe_points(pts) if pts.size and network is not None else f"vessel {v.id}"
+        out.append(Correction(
+            kind="bend_smoothed", stage="model", vessel=int(v.id), branch=int(v.branch),
+            point_ids=point_ids_of(network, pts) if pts.size else (),
+            deviation_mm=float(h["departure_radii"]) * r, deviation_radii=float(h["departure_radii"]),
+            length_mm=length, location=tuple(v.evaluate(0.5 * (lo + hi))[0, :3].tolist()),
+            message=(f"vessel {v.id} ({where}): the data bend tighter than the lumen radius; the model follows "
+                     f"a bend of curvature x radius {h['curvature_radius']:.2f} and leaves them up to "
+                     f"{h['departure_radii']:.2f} radii away (edit those points, or --max-correction R to refuse)")))
+    return out
+
+
+def _bound_vessels(model, corrections, report):
+    """Radius bound on every swept vessel that bends tighter than VESSEL_MAX_KR."""
+    network = model.network
+    swept = [v for v in model.vessels if is_swept(v)]
+    for k, v in enumerate(swept):
+        report("correcting vessels", (k + 1) / max(len(swept), 1))
+        t = np.linspace(v.t_start, v.t_end, 257)
+        kr = curvature(model.vessels[v.id], t) * model.vessels[v.id].evaluate(t)[:, 3]
+        if kr.max() <= VESSEL_MAX_KR:
+            continue
+        result = bound_vessel_radius(model, v.id, VESSEL_MAX_KR * 0.98)
+        if result is None:
+            continue
+        edit, (lo, hi), drop_mm, drop_rel = result
+        model = edit.model
+        pts = _points_between(model, v.id, lo, hi)
+        nv = model.vessels[v.id]
+        corrections.append(Correction(
+            kind="radius_bounded", stage="model", vessel=int(v.id), branch=int(v.branch),
+            point_ids=point_ids_of(network, pts) if pts.size and network is not None else (),
+            deviation_mm=drop_mm, deviation_radii=drop_rel,
+            length_mm=float(arc_at_t(nv, hi) - arc_at_t(nv, lo)),
+            location=tuple(nv.evaluate(0.5 * (lo + hi))[0, :3].tolist()),
+            message=(f"vessel {v.id}: its centerline bends tighter than its lumen (curvature x radius "
+                     f"{kr.max():.2f}); radius lowered by up to {drop_mm:.3g} mm ({100 * drop_rel:.0f} %) "
+                     "there so the wall cannot fold")))
+    return model
+
+
+def _departure(model, fid) -> tuple[float, float]:
+    """Largest distance (mm, and in local radii) from the data points inside a furcation's
+    block to the nearest of its tubes' centerlines, minus nothing: how far the block's
+    lumen axis sits from the data it replaces."""
+    f = model.furcations[fid]
+    pts = [_points_between(model, f.parent, model.vessels[f.parent].t_end, 1.0)]
+    for d in f.daughters:
+        pts.append(_points_between(model, d, 0.0, model.vessels[d].t_start))
+    pts = np.unique(np.concatenate(pts)) if pts else np.zeros(0, dtype=np.int64)
+    if pts.size == 0 or model.network is None:
+        return 0.0, 0.0
+    xyz = model.network.positions[pts]
+    best_d = np.full(pts.size, np.inf)
+    best_r = np.ones(pts.size)
+    for tube in f.tubes:
+        d, r, _ = sample_polyline(tube, 200)[0].nearest(xyz)
+        better = d < best_d
+        best_d = np.where(better, d, best_d)
+        best_r = np.where(better, r, best_r)
+    k = int(np.argmax(best_d / best_r))
+    return float(best_d.max()), float(best_d[k] / best_r[k])
+
+
+def _apply(model, fid, kind, options):
+    if kind == "radius_scaled":
+        edit, _ = scale_furcation_radius(model, fid, options["factor"])
+        cuts = {k: v for k, v in options.items() if k != "factor"}
+        if cuts:
+            second = adjust_cuts(edit.model, fid, **cuts)
+            from vascmesh.model.base import ModelEdit
+
+            edit = ModelEdit(second.model, tuple(sorted(set(edit.vessels) | set(second.vessels))),
+                             tuple(sorted(set(edit.furcations) | set(second.furcations))), second.description)
+        return edit
+    return adjust_cuts(model, fid, **options)
+
+
+def _describe(kind, options, before, after):
+    what = {"outlets_recut": "outlets cut {outlet_cut_radii:g} radii past the apex",
+            "inlet_moved": "inlet cut {inlet_cut_radii:g} radii upstream",
+            "cuts_moved": "outlets cut {outlet_cut_radii:g} radii past the apex, inlet {inlet_cut_radii:g} upstream",
+            "radius_scaled": "lumen thinned to {factor:g} x near the junction"}[kind].format(**options)
+    if kind == "radius_scaled" and len(options) > 1:
+        what += " and its cuts moved"
+    return f"{what} (block min scaled Jacobian {before:.3f} -> {after:.3f})"
+
+
+#: a trial whose unoptimised block is this close to the target (or has no inverted cell)
+#: is built in full (the node optimisation lifts a block's minimum by 0.05-0.3)
+ROUGH_MARGIN = 0.15
+#: at most this many trials of one furcation are built in full (with the optimisation)
+FULL_TRIALS = 4
+
+
+def _rough_part(fid, furcation, template, density):
+    """The furcation's block without the node optimisation (a cheap first look)."""
+    from vascmesh.mesh.nfurcation import geometric_block
+    from vascmesh.mesh.parts import FurcationPart
+
+    apex = furcation.apex[0] if furcation.apex is not None and len(furcation.apex) else None
+    block = geometric_block(furcation.inlet, furcation.outlets, furcation.tubes, furcation.daughters, template,
+                            density, apex=apex if len(furcation.tubes) == 2 else None)
+    return FurcationPart.of(fid, block, template)
+
+
+def _correct_furcation(model, fid, part, template, density, parts, corrections, target):
+    """Try :data:`FURCATION_LADDER` on furcation ``fid``, least correction first; returns the
+    model (corrected or not) and the block kept, and records the correction kept.
+
+    Each rung's block is first built without the node optimisation (~0.05 s); a rung whose
+    rough block is near the target is built in full, and the first full build reaching
+    the target is kept (at most :data:`FULL_TRIALS` full builds; else the best)."""
+    before = part.min_quality
+    rough_trials = []
+    full = []  # (rank, kind, options, edit, trial parts)
+    for kind, options in FURCATION_LADDER:
+        try:
+            edit = _apply(model, fid, kind, options)
+            rough = _rough_part(fid, edit.model.furcations[fid], template, density)
+        except (EditError, ModelError, MeshError):
+            continue
+        rough_trials.append((rough.rank(), kind, options, edit))
+        if len(full) >= FULL_TRIALS or (rough.n_bad and rough.min_quality < target - ROUGH_MARGIN):
+            continue
+        outcome = _full_trial(edit, fid, template, density, parts, target)
+        if outcome is None:
+            continue
+        full.append((outcome[fid].rank(), kind, options, edit, outcome))
+        if outcome[fid].n_bad == 0 and outcome[fid].min_quality >= target:
+            break
+    if not full and rough_trials:  # nothing looked close: build the most promising in full
+        _, kind, options, edit = min(rough_trials, key=lambda item: item[0])
+        outcome = _full_trial(edit, fid, template, density, parts, target)
+        if outcome is not None:
+            full.append((outcome[fid].rank(), kind, options, edit, outcome))
+    reached = [item for item in full if item[4][fid].n_bad == 0 and item[4][fid].min_quality >= target]
+    chosen = reached[0] if reached else (min(full, key=lambda item: item[0]) if full else None)
+    if chosen is None or chosen[0] >= part.rank():
+        return model, part, None
+    _, kind, options, edit, trial = chosen
+    new_model = edit.model
+    after = trial[fid].min_quality
+    f = new_model.furcations[fid]
+    dev_mm, dev_r = _departure(new_model, fid)
+    if kind == "radius_scaled":
+        dev_r = max(dev_r, 1.0 - options["factor"])
+        dev_mm = max(dev_mm, (1.0 - options["factor"]) * float(f.inlet.radius))
+    pv = new_model.vessels[f.parent]
+    length = float(pv.length_mm - arc_at_t(pv, pv.t_end)) + sum(
+        float(arc_at_t(new_model.vessels[d], new_model.vessels[d].t_start)) for d in f.daughters)
+    network = new_model.network
+    where = network.describe_points([f.point]) if network is not None else f"point {f.point}"
+    correction = Correction(
+        kind=kind, stage="mesh", furcation=int(fid),
+        point_ids=point_ids_of(network, [f.point]) if network is not None else (),
+        deviation_mm=dev_mm, deviation_radii=dev_r, length_mm=length, location=tuple(f.inlet.center.tolist()),
+        message=f"furcation {fid} at {where}: {_describe(kind, options, before, after)}")
+    corrections.append(correction)
+    parts.update(trial)
+    return new_model, trial[fid], correction
+
+
+def _full_trial(edit, fid, template, density, parts, target):
+    """Build the blocks of every furcation ``edit`` rebuilt; None when one of the others
+    would become invalid or fall under the target (or under what it had)."""
+    trial = {}
+    try:
+        for k in edit.furcations:
+            trial[k] = build_furcation(k, edit.model.furcations[k], template, density)
+    except MeshError:
+        return None
+    if fid not in trial:
+        return None
+    for k, p in trial.items():
+        if k != fid and (p.n_bad or p.min_quality < min(target, parts[k].min_quality if k in parts else target)):
+            return None
+    return trial
+
+
+def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None) -> Corrected:
+    """Correct a fitted model where it cannot be meshed as it is.
+
+    Parameters
+    ----------
+    model : NetworkModel (``vascmesh.model.fit``); left untouched.
+    options : the mesh options the blocks are judged with (default :class:`MeshOptions`).
+    target : the minimum scaled Jacobian a furcation block should reach.
+    progress : optional ``progress(stage, fraction)``.
+
+    Returns
+    -------
+    Corrected: the model to mesh, the corrections (in the order made) and the furcation
+    blocks built for that model (``build_with(..., furcation_parts=...)`` reuses them).
+    """
+    options = options or MeshOptions()
+    report = progress or (lambda stage, fraction: None)
+    start = time.process_time()
+    corrections = _hairpins(model)
+    model = _bound_vessels(model, corrections, report)
+    template = options.template
+    parts: dict = {}
+    n = len(model.furcations)
+    for fid in range(n):
+        report("furcation blocks", (fid + 1) / max(n, 1))
+        part = parts.get(fid)
+        if part is None or part.furcation != fid:
+            part = build_furcation(fid, model.furcations[fid], template, options.density)
+            parts[fid] = part
+        if part.n_bad == 0 and part.min_quality >= target:
+            continue
+        model, part, _ = _correct_furcation(model, fid, part, template, options.density, parts, corrections, target)
+        parts[fid] = part
+    # (a correction that rebuilt other furcations put their new blocks into ``parts``)
+    if corrections:
+        model = model.copy()
+        model.corrections = list(model.corrections) + corrections
+    return Corrected(model, corrections, parts, time.process_time() - start)
