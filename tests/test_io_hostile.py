@@ -561,3 +561,44 @@ def test_undirected_merge_that_closes_a_loop_is_reported_and_oriented(tmp_path):
     assert net.n_points == 4 and net.topology().loops == 1
     assert any("closes 1 loop" in w for w in net.warnings)
     assert net.topology().inlets.tolist() == [0]  # oriented from the largest radius: not a cycle without inlet
+
+
+# ------------------------------------------------------- cases the fuzz campaign found
+def test_merge_that_shrinks_a_loop_to_one_edge_is_caught(tmp_path):
+    """Point 3 on point 1 (its grandparent): the merge leaves 1 -> 2 and 2 -> 1, a cycle without inlet."""
+    path = tmp_path / "t.swc"
+    path.write_text("1 1 0 0 0 1 -1\n2 3 1 0 0 1 1\n3 3 0 0 0 1 2\n")
+    with pytest.raises(ReadError, match="line 1 and line 3 coincide"):
+        vascmesh.read(path)
+
+
+def test_flow_directed_file_whose_polylines_run_in_a_circle_is_reoriented(tmp_path):
+    from vascmesh.io import _vtkfile
+
+    path = tmp_path / "c.vtp"
+    with open(path, "wb") as handle:  # a vascmesh-marked file whose two polylines run 0 -> 1 -> 2 -> 0
+        _vtkfile.write_vtp(handle, np.array([[0, 0, 0], [2, 0, 0], [1, 2, 0.]]),
+                           lines=(np.array([0, 3, 5]), np.array([0, 1, 2, 2, 0])), point_data={
+                               "MaximumInscribedSphereRadius": np.array([1.0, 0.9, 0.8])},
+                           field_data={"vascmesh_flow_directed": np.ones(1, np.int32)})
+    net = vascmesh.read(path)
+    assert net.topology().inlets.tolist() == [0] and net.topology().loops == 1
+    assert any("run in a circle" in w for w in net.warnings)
+
+
+def test_cells_announced_without_values(tmp_path):
+    path = tmp_path / "s.vtk"
+    path.write_text("# vtk DataFile Version 3.0\nx\nASCII\nDATASET POLYDATA\nPOINTS 3 float\n0 0 0 1 0 0 0 1 0\n"
+                    "POLYGONS 48 0\n")
+    with pytest.raises(ReadError, match="48 cells announced but no values") as info:
+        read_surface(path)
+    assert info.value.line == 7
+
+
+def test_ascii_ply_index_beyond_int64(tmp_path):
+    path = tmp_path / "s.ply"
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+                    "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n"
+                    "3 0 1 99999999999999999999999\n")
+    with pytest.raises(ReadError, match="face record is malformed"):
+        read_surface(path)

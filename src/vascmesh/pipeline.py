@@ -146,6 +146,7 @@ def mesh(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4), 
     CorrectionRefused : with ``strict`` / ``max_correction``.
     MeshError : cells with scaled Jacobian <= 0 remain (without ``allow_invalid``).
     """
+    from vascmesh.limits import check_mesh_parameters
     from vascmesh.mesh.build import build_with
     from vascmesh.mesh.correct import correct
     from vascmesh.mesh.parts import MeshOptions
@@ -153,6 +154,7 @@ def mesh(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4), 
     from vascmesh.model.extensions import add_flow_extensions
 
     options = MeshOptions(nodes, density, layers, counts, grading)
+    check_mesh_parameters(nodes, density, layers, counts, grading, extensions, model=model)  # before allocating
     seconds = {}
     t0 = time.process_time()
     corrected = correct(model, options, progress=progress)

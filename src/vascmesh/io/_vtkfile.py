@@ -111,6 +111,8 @@ def _counted_cells(path, values: np.ndarray, n_cells: int, what: str, line=None)
         if size:
             raise ReadError(path, f"{what}: 0 cells but {size} values", line=line)
         return np.zeros(1, np.int64), np.zeros(0, np.int64)
+    if size == 0:
+        raise ReadError(path, f"{what}: {n_cells} cells announced but no values", line=line)
     first = int(values[0])
     if first >= 0 and size == n_cells * (first + 1) and (values[::first + 1] == first).all():
         conn = values.reshape(n_cells, first + 1)[:, 1:].reshape(-1)

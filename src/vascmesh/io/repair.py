@@ -99,6 +99,10 @@ def merge_coincident(network: Network, rel_tol: float = 1e-6, abs_tol: float = 1
     tol_shown = float(tol[~keep].max()) if merged else float(tol.max())
     message = f"merged {merged} {what} (closer than {tol_shown:.3g} mm) into their twins"
     closed = _cycle_rank(edges, int(keep.sum())) - _cycle_rank(network.edges, n)
+    # a loop that the merge shrinks to one edge stays as a -> b and b -> a: a directed cycle too
+    m_new = int(keep.sum())
+    forward = edges[:, 0] * m_new + edges[:, 1]
+    closed = max(closed, int(np.isin(edges[:, 1] * m_new + edges[:, 0], forward).sum()) // 2)
     if closed > 0:
         a, b = _loop_pair(network, label)
         name = (lambda k: f"line {int(lines[k])}") if lines is not None else (lambda k: f"point {k}")

@@ -219,8 +219,24 @@ def read(path, inlet: int | None = None, radius_array: str | None = None, merge_
     network = merge_coincident(network, rel_tol=merge_rel_tol, what=what,
                                on_loop="raise" if keep_direction else "warn", path=path)
     if keep_direction:
-        return network
+        if _every_piece_has_an_inlet(network):
+            return network
+        network = network.with_warnings(f"the file is marked {FLOW_DIRECTED} but its polylines run in a "
+                                        "circle (no inlet): oriented from the largest-radius end instead")
     return orient_network(network, inlet_xyz, path)
+
+
+def _every_piece_has_an_inlet(network: Network) -> bool:
+    """True when every connected piece has a point without an upstream edge (no flow in a circle)."""
+    from scipy import sparse
+    from scipy.sparse import csgraph
+
+    n, e = network.n_points, network.edges
+    graph = sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    count, piece = csgraph.connected_components(graph, directed=False)
+    has_inlet = np.zeros(count, dtype=bool)
+    has_inlet[piece[np.bincount(e[:, 1], minlength=n) == 0]] = True
+    return bool(has_inlet.all())
 
 
 # ---------------------------------------------------------------------- writing

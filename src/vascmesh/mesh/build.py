@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from vascmesh.errors import MeshError, TopologyError
+from vascmesh.limits import check_mesh_parameters
 from vascmesh.mesh.assembly import assemble
 from vascmesh.mesh.hexmesh import HexMesh
 from vascmesh.mesh.parts import MeshOptions, MeshParts, build_furcation, is_swept, sweep_vessel
@@ -121,6 +122,8 @@ def build_with(model, options: MeshOptions, allow_invalid: bool = False, progres
     FurcationPart) are blocks already built for this model with these options (the
     correction stage builds them), used as they are."""
     report = progress or (lambda stage, fraction: None)
+    check_mesh_parameters(options.nodes, options.density, options.layers, options.counts, options.grading,
+                          model=model)  # bounds before anything is allocated
     _check_tree(model)
     template = options.template
     timings = {"furcation blocks": 0.0, "vessel sweeps": 0.0, "assembly": 0.0}

@@ -23,6 +23,7 @@ import numpy as np
 
 from vascmesh.errors import MeshError
 from vascmesh.geometry import any_perpendicular
+from vascmesh.limits import check_mesh_parameters
 from vascmesh.mesh.blocks import NodeStore, optimise_furcation_block
 from vascmesh.mesh.frames import rotate_about, rotation_minimizing_frames, signed_angle
 from vascmesh.mesh.furcation import furcation_block
@@ -63,6 +64,7 @@ class MeshOptions:
     grading: float | None = None
 
     def __post_init__(self):
+        check_mesh_parameters(self.nodes, self.density, self.layers, self.counts, self.grading)  # 1.5 is no count
         object.__setattr__(self, "layers", tuple(float(x) for x in self.layers))
         object.__setattr__(self, "counts", tuple(int(c) for c in self.counts))
         if not (np.isfinite(self.density) and self.density > 0):
