@@ -464,7 +464,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
         report["level_spacing_mm"] = h
         report["subdivisions_for_the_skeleton"] = n_subdivide
         report["furcations_placed_by"] = placement
-        report["edges_bridged_inside"] = bridged
+        report["points_added_to_keep_inside"] = bridged
         report["sections"] = int(all_xyz.shape[0])
         report["sections_in_joints_or_ends"] = int(all_xyz.shape[0] - sum(len(x) for x in chain_trusted))
         report["sections_psi_below_threshold"] = int((valid & (psi < linearity_threshold)).sum())
@@ -526,23 +526,23 @@ def _retry_failed_cuts(cutter, sec, xyz, tangent, radius, owner, chains, positio
         getattr(sec, name)[retry[better]] = getattr(again, name)[better]
 
 
-def _keep_inside(xyz, radius, edges, prep, step_r=0.25, clearance_r=0.25, trigger_r=0.02, rounds=3):
-    """No straight chord of the centerline leaves the lumen: bridge those that do inside it.
+def _keep_inside(xyz, radius, edges, prep, step_r=0.25, clearance_r=0.25, trigger_r=0.02, rounds=6):
+    """No straight chord of the centerline leaves the lumen: bend those that do inside it.
 
     Every edge not covered by the wall-distance balls of its two ends is sampled every ``step_r``
     radii and the samples' signed distances to the wall (:class:`vascmesh.io.radius.WallDistance`,
-    negative inside the outward prepared surface) are evaluated in one call.  An edge with a sample outside the lumen or closer to
-    the wall than ``trigger_r`` radii is replaced by a path through its samples, each pushed
-    along the distance gradient (central differences) until it lies ``clearance_r`` radii inside:
-    the chord bent inwards along the wall, towards the medial axis.  ``rounds`` passes.
+    negative inside the outward prepared surface) are evaluated in one call.  An edge with a
+    sample outside the lumen or closer to the wall than ``trigger_r`` radii is split at its worst
+    sample, moved along the distance gradient (central differences) until it lies ``clearance_r``
+    radii inside: the chord bent inwards, towards the medial axis, by as few points as it takes
+    (the two halves are checked again in the next of ``rounds`` passes).
 
-    Returns the new points, radii (interpolated along the edge), edges and the number of edges
-    bridged.
+    Returns the new points, radii (interpolated along the edge), edges and the number of points added.
     """
     from vascmesh.io.radius import WallDistance
 
     wall = WallDistance(prep.points, prep.faces)
-    bridged = 0
+    added = 0
     for _ in range(rounds):
         a, b = xyz[edges[:, 0]], xyz[edges[:, 1]]
         r_edge = 0.5 * (radius[edges[:, 0]] + radius[edges[:, 1]])
@@ -557,14 +557,16 @@ def _keep_inside(xyz, radius, edges, prep, step_r=0.25, clearance_r=0.25, trigge
         t = (np.arange(e.shape[0]) - np.repeat(np.cumsum(n - 1) - (n - 1), n - 1) + 1) / n[e]
         sample = a[e] + t[:, None] * (b - a)[e]
         sample_r = radius[edges[e, 0]] * (1 - t) + radius[edges[e, 1]] * t
-        d = wall(sample)
-        bad_edge = np.unique(e[d > -trigger_r * sample_r])
-        if bad_edge.size == 0:
+        depth = wall(sample) / sample_r  # > 0: outside
+        bad = depth > -trigger_r
+        if not bad.any():
             break
-        fix = np.isin(e, bad_edge)
-        p, pr, pe, pt = sample[fix], sample_r[fix], e[fix], t[fix]
-        moved = np.zeros(p.shape[0], dtype=bool)
-        for _ in range(4):
+        # the worst sample of each bad edge
+        order = np.lexsort((-depth[bad], e[bad]))
+        cand = np.flatnonzero(bad)[order]
+        worst = cand[np.concatenate([[True], e[cand][1:] != e[cand][:-1]])]
+        p, pr, pe = sample[worst], sample_r[worst], e[worst]
+        for _ in range(6):
             h = 0.05 * pr[:, None]
             probes = np.concatenate([p] + [p + sgn * h * np.eye(3)[k] for k in range(3) for sgn in (1, -1)])
             dist = wall(probes).reshape(7, -1)
@@ -573,28 +575,15 @@ def _keep_inside(xyz, radius, edges, prep, step_r=0.25, clearance_r=0.25, trigge
             push = np.maximum(dist[0] + clearance_r * pr, 0.0)
             if not (push > 1e-3 * pr).any():
                 break
-            moved |= push > 1e-3 * pr
             p = p - push[:, None] * grad
-        # only the samples that had to move become points (the rest of the chord was inside)
-        p, pr, pe, pt = p[moved], pr[moved], pe[moved], pt[moved]
-        if p.shape[0] == 0:
-            break
-        # the bridged edges: a -> pushed samples -> b, in order along each edge
         new_ids = xyz.shape[0] + np.arange(p.shape[0])
         xyz = np.concatenate([xyz, p])
         radius = np.concatenate([radius, pr])
-        order = np.lexsort((pt, pe))
-        pe, new_ids = pe[order], new_ids[order]
-        first = np.r_[True, pe[1:] != pe[:-1]]
-        last = np.r_[pe[1:] != pe[:-1], True]
-        chain = np.stack([new_ids[:-1], new_ids[1:]], 1)[~last[:-1]]
-        head = np.stack([edges[pe[first], 0], new_ids[first]], 1)
-        tail = np.stack([new_ids[last], edges[pe[last], 1]], 1)
         keep = np.ones(edges.shape[0], dtype=bool)
-        keep[np.unique(pe)] = False
-        edges = np.concatenate([edges[keep], head, chain, tail])
-        bridged += int(np.unique(pe).size)
-    return xyz, radius, edges, bridged
+        keep[pe] = False
+        edges = np.concatenate([edges[keep], np.stack([edges[pe, 0], new_ids], 1), np.stack([new_ids, edges[pe, 1]], 1)])
+        added += int(p.shape[0])
+    return xyz, radius, edges, added
 
 
 def _mls_branch(start, centres, end, radius, spacing, bandwidth_r=1.0):
