@@ -119,11 +119,10 @@ def read_model_options(path: Path | None) -> dict:
 
     if path is None:
         return {}
+    from vascmesh.io._files import read_text
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ReadError(path, f"cannot read: {exc.strerror}") from exc
+    text = read_text(path, ReadError)  # a regular file of bounded size (a FIFO would block)
     suffix = path.suffix.lower()
     try:
         if suffix == ".toml":

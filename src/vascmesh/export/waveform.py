@@ -201,10 +201,10 @@ def read_waveform(path, unit: str = "ml/s", n_harmonics: int | None = _DEFAULT_H
     """
     path = Path(path)
     factor = flow_unit_factor(unit)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise FormatError(f"{path}: cannot read the waveform ({exc.strerror})") from exc
+    from vascmesh.io._files import read_text
+
+    # a regular file of bounded size (a FIFO would block forever)
+    text = read_text(path, lambda p, message: FormatError(f"{p}: cannot read the waveform ({message})"))
     rows = []
     first_data = True
     for number, line in enumerate(text.splitlines(), start=1):

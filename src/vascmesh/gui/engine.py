@@ -148,13 +148,16 @@ def is_surface_file(path) -> bool:
         return True
     if suffix not in (".vtp", ".vtk"):
         return False
-    import vtk
+    # vascmesh's own parser, not VTK's readers: those crash the server on a hostile file
+    from vascmesh.errors import ReadError
+    from vascmesh.io import _vtkfile
+    from vascmesh.io._files import read_bytes
 
-    reader = vtk.vtkXMLPolyDataReader() if suffix == ".vtp" else vtk.vtkPolyDataReader()
-    reader.SetFileName(str(path))
-    reader.Update()
-    data = reader.GetOutput()
-    return data is not None and data.GetNumberOfLines() == 0 and data.GetNumberOfPolys() > 0
+    try:
+        data = _vtkfile.read(path, read_bytes(path, ReadError), suffix)
+    except ReadError:
+        return False  # not a readable surface: the centerline reader will say what is wrong
+    return data.lines.n == 0 and data.polys.n > 0
 
 
 def load(path, units: str = "mm", inlet=None):
