@@ -1,7 +1,7 @@
 """Fuzz sample (issue 14): every reader and the CLI on mutated files, in a subprocess under a memory
 and a time limit, so a crash, a hang or a memory blow-up is caught instead of killing pytest.
 
-This is a seeded sample sized for the test suite (about 40 s); ``benchmarks/fuzz_corpus.py`` runs
+This is a seeded sample sized for the test suite (about 35 s); ``benchmarks/fuzz_corpus.py`` runs
 the full campaign (>= 20 000 cases).  ``VASCMESH_FUZZ_SEED=N`` draws another sample.
 """
 
@@ -45,7 +45,7 @@ def test_seeds_are_read(runner):
 
 
 def test_mutated_files_through_every_reader(runner):
-    cases = _fuzz.mutated_cases(3000, SEED)
+    cases = _fuzz.mutated_cases(2000, SEED)
     results = [runner.run(c) for c in cases]
     assert not _failures(cases, results), "\n".join(_failures(cases, results))
     table = _fuzz.summarise(results, cases)

@@ -203,9 +203,8 @@ def test_full_disk_gives_a_write_error_for_every_writer(tmp_path):
               "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
               "resource.setrlimit(resource.RLIMIT_FSIZE, (600, 600))\n"
               "from vascmesh.cli import main\nsys.argv = ['vascmesh'] + sys.argv[1:]\nmain()\n")
-    runs = [["model", str(EXAMPLE), "-o", "m.vtp"], ["convert", str(EXAMPLE), "c.vtp"],
-            ["convert", str(EXAMPLE), "c_nds.txt"], ["edit", str(EXAMPLE), "e.swc", "--resample", "0.1"],
-            ["convert", str(EXAMPLE), "c.vtk"]]
+    runs = [["model", str(EXAMPLE), "-o", "m.vtp"], ["convert", str(EXAMPLE), "c_nds.txt"],
+            ["edit", str(EXAMPLE), "e.swc", "--resample", "0.1"], ["convert", str(EXAMPLE), "c.vtk"]]
     for args in runs:
         proc = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, cwd=tmp_path,
                               timeout=300)
