@@ -314,6 +314,19 @@ class VascmeshApp:
             publisher.push_render(self._view_id, True)
             return
         self.ctrl.view_update()
+        if publisher is not None:
+            # frames are encoded in a thread: the one just rendered may not be ready when the
+            # protocol publishes, and its retry logic can drop the last of quick successive
+            # updates; publish whatever is newest a little later (nothing when up to date)
+            for handle in getattr(self, "_followups", []):
+                handle.cancel()
+            self._followups = [h for h in (self._later(delay, self._publish_latest) for delay in (0.05, 0.25))
+                               if h is not None]
+
+    def _publish_latest(self) -> None:
+        publisher = getattr(self, "_publisher", None)
+        if publisher is not None and self.server.protocol:
+            publisher.push_render(self._view_id, True)
 
     # ============================================================ modelling
     def _ensure_model(self) -> None:
@@ -1027,16 +1040,17 @@ class VascmeshApp:
         self._store_settings()
         self.session.save(self.workdir.session_folder / "autosave")
 
-    def _later(self, seconds: float, function) -> None:
-        """Run ``function`` after ``seconds`` on the event loop (now when there is none)."""
+    def _later(self, seconds: float, function):
+        """Run ``function`` after ``seconds`` on the event loop (now when there is none);
+        returns the handle (None when run now)."""
         try:
             loop = asyncio.get_event_loop()
         except RuntimeError:
             loop = None
         if loop is None or not loop.is_running():
             function()
-            return
-        loop.call_later(seconds, function)
+            return None
+        return loop.call_later(seconds, function)
 
     def _autosave_soon(self) -> None:
         try:
