@@ -43,6 +43,8 @@ from vascmesh.network import Network
 SMOOTH_WINDOW_RADII = 0.5
 JITTER_SPACING_RADII = 0.25
 JITTER_PATH_OVER_CHORD = 1.1
+#: the progress per point is measured as the chord over +- this many points
+PROGRESS_SLOTS = 5
 #: a point where the path turns back by more than this angle between two segments shorter
 #: than ``BACKTRACK_SEGMENT_RADII`` radii is a tracing back-track
 BACKTRACK_ANGLE_DEG = 120.0
@@ -224,7 +226,7 @@ def cut_loops(network: Network) -> tuple[Network, list[Correction]]:
     # the tree's edges point away from the inlets, along the shortest paths
     tree_edges = np.where((pred[e[:, 1]] == e[:, 0])[:, None], e, e[:, ::-1])[keep]
     cut = Network(network.positions, network.radii, tree_edges, network.warnings, network.source,
-                  network.point_ids, network.id_name, network.corrections)
+                  network.point_ids, network.id_name, network.corrections, network.pathologies)
     # trim the new dead ends: walk back from each cut end while within one radius
     corrections = []
     drop = np.zeros(n, dtype=bool)
@@ -290,8 +292,9 @@ def _branch_arc(network: Network, topo):
 def smooth_points(network: Network) -> tuple[Network, list[Correction]]:
     """Average points much closer together than the radius, and move back-tracking points.
 
-    1. Jitter: an interior point closer than ``JITTER_SPACING_RADII`` radii to both
-       neighbours, whose window of +- ``SMOOTH_WINDOW_RADII`` radii of arc length wanders
+    1. Jitter: an interior point whose neighbours advance less than ``JITTER_SPACING_RADII``
+       radii per point (the chord over +- ``PROGRESS_SLOTS`` points) and whose window of
+       +- ``SMOOTH_WINDOW_RADII`` radii of that progress wanders
        (path over chord > ``JITTER_PATH_OVER_CHORD``), becomes the mean of the window's
        points (symmetric, clipped at the branch ends, whose key points stay).  Sparse
        data (points a radius or more apart, as BraVa's) and smooth dense data (VMTK's)
@@ -311,30 +314,30 @@ def smooth_points(network: Network) -> tuple[Network, list[Correction]]:
     bp, arc, branch, end = _branch_arc(network, topo)
     pos = network.positions[bp]
     radius = network.radii[bp]
-    # one coordinate for all branches laid end to end (windows are clipped to their branch)
-    off = topo.branch_offsets
-    offset = np.concatenate([[0.0], np.cumsum(arc[off[1:] - 1] + 1.0)])[:-1]
-    g = arc + offset[branch]
-    half = SMOOTH_WINDOW_RADII * np.maximum(radius, 0.0)
-    lo = np.searchsorted(g, g - half, side="left")
-    hi = np.searchsorted(g, g + half, side="right")
-    # clip each window to the slots of its own branch
-    first = topo.branch_offsets[:-1][branch]
-    last = topo.branch_offsets[1:][branch]
-    lo, hi = np.maximum(lo, first), np.minimum(hi, last)
-    # symmetric window: as many slots each side, so a point near a branch end is not pulled inward
     k = np.arange(bp.size)
-    side = np.minimum(k - lo, hi - 1 - k)
-    lo, hi = k - side, k + side + 1
+    first = topo.branch_offsets[:-1][branch]
+    last = topo.branch_offsets[1:][branch] - 1
     csum = np.vstack([np.zeros((1, 3)), np.cumsum(pos, axis=0)])
+
+    def symmetric(half_slots):
+        """Window [lo, hi) of +- half_slots slots, clipped symmetrically to the branch."""
+        side = np.minimum(np.minimum(half_slots, k - first), last - k)
+        return k - side, k + side + 1
+
+    # progress per point: the chord over +- PROGRESS_SLOTS slots (a jitter's own segments
+    # are long, its steps go sideways; the chord over several of them is not)
+    lo, hi = symmetric(np.full(bp.size, PROGRESS_SLOTS))
+    progress = np.linalg.norm(pos[hi - 1] - pos[lo], axis=1) / np.maximum(hi - lo - 1, 1)
+    # the window: +- SMOOTH_WINDOW_RADII radii of progress, in slots
+    ratio = SMOOTH_WINDOW_RADII * radius / np.maximum(progress, 1e-300)
+    half_slots = np.floor(np.clip(ratio, 0, bp.size)).astype(np.int64)
+    lo, hi = symmetric(half_slots)
     mean = (csum[hi] - csum[lo]) / (hi - lo)[:, None]
     # jitter: points far closer than the radius whose window wanders (path over chord);
     # a smooth dense centerline (VMTK's) has path / chord ~ 1 + (kappa w)^2 / 24 and is kept
     path = arc[hi - 1] - arc[lo]
     chord = np.linalg.norm(pos[hi - 1] - pos[lo], axis=1)
-    seg_prev = np.r_[np.inf, np.diff(arc)]
-    seg_next = np.r_[np.diff(arc), np.inf]
-    dense = np.maximum(seg_prev, seg_next) < JITTER_SPACING_RADII * radius
+    dense = progress < JITTER_SPACING_RADII * radius
     jitter = dense & (hi - lo >= 3) & (path > JITTER_PATH_OVER_CHORD * np.maximum(chord, 1e-300))
     new = np.where((jitter & ~end)[:, None], mean, pos)
     # back-tracks (on the averaged points)
@@ -347,6 +350,15 @@ def smooth_points(network: Network) -> tuple[Network, list[Correction]]:
         limit = BACKTRACK_SEGMENT_RADII * radius[k_in]
         back = (cos < np.cos(np.radians(BACKTRACK_ANGLE_DEG))) & (lu < limit) & (lv < limit)
         kb = k_in[back]
+        # one point out of line turns the path back twice (at it and at a neighbour): of two
+        # neighbouring back-turns, only the point farther from its neighbours' midpoint moves
+        shift = np.linalg.norm(new[kb] - 0.5 * (new[kb - 1] + new[kb + 1]), axis=1)
+        after = np.r_[kb[1:] == kb[:-1] + 1, False]
+        before = np.r_[False, kb[1:] == kb[:-1] + 1]
+        next_shift = np.r_[shift[1:], -np.inf]
+        prev_shift = np.r_[-np.inf, shift[:-1]]
+        keep = ~(after & (next_shift > shift)) & ~(before & (prev_shift >= shift))
+        kb = kb[keep]
         new[kb] = 0.5 * (new[kb - 1] + new[kb + 1])
     moved = np.linalg.norm(new - pos, axis=1)
     if not (moved > 0).any():
@@ -365,7 +377,7 @@ def smooth_points(network: Network) -> tuple[Network, list[Correction]]:
                      f"{network.describe_points([bp[worst]])})"),
             point_ids=point_ids_of(network, bp[sel]),
             deviation_mm=float(moved[worst]), deviation_radii=float(rel[worst]),
-            length_mm=float(np.ptp(arc[sel])) if sel.size > 1 else float(2 * half[worst]),
+            length_mm=float(np.ptp(arc[sel])) if sel.size > 1 else float(2 * SMOOTH_WINDOW_RADII * radius[worst]),
             location=tuple(pos[worst].tolist())))
     out = network.replace(positions=positions, warnings=network.warnings + tuple(c.message for c in corrections))
     return out, corrections
@@ -432,5 +444,6 @@ def extend_short_ends(network: Network) -> tuple[Network, list[Correction]]:
         return network, []
     out = Network(np.vstack([pos, *new_pos]), np.concatenate([rad, *new_rad]),
                   np.vstack([network.edges, *new_edges]), network.warnings + tuple(c.message for c in corrections),
-                  network.source, np.concatenate([network.file_ids, *new_ids]), network.id_name, network.corrections)
+                  network.source, np.concatenate([network.file_ids, *new_ids]), network.id_name, network.corrections,
+                  network.pathologies)
     return out, corrections

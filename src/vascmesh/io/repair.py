@@ -112,7 +112,8 @@ def merge_coincident(network: Network, rel_tol: float = 1e-6, abs_tol: float = 1
             raise ReadError(path, f"{detail}, which the file does not have (its flow would have no inlet); "
                                   "move one of the points or read with repair=False")
         message += f"; {detail}"
-    return Network(pos[keep], network.radii[keep], edges, network.warnings + (message,), network.source)
+    return Network(pos[keep], network.radii[keep], edges, network.warnings + (message,), network.source,
+                   network.file_ids[keep], network.id_name)
 
 
 def _cycle_rank(edges: np.ndarray, n: int) -> int:
