@@ -208,7 +208,7 @@ def _rebuild(net: Network, topo, keep_point: np.ndarray, keep_branch: np.ndarray
     pairs, branch_of_pair = _branch_pairs(topo)
     edges = old_to_new[pairs[keep_branch[branch_of_pair]]]
     new = Network(net.positions[keep_point], net.radii[keep_point], edges, net.warnings, net.source,
-                  net.file_ids[keep_point], net.id_name, net.corrections)
+                  net.file_ids[keep_point], net.id_name, net.corrections, net.pathologies)
     return EditResult(new, changed_points=_EMPTY, removed_points=np.flatnonzero(~keep_point),
                       old_to_new=old_to_new, topology_changed=True, description=description,
                       branch_map=_branch_map(topo, new, old_to_new, np.flatnonzero(keep_branch)))
@@ -343,7 +343,8 @@ def resample(net: Network, spacing_mm: float) -> EditResult:
     positions = np.concatenate([net.positions[keep], xyz])
     radii = np.concatenate([net.radii[keep], r])
     ids = np.concatenate([net.file_ids[keep], np.full(xyz.shape[0], -1, dtype=np.int64)])
-    new = Network(positions, radii, edges, net.warnings, net.source, ids, net.id_name, net.corrections)
+    new = Network(positions, radii, edges, net.warnings, net.source, ids, net.id_name, net.corrections,
+                  net.pathologies)
     return EditResult(new, changed_points=new_index, removed_points=bp[interior],
                       old_to_new=old_to_new, topology_changed=True,
                       description=f"resample every branch at {spacing:g} mm",

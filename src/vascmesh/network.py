@@ -47,6 +47,8 @@ class Network:
     id_name : how the file calls those ids in messages ("SWC id", "point", ...).
     corrections : what input conditioning changed (:class:`vascmesh.corrections.Correction`,
         :func:`vascmesh.condition.condition`); kept by edits, like ``warnings``.
+    pathologies : pathology templates declared on the network (:mod:`vascmesh.pathology`:
+        stenoses, aneurysms), applied to the model after fitting; kept by edits.
 
     Examples
     --------
@@ -64,6 +66,7 @@ class Network:
     point_ids: np.ndarray | None = None
     id_name: str = "point"
     corrections: tuple = ()
+    pathologies: tuple = ()
     _shared_topology: object = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
@@ -78,6 +81,7 @@ class Network:
         object.__setattr__(self, "radii", radii)
         object.__setattr__(self, "edges", edges)
         object.__setattr__(self, "warnings", tuple(self.warnings))
+        object.__setattr__(self, "pathologies", tuple(self.pathologies))
         if self.point_ids is not None:
             ids = _frozen(self.point_ids, np.int64).reshape(-1)
             if ids.shape[0] != positions.shape[0]:
@@ -173,7 +177,7 @@ class Network:
             self.edges if edges is None else edges,
             self.warnings if warnings is None else tuple(warnings),
             self.source if source is None else source,
-            point_ids, self.id_name, self.corrections,
+            point_ids, self.id_name, self.corrections, self.pathologies,
             _shared_topology=self._topology if same_graph else None,
         )
 
@@ -192,7 +196,7 @@ class Network:
         e = e[(e >= 0).all(axis=1)]
         ids = None if self.point_ids is None else self.point_ids[keep]
         net = Network(self.positions[keep], self.radii[keep], e, self.warnings, self.source, ids, self.id_name,
-                      self.corrections)
+                      self.corrections, self.pathologies)
         if self.point_ids is None:
             net = net.replace(point_ids=np.flatnonzero(keep))
         return net, old_to_new

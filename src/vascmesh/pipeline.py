@@ -109,6 +109,9 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None,
     vessel_lambdas : {vessel id: (lambda_s or None, lambda_r or None)} re-fits of single
         vessels with their own weights (an options file's overrides).
     options : model options (:data:`vascmesh.model.fit.DEFAULTS`).
+
+    The pathology templates declared on the network (``network.pathologies``) are then
+    applied to the fitted model (:func:`vascmesh.model.pathology.apply_declared`).
     """
     from vascmesh.model import fit as fit_model
     from vascmesh.model.fit import refit_vessel
@@ -116,6 +119,10 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None,
     model = fit_model(network, lambda_s=lambda_s, lambda_r=lambda_r, **options)
     for vessel, (ls, lr) in (vessel_lambdas or {}).items():
         model = refit_vessel(model, int(vessel), lambda_s=ls, lambda_r=lr).model
+    if network.pathologies:  # stenosis / aneurysm templates declared on the network (vascmesh.pathology)
+        from vascmesh.model.pathology import apply_declared
+
+        model = apply_declared(model)
     return model
 
 

@@ -13,6 +13,10 @@ whatever the order of the options:
    branches and their paths to the inlet stay.  A cropped branch may not be removed.
 3. ``--resample MM``: uniform resampling of every branch of the result.
 
+``--stenosis`` / ``--aneurysm`` declare pathology templates (:mod:`vascmesh.pathology`) on
+IN's branch ids before the edits, which carry them; they are saved beside OUT
+(``OUT.pathologies.json``) and applied to the model by ``vascmesh mesh OUT``.
+
 Example: a series of networks with different branching angles::
 
     for a in -20 -10 0 10 20; do vascmesh edit tree.swc tree_$a.swc --rotate-branch 2:$a; done
@@ -99,6 +103,20 @@ def edit_command(
         None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     inlet: Optional[int] = typer.Option(None, help="Inlet point index for files without a flow direction."),
     json: bool = typer.Option(False, "--json", help="Print JSON: the edits applied and the result's info."),
+    # pathology templates (vascmesh.pathology): declared on IN's branch ids, saved beside OUT
+    stenosis: Optional[List[str]] = typer.Option(
+        None, "--stenosis", metavar="BRANCH:POSITION_MM:PERCENT:LENGTH[:PROFILE[:ECCENTRICITY[:AX,AY,AZ]]]",
+        help="Declare a stenosis: PERCENT area reduction at POSITION_MM along BRANCH, LENGTH radii long, "
+        "cosine|gaussian, eccentricity 0..1 towards AX,AY,AZ (repeatable); meshed by `vascmesh mesh OUT`."),
+    aneurysm: Optional[List[str]] = typer.Option(
+        None, "--aneurysm", metavar="fusiform:BRANCH:POS:DILATION:LENGTH[:PROFILE] | saccular:BRANCH:POS:DOME:NECK"
+        "[:AX,AY,AZ] | apex:FURCATION:DOME:NECK[:AX,AY,AZ]",
+        help="Declare an aneurysm (repeatable): fusiform (peak radius / radius, meshed), saccular on a wall or "
+        "at a furcation apex (dome and neck radii in mm; not meshed: see --dome-surface)."),
+    clear_pathologies: bool = typer.Option(False, "--clear-pathologies",
+                                           help="Remove the templates IN declares (before adding new ones)."),
+    dome_surface: Optional[Path] = typer.Option(None, "--dome-surface", metavar="FILE.stl|FILE.vtp",
+                                                help="Write the saccular aneurysms' domes as closed surfaces."),
 ) -> None:
     """Edit a centerline network and write the result.
 
@@ -110,10 +128,19 @@ def edit_command(
 
     rotations = [parse_rotation(t) for t in rotate_branch or []]
     crop_ids = parse_ids(crop, "--crop") if crop else None
-    refuse_overwriting_inputs([source], [target])
+    refuse_overwriting_inputs([source], [target, dome_surface])
     network = io.read(source, units=units, inlet=inlet, radius_from=radius_from)
+    from vascmesh import pathology  # templates placed on IN's branch ids, then carried by the edits
+
+    network, declared = pathology.declare(network, stenosis or [], aneurysm or [], clear_pathologies)
     network, applied = edit_network(network, rotations, list(remove_branch or []), crop_ids, resample)
+    network = pathology.rebind(network)
+    applied += declared
     io.write(network, target)
+    if dome_surface is not None:
+        from vascmesh.model.pathology import write_domes
+
+        applied.append(write_domes(network, dome_surface))
     record = network_info(network)
     if json:
         print_json({"input": str(source), "output": str(target), "edits": applied, "info": record})

@@ -97,7 +97,9 @@ def read(path, units: str = "mm", inlet: int | None = None, radius_from=None, **
 
     network = apply_units(network, units, path)
     check_points(path, network.positions, network.radii, element="point (mm)")
-    return network
+    from vascmesh.pathology import read_saved  # templates saved beside the file (docs/formats.md)
+
+    return read_saved(network, path)
 
 
 def write(obj, path, **options):
@@ -109,7 +111,11 @@ def write(obj, path, **options):
     path = Path(path)
     kind = type(obj).__name__
     if kind == "Network":
-        return _module(path, _NETWORK_FORMATS).write(obj, path, **options)
+        written = _module(path, _NETWORK_FORMATS).write(obj, path, **options)
+        from vascmesh.pathology import write_saved  # its templates beside it (docs/formats.md)
+
+        write_saved(obj, path)
+        return written
     if kind == "NetworkModel":
         from vascmesh.io import model_vtp
 
