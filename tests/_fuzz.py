@@ -658,7 +658,17 @@ def run_case(case_dir: Path, target: str, kind: str, check: str | None) -> tuple
 
 def worker() -> None:
     """Read one JSON job per stdin line, write ``DONE <json>`` per job on stdout."""
-    import vascmesh  # noqa: F401 - imports before the first job, not inside its time
+    import importlib
+
+    # everything the jobs use is imported now, not inside a job's time, and all from one
+    # snapshot of the sources (a long campaign must not mix module versions)
+    for name in ("vascmesh", "vascmesh.cli", "vascmesh.pipeline", "vascmesh.io.surface", "vascmesh.image",
+                 "vascmesh.extract.rosa", "vascmesh.mesh.build", "vascmesh.model", "vascmesh.export.openfoam",
+                 "vascmesh.export.vtk", "vascmesh.mesh.correct", "vascmesh.mesh.quality"):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass
 
     out = sys.stdout
     for line in sys.stdin:
