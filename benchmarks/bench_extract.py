@@ -9,13 +9,25 @@ the timing).  The file is read once, outside the timing; the best of ``repeats``
 wall clock and CPU time (the machine is shared: CPU time is the steadier figure).  Per 10 k vertices
 is given for the raw vertices (an STL stores three per facet) and for the merged ones.
 
-Measured (CPU s, best of 3, 2-core shared machine; before = the commit before issue 13):
+Measured (CPU s, best of 3, runs of the two versions interleaved on the shared 2-core machine,
+load ~6, so +-15 %; before = 43dc2c7, the commit before issue 13):
 
-=============================  =======  ======  ======
-surface                        merged   before  after
-=============================  =======  ======  ======
-vmtk/aorta-surface-open-ends     6068    0.38    see the closing note of issue 13
-=============================  =======  ======  ======
+================================  ======  ======  ======
+surface                           merged  before  after
+================================  ======  ======  ======
+vmtk/aorta-surface-open-ends.stl    6068    0.36    0.38
+vmtk/aorta-surface.vtp              6468    0.44    0.35
+gmsh/carotid.stl                    5829    0.35    0.32
+synthetic/cylinder.vtp              8348    1.68    1.92
+synthetic/curved_tube.vtp          16431    0.59    0.48
+synthetic/y_bifurcation.vtp        18086    1.03    0.69
+gmsh/cerebral.stl                  40571    2.95    2.48
+aorto-iliac 190k                  189911    8.99    7.85
+================================  ======  ======  ======
+
+The extra work of issue 13 (cuts retried, gaps re-cut, chords checked against the wall distance)
+is paid for by a sort-based unique (numpy 2.4's hashing ``np.unique``: 1.15 s for the 1.1 M edge
+keys of the 190 k surface) and 1-D edge keys in the pre-processing.
 """
 
 import sys

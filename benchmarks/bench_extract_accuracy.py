@@ -15,6 +15,31 @@ Run by hand: ``.venv/bin/python benchmarks/bench_extract_accuracy.py [NAME ...]`
 - topology (outlets, furcations, ours / reference) and CPU seconds (best of ``--repeats``).
 
 To measure another checkout, run it with ``PYTHONPATH=<that checkout>/src``.
+
+Measured (distances / the reference's local radius; before = 43dc2c7, the commit before issue 13;
+references: VMTK's centerlines for the aorta, gmsh's for the carotid and cerebral, the exact axes
+for the synthetic and generated surfaces):
+
+===================  ===================  ===================  =============  ============  ===========
+surface              ours->ref mean/p95   ref->ours mean/p95   coverage       f-crv         topology
+                     before -> after      before -> after      before->after  before->after
+===================  ===================  ===================  =============  ============  ===========
+aorta closed         .028/.055 .027/.054  .045/.139 .045/.134  1.000  1.000   0.18  0.18    same
+aorta open ends      .031/.075 .031/.070  .089/.263 .081/.243  1.000  1.000   0.27  0.27    same
+carotid (m)          .052/.190 .059/.190  .080/.296 .076/.280  0.972  0.976   0.01  0.01    same
+cerebral             .042/.092 .042/.098  .070/.207 .068/.176  0.993  0.992   0.92  0.64    same
+cylinder             .005/.009 .005/.009  .011/.021 .011/.021  1.000  1.000   -     -       same
+curved tube          .004/.008 .005/.008  .009/.017 .009/.018  1.000  1.000   -     -       same
+Y bifurcation        .004/.008 .004/.008  .011/.026 .011/.024  1.000  1.000   0.03  0.02    same
+stenosis 50 %        .011/.016 .004/.007  1.20/1.66 .010/.017  0.127  1.000   -     -       same
+stenosis 70 %        .023/.023 .005/.017  1.31/1.94 .010/.023  0.079  1.000   -     -       same
+dilation             .142/.226 .010/.036  1.10/1.73 .016/.039  0.169  1.000   -     -       same
+siphon narrowing     .044/.020 .006/.015  2.45/6.80 .011/.021  0.517  1.000   -     -       same
+aneurysm T           .005/.010 .005/.009  .137/.965 .023/.130  0.880  1.000   0.00  0.01    same
+coarse Y tree        .005/.009 .006/.009  .013/.032 .016/.052  1.000  1.000   0.03  0.07    same
+===================  ===================  ===================  =============  ============  ===========
+
+(``furc``, the distance from each reference furcation to ours: aneurysm T 1.29 r -> 0.16 r.)
 """
 
 from __future__ import annotations

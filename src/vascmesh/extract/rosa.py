@@ -149,7 +149,10 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     spacing : distance between centerline points, in local radii.
     spur_radii : terminal branches shorter than this many radii are removed (not those
         ending at an open boundary loop).
-    report : optional dict, filled with the pre-processing report and timings.
+    report : optional dict, filled with the pre-processing report, timings, the level spacing,
+        ``subdivisions_for_the_skeleton`` (coarse surfaces), ``furcations_placed_by`` (counts of
+        ridge split / ridge split and axes / converging axes / skeleton) and
+        ``points_added_to_keep_inside`` (chords bent inside the lumen).
 
     Returns
     -------
