@@ -54,7 +54,7 @@ app = _App(
 )
 
 # One module per stage; each defines register(app).
-COMMAND_MODULES = ["info", "convert", "edit", "model", "mesh", "extract", "slice", "demo", "report", "gui"]
+COMMAND_MODULES = ["info", "convert", "edit", "model", "mesh", "extract", "slice", "demo", "report", "gui", "measure"]
 
 
 def _register() -> None:

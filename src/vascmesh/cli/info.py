@@ -81,6 +81,8 @@ def info(
     radius_from: Optional[Path] = typer.Option(
         None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     inlet: Optional[int] = typer.Option(None, help="Inlet point index for files without a flow direction."),
+    branches: bool = typer.Option(False, "--branches", help="Also list every branch and furcation (the data "
+                                  "figures of `vascmesh measure`, without the model)."),
 ) -> None:
     """Print the topology of a centerline network, or the header of an image.
 
@@ -95,12 +97,22 @@ def info(
     else:
         from vascmesh import io
 
-        record = network_info(io.read(file, units=units, inlet=inlet, radius_from=radius_from))
+        network = io.read(file, units=units, inlet=inlet, radius_from=radius_from)
+        record = network_info(network)
         title = file.name
+        if branches:  # per-branch listing: vascmesh.morphometry on the data alone
+            from vascmesh.morphometry import measure
+
+            figures = measure(network, fit_model=False)
+            record = {**record, "branch_list": figures.branches, "furcation_list": figures.furcations}
     if json:
         print_json(record)
     else:
-        print_table(title, record)
+        print_table(title, {k: v for k, v in record.items() if k not in ("branch_list", "furcation_list")})
+        if branches and not is_image(file):
+            from vascmesh.cli.measure import print_tables
+
+            print_tables(title, figures)
 
 
 def register(app: typer.Typer) -> None:
