@@ -116,9 +116,12 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None,
     from vascmesh.model import fit as fit_model
     from vascmesh.model.fit import refit_vessel
 
-    model = fit_model(network, lambda_s=lambda_s, lambda_r=lambda_r, **options)
-    for vessel, (ls, lr) in (vessel_lambdas or {}).items():
-        model = refit_vessel(model, int(vessel), lambda_s=ls, lambda_r=lr).model
+    from vascmesh.parallel import blas_threads
+
+    with blas_threads(1):  # small matrix products: one BLAS thread is fastest (issue 11)
+        model = fit_model(network, lambda_s=lambda_s, lambda_r=lambda_r, **options)
+        for vessel, (ls, lr) in (vessel_lambdas or {}).items():
+            model = refit_vessel(model, int(vessel), lambda_s=ls, lambda_r=lr).model
     if network.pathologies:  # stenosis / aneurysm templates declared on the network (vascmesh.pathology)
         from vascmesh.model.pathology import apply_declared
 
@@ -129,7 +132,7 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None,
 def mesh(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4), counts=(4, 4),
          grading: float | None = None, extensions: float | None = None, strict: bool = False,
          max_correction: float | None = None, allow_invalid: bool = False, keep_parts: bool = True,
-         progress=None) -> MeshResult:
+         progress=None, workers: int | None = None) -> MeshResult:
     """Correct and mesh a fitted model.
 
     Parameters
@@ -143,6 +146,9 @@ def mesh(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4), 
         instead of raising.
     keep_parts : keep the mesh parts for :func:`remesh`.
     progress : optional ``progress(stage, fraction)``.
+    workers : worker processes for the furcation blocks and the vessel sweeps (None:
+        every core, 1: this process; :mod:`vascmesh.parallel`): the same mesh, bit for
+        bit, whatever the number. ``seconds`` counts the workers' CPU time too.
 
     Returns
     -------
@@ -162,20 +168,24 @@ def mesh(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4), 
 
     options = MeshOptions(nodes, density, layers, counts, grading)
     check_mesh_parameters(nodes, density, layers, counts, grading, extensions, model=model)  # before allocating
+    from vascmesh.parallel import blas_threads, cpu_seconds
+
     seconds = {}
-    t0 = time.process_time()
-    corrected = correct(model, options, progress=progress)
-    seconds["corrections"] = time.process_time() - t0
+    t0 = cpu_seconds()
+    with blas_threads(1):
+        corrected = correct(model, options, progress=progress, workers=workers)
+    seconds["corrections"] = cpu_seconds() - t0
     corrections: list[Correction] = list(model.network.corrections) if model.network is not None else []
     corrections += corrected.corrections
     enforce(corrections, strict=strict, max_correction=max_correction)
     meshed = corrected.model
     if extensions:
         meshed = add_flow_extensions(meshed, length_in_radii=extensions)
-    t0 = time.process_time()
-    hexmesh = build_with(meshed, options, allow_invalid=True, progress=progress, keep_parts=keep_parts,
-                         furcation_parts=corrected.furcation_parts)
-    seconds["mesh"] = time.process_time() - t0
+    t0 = cpu_seconds()
+    with blas_threads(1):
+        hexmesh = build_with(meshed, options, allow_invalid=True, progress=progress, keep_parts=keep_parts,
+                             furcation_parts=corrected.furcation_parts, workers=workers)
+    seconds["mesh"] = cpu_seconds() - t0
     quality = quality_report(hexmesh)
     seconds.update({f"mesh: {k}": v for k, v in hexmesh.timings.items()})
     result = MeshResult(hexmesh, meshed, model, corrections, quality, seconds, options, extensions)

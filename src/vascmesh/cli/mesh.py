@@ -112,6 +112,9 @@ def mesh(
                                          "mesh-complete folder (mm)."),
     scale: float = typer.Option(1.0, "--scale", help="Factor on .msh (Gmsh) coordinates: 1e-3 writes metres "
                                 "(for gmshToFoam)."),
+    workers: Optional[int] = typer.Option(None, "--workers", metavar="N",
+                                          help="Worker processes for the furcation blocks and vessel sweeps "
+                                          "(default: every core; 1: none). The mesh is the same for any N."),
 ) -> None:
     """Mesh a centerline network with structured hexahedra and write it (never silently invalid)."""
     import numpy as np
@@ -153,7 +156,8 @@ def mesh(
             result = pipeline.mesh(model, nodes=nodes, density=density, layers=layer_values, counts=count_values,
                                    grading=grading, extensions=extensions, strict=strict,
                                    max_correction=max_correction, allow_invalid=allow_invalid, keep_parts=False,
-                                   progress=lambda stage, fraction: progress.stage(f"meshing: {stage}", fraction))
+                                   progress=lambda stage, fraction: progress.stage(f"meshing: {stage}", fraction),
+                                   workers=workers)
         except MeshError as exc:
             if not exc.regions:
                 raise

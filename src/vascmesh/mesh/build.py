@@ -26,7 +26,8 @@ from vascmesh.errors import MeshError, TopologyError
 from vascmesh.limits import check_mesh_parameters
 from vascmesh.mesh.assembly import assemble
 from vascmesh.mesh.hexmesh import HexMesh
-from vascmesh.mesh.parts import MeshOptions, MeshParts, build_furcation, is_swept, sweep_vessel
+from vascmesh.mesh.parts import MeshOptions, MeshParts, build_furcation, is_swept
+from vascmesh.parallel import build_furcations, sweep_vessels
 
 
 def _check_tree(model) -> None:
@@ -38,18 +39,22 @@ def _check_tree(model) -> None:
                             "tree (vascmesh.condition.cut_loops cuts them; the pipeline does it for you)")
 
 
-def _sweep_all(model, parts: MeshParts, vessel_ids, report, timings) -> None:
-    """Sweep the swept vessels among ``vessel_ids`` into ``parts.vessels``."""
+def _sweep_all(model, parts: MeshParts, vessel_ids, report, timings, workers: int | None = 1) -> None:
+    """Sweep the swept vessels among ``vessel_ids`` into ``parts.vessels`` (``workers``
+    processes: :func:`vascmesh.parallel.sweep_vessels`, the same parts whatever the number)."""
     outlet_of = parts.outlet_of()
     todo = [v for v in model.vessels if v.id in vessel_ids and is_swept(v)]
-    for k, v in enumerate(todo):
+    jobs = []
+    for v in todo:
         up = outlet_of.get(v.id)
         upstream = None if up is None else (parts.furcations[up[0]], up[1])
         downstream = parts.furcations[v.downstream_furcation] if v.downstream_furcation >= 0 else None
-        part = sweep_vessel(v, parts.template, parts.options.density, upstream, downstream)
+        jobs.append((v, upstream, downstream))
+    swept = sweep_vessels(jobs, parts.template, parts.options.density, workers,
+                          progress=lambda done, total: report("vessel sweeps", done / total))
+    for v, part in zip(todo, swept):
         parts.vessels[v.id] = part
         timings["vessel sweeps"] += part.seconds
-        report("vessel sweeps", (k + 1) / max(len(todo), 1))
     # keep the model's vessel order (the assembly numbers nodes in it)
     parts.vessels = {v.id: parts.vessels[v.id] for v in model.vessels if v.id in parts.vessels}
 
@@ -117,10 +122,12 @@ def build(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4),
 
 
 def build_with(model, options: MeshOptions, allow_invalid: bool = False, progress=None, keep_parts: bool = True,
-               furcation_parts: dict | None = None) -> HexMesh:
+               furcation_parts: dict | None = None, workers: int | None = 1) -> HexMesh:
     """:func:`build` with a :class:`MeshOptions`; ``furcation_parts`` (furcation id ->
     FurcationPart) are blocks already built for this model with these options (the
-    correction stage builds them), used as they are."""
+    correction stage builds them), used as they are; ``workers`` processes build the
+    other blocks and the vessel sweeps (:mod:`vascmesh.parallel`; None: every core): the
+    same mesh, bit for bit, whatever the number."""
     report = progress or (lambda stage, fraction: None)
     check_mesh_parameters(options.nodes, options.density, options.layers, options.counts, options.grading,
                           model=model)  # bounds before anything is allocated
@@ -128,15 +135,17 @@ def build_with(model, options: MeshOptions, allow_invalid: bool = False, progres
     template = options.template
     timings = {"furcation blocks": 0.0, "vessel sweeps": 0.0, "assembly": 0.0}
     parts = MeshParts(options=options, template=template)
-    known = furcation_parts or {}
+    known = dict(furcation_parts or {})
+    missing = [fid for fid in range(len(model.furcations)) if known.get(fid) is None]
+    built = build_furcations([model.furcations[fid] for fid in missing], template, options.density, workers,
+                             fids=missing)
+    known.update(zip(missing, built))
     for fid, furcation in enumerate(model.furcations):
-        part = known.get(fid)
-        if part is None:
-            part = build_furcation(fid, furcation, template, options.density)
+        part = known[fid]
         parts.furcations.append(part)
         timings["furcation blocks"] += part.seconds
         report("furcation blocks", (fid + 1) / max(len(model.furcations), 1))
-    _sweep_all(model, parts, {v.id for v in model.vessels}, report, timings)
+    _sweep_all(model, parts, {v.id for v in model.vessels}, report, timings, workers)
     return _finish(model, parts, timings, allow_invalid, keep_parts)
 
 

@@ -31,6 +31,7 @@ from vascmesh.mesh.parts import MeshOptions, build_furcation, is_swept
 from vascmesh.model.adjust import bound_vessel_radius, scale_furcation_radius
 from vascmesh.model.fit import adjust_cuts
 from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline
+from vascmesh.parallel import build_furcations, resolve_workers
 
 #: the minimum scaled Jacobian every block should reach (the solver's checks pass there)
 TARGET = 0.3
@@ -271,7 +272,8 @@ def _full_trial(edit, fid, template, density, parts, target):
     return trial
 
 
-def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None) -> Corrected:
+def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None,
+            workers: int | None = 1) -> Corrected:
     """Correct a fitted model where it cannot be meshed as it is.
 
     Parameters
@@ -280,6 +282,8 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
     options : the mesh options the blocks are judged with (default :class:`MeshOptions`).
     target : the minimum scaled Jacobian a furcation block should reach.
     progress : optional ``progress(stage, fraction)``.
+    workers : worker processes for the blocks (:func:`vascmesh.parallel.resolve_workers`;
+        None: every core): the same result whatever the number.
 
     Returns
     -------
@@ -294,11 +298,25 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
     template = options.template
     parts: dict = {}
     n = len(model.furcations)
+    # --- workers (issue 15): with several workers the blocks of the model as it stands are
+    # built in parallel first, and the loop takes each one while its furcation is the same
+    # object (a correction replaces the furcations it changes); built lazily otherwise.
+    prebuilt = {}
+    if resolve_workers(workers) > 1:
+        furcations = list(model.furcations)
+        built = build_furcations(furcations, template, options.density, workers,
+                                 progress=lambda done, total: report("furcation blocks", done / total))
+        prebuilt = {fid: (furcations[fid], built[fid]) for fid in range(n)}
+    # --- end workers
     for fid in range(n):
         report("furcation blocks", (fid + 1) / max(n, 1))
         part = parts.get(fid)
         if part is None or part.furcation != fid:
-            part = build_furcation(fid, model.furcations[fid], template, options.density)
+            made = prebuilt.pop(fid, None)
+            if made is not None and made[0] is model.furcations[fid]:
+                part = made[1]
+            else:
+                part = build_furcation(fid, model.furcations[fid], template, options.density)
             parts[fid] = part
         if part.n_bad == 0 and part.min_quality >= target:
             continue
