@@ -54,7 +54,8 @@ app = _App(
 )
 
 # One module per stage; each defines register(app).
-COMMAND_MODULES = ["info", "convert", "edit", "model", "mesh", "extract", "slice", "demo", "report", "gui", "measure"]
+COMMAND_MODULES = ["info", "convert", "edit", "model", "mesh", "extract", "slice", "demo", "report", "gui", "measure",
+                   "sweep"]
 
 
 def _register() -> None:
