@@ -73,6 +73,14 @@ def mesh(
     deform_to: Optional[Path] = typer.Option(None, "--deform-to", help="Target lumen surface (STL/VTP/VTK, mm)."),
     max_distance: Optional[float] = typer.Option(None, "--max-distance",
                                                  help="With --deform-to: largest wall move, mm."),
+    # the wall fitted to the image itself (vascmesh.image.wallfit): no segmentation needed
+    fit_wall_to: Optional[Path] = typer.Option(None, "--fit-wall-to", metavar="IMAGE",
+                                               help="Move the wall to the lumen boundary of this image (NIfTI / "
+                                               "MHA / NRRD, same world mm as IN), from intensity profiles."),
+    wall_method: str = typer.Option("half-maximum", "--wall-method",
+                                    help="With --fit-wall-to: half-maximum or gradient (steepest descent)."),
+    wall_section: str = typer.Option("free", "--wall-section",
+                                     help="With --fit-wall-to: free (every ray), circle or ellipse sections."),
     allow_invalid: bool = typer.Option(False, "--allow-invalid",
                                        help="Write the mesh even if cells have scaled Jacobian <= 0."),
     openfoam: Optional[Path] = typer.Option(None, "--openfoam", help="Also write an OpenFOAM case folder."),
@@ -133,7 +141,7 @@ def mesh(
     from vascmesh.limits import check_mesh_parameters  # bounds before anything is allocated
 
     check_mesh_parameters(nodes, density, layer_values, count_values, grading, extensions)
-    refuse_overwriting_inputs([source, deform_to, waveform], [output, surface, openfoam, fluent, svfsi])
+    refuse_overwriting_inputs([source, deform_to, waveform, fit_wall_to], [output, surface, openfoam, fluent, svfsi])
     if deform_to is not None and max_distance is None:
         raise typer.BadParameter("--deform-to needs --max-distance MM")
     seconds = {"model": 0.0, "mesh": 0.0, "write": 0.0}
@@ -170,10 +178,18 @@ def mesh(
 
             hexmesh, deformation = deform_to_surface(hexmesh, deform_to, max_distance)
             deform_record = deformation.to_dict()
+        wall_record = None
+        if fit_wall_to is not None:
+            progress.stage("fitting the wall to the image")
+            from vascmesh.image.wallfit import fit_wall
+
+            hexmesh, wall_fit = fit_wall(hexmesh, fit_wall_to, method=wall_method, section=wall_section)
+            wall_record = wall_fit.to_dict()
         progress.stage("checking quality")
         from vascmesh.mesh.quality import report
 
-        quality = report(hexmesh) if deform_record is not None else result.quality
+        moved = deform_record is not None or wall_record is not None
+        quality = report(hexmesh) if moved else result.quality
         seconds["mesh"] = time.perf_counter() - start
         if quality.n_nonpositive and not allow_invalid:
             raise MeshError(f"{output}: not written: {quality.n_nonpositive} cells have a scaled Jacobian <= 0 "
@@ -223,6 +239,8 @@ def mesh(
     }
     if deform_record is not None:
         record["deformation"] = deform_record
+    if wall_record is not None:
+        record["wall_fit"] = wall_record
     if json:
         print_json(record)
         return

@@ -323,7 +323,9 @@ def deform_to_surface(mesh, surface, max_distance_mm: float, neighbours: int = 6
         nodes = np.unique(hexes[broken])
         backed_off[nodes] = True
         scale[nodes] = 0.0 if attempt == 7 else scale[nodes] * 0.5
-    new_mesh = replace(mesh, points=points, repaired=list(mesh.repaired), warnings=list(mesh.warnings))
+    # the quality of the moved points (replace would carry the undeformed mesh's cell_quality over)
+    new_mesh = replace(mesh, points=points, repaired=list(mesh.repaired), warnings=list(mesh.warnings),
+                       cell_quality=sj)
     disp_norm = np.linalg.norm((scale[:, None] * displacement)[wall_nodes], axis=1)
     n_moved = int(np.count_nonzero(moved & (disp_norm > 0)))
     result = DeformReport(
