@@ -38,12 +38,16 @@ TARGET = 0.3
 #: swept vessels are kept under this curvature x radius (a swept tube folds at 1)
 VESSEL_MAX_KR = 0.8
 #: the furcation corrections, least first: (kind, options)
+FOLLOW = (1.5, 2.0, 3.0, 4.0, 6.0, float("inf"))  # tubes follow the vessels past 1.5-6 radii
 FURCATION_LADDER = (
     ("outlets_recut", {"outlet_cut_radii": 2.0}),
+    ("tubes_reshaped", {"blend_radii": FOLLOW}),
     ("outlets_recut", {"outlet_cut_radii": 3.0}),
+    ("tubes_reshaped", {"blend_radii": FOLLOW, "outlet_cut_radii": 2.0}),
     ("outlets_recut", {"outlet_cut_radii": 4.0}),
     ("inlet_moved", {"inlet_cut_radii": 3.5}),
     ("outlets_recut", {"outlet_cut_radii": 5.0}),
+    ("tubes_reshaped", {"blend_radii": FOLLOW, "outlet_cut_radii": 4.0}),
     ("cuts_moved", {"outlet_cut_radii": 4.0, "inlet_cut_radii": 4.0}),
     ("inlet_moved", {"inlet_cut_radii": 6.0}),
     ("radius_scaled", {"factor": 0.85}),
@@ -170,14 +174,25 @@ def _apply(model, fid, kind, options):
     return adjust_cuts(model, fid, **options)
 
 
+def _quality_text(part) -> str:
+    text = f"min scaled Jacobian {part.min_quality:.3f}"
+    if part.solver is not None:
+        text += f", max skewness {part.solver.max_skewness:.2f}"
+    return text
+
+
 def _describe(kind, options, before, after):
     what = {"outlets_recut": "outlets cut {outlet_cut_radii:g} radii past the apex",
             "inlet_moved": "inlet cut {inlet_cut_radii:g} radii upstream",
             "cuts_moved": "outlets cut {outlet_cut_radii:g} radii past the apex, inlet {inlet_cut_radii:g} upstream",
-            "radius_scaled": "lumen thinned to {factor:g} x near the junction"}[kind].format(**options)
+            "radius_scaled": "lumen thinned to {factor:g} x near the junction",
+            "tubes_reshaped": "furcation tubes made to follow the vessels past 1.5 radii of the junction"
+            }[kind].format(**options)
+    if kind == "tubes_reshaped" and "outlet_cut_radii" in options:
+        what += ", outlets cut {outlet_cut_radii:g} radii past the apex".format(**options)
     if kind == "radius_scaled" and len(options) > 1:
         what += " and its cuts moved"
-    return f"{what} (block min scaled Jacobian {before:.3f} -> {after:.3f})"
+    return f"{what} (block {_quality_text(before)} -> {_quality_text(after)})"
 
 
 #: a trial whose unoptimised block is this close to the target (or has no inverted cell)
@@ -205,7 +220,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     Each rung's block is first built without the node optimisation (~0.05 s); a rung whose
     rough block is near the target is built in full, and the first full build reaching
     the target is kept (at most :data:`FULL_TRIALS` full builds; else the best)."""
-    before = part.min_quality
+    before = part
     rough_trials = []
     full = []  # (rank, kind, options, edit, trial parts)
     for kind, options in FURCATION_LADDER:
@@ -221,20 +236,20 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
         if outcome is None:
             continue
         full.append((outcome[fid].rank(), kind, options, edit, outcome))
-        if outcome[fid].n_bad == 0 and outcome[fid].min_quality >= target:
+        if outcome[fid].passes(target):
             break
     if not full and rough_trials:  # nothing looked close: build the most promising in full
         _, kind, options, edit = min(rough_trials, key=lambda item: item[0])
         outcome = _full_trial(edit, fid, template, density, parts, target)
         if outcome is not None:
             full.append((outcome[fid].rank(), kind, options, edit, outcome))
-    reached = [item for item in full if item[4][fid].n_bad == 0 and item[4][fid].min_quality >= target]
+    reached = [item for item in full if item[4][fid].passes(target)]
     chosen = reached[0] if reached else (min(full, key=lambda item: item[0]) if full else None)
     if chosen is None or chosen[0] >= part.rank():
         return model, part, None
     _, kind, options, edit, trial = chosen
     new_model = edit.model
-    after = trial[fid].min_quality
+    after = trial[fid]
     f = new_model.furcations[fid]
     dev_mm, dev_r = _departure(new_model, fid)
     if kind == "radius_scaled":
@@ -267,7 +282,7 @@ def _full_trial(edit, fid, template, density, parts, target):
     if fid not in trial:
         return None
     for k, p in trial.items():
-        if k != fid and (p.n_bad or p.min_quality < min(target, parts[k].min_quality if k in parts else target)):
+        if k != fid and p.rank() > (parts[k].rank() if k in parts else (0, 0, 0.0, -target)) and not p.passes(target):
             return None
     return trial
 
@@ -318,7 +333,7 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
             else:
                 part = build_furcation(fid, model.furcations[fid], template, options.density)
             parts[fid] = part
-        if part.n_bad == 0 and part.min_quality >= target:
+        if part.passes(target):
             continue
         model, part, _ = _correct_furcation(model, fid, part, template, options.density, parts, corrections, target)
         parts[fid] = part

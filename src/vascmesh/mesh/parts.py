@@ -29,6 +29,7 @@ from vascmesh.mesh.frames import rotate_about, rotation_minimizing_frames, signe
 from vascmesh.mesh.furcation import furcation_block
 from vascmesh.mesh.quality import swept_scaled_jacobian
 from vascmesh.mesh.section import SectionTemplate, ogrid_template
+from vascmesh.mesh.solver_quality import SolverQuality, solver_quality
 from vascmesh.mesh.vessel import section_parameters, section_points, smooth_section_normals
 
 #: repairs tried, in order, on a furcation block with inverted cells. Inverted cells in a
@@ -42,6 +43,11 @@ FURCATION_REPAIRS = (
     ("split section 0.4 radii, twice the layers", {"split_fraction": 0.4, "layer_factor": 2.0}),
     ("shorter separation cut, twice the layers", {"separation_scale": 0.8, "layer_factor": 2.0}),
 )
+
+#: a block passes when its faces stay under these (checkMesh fails at skewness 4 and
+#: warns at 70 degrees of non-orthogonality: a margin for the faces it shares with vessels)
+MAX_SKEWNESS = 3.5
+MAX_NON_ORTHOGONALITY = 65.0
 
 #: blocks whose unoptimised construction already reaches this minimum scaled Jacobian
 #: skip the (costly) node optimisation.
@@ -99,6 +105,7 @@ class FurcationPart:
     inlet: np.ndarray
     outlets: dict
     quality: list
+    solver: SolverQuality | None = None
     repair: str | None = None
     seconds: float = 0.0
 
@@ -109,8 +116,11 @@ class FurcationPart:
         points = store.points()
         sweeps = [np.stack(rows) for rows in ids["sweeps"]]
         quality = [swept_scaled_jacobian(points[rows], template.quads) for rows in sweeps]
+        hexes = np.concatenate([np.concatenate([rows[:-1][:, template.quads], rows[1:][:, template.quads]],
+                                               axis=2).reshape(-1, 8) for rows in sweeps])
         return cls(furcation, block, points, sweeps, np.asarray(ids["inlet"]),
-                   {j: np.asarray(v) for j, v in ids["outlets"].items()}, quality, repair)
+                   {j: np.asarray(v) for j, v in ids["outlets"].items()}, quality,
+                   solver_quality(points, hexes), repair)
 
     @property
     def n_cells(self) -> int:
@@ -125,9 +135,19 @@ class FurcationPart:
     def min_quality(self) -> float:
         return min((float(q.min()) for q in self.quality if q.size), default=1.0)
 
-    def rank(self) -> tuple[int, float]:
-        """Sort key: (inverted cells, -min scaled Jacobian)."""
-        return self.n_bad, -self.min_quality
+    def rank(self) -> tuple:
+        """Sort key: (inverted cells, face-pyramid errors, skewness over :data:`MAX_SKEWNESS`,
+        -min scaled Jacobian): a block the solver rejects ranks below any it accepts."""
+        s = self.solver
+        over = 0.0 if s is None else round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3)
+        return self.n_bad, 0 if s is None else s.pyramid_errors, over, -self.min_quality
+
+    def passes(self, target: float) -> bool:
+        """No inverted cell, minimum scaled Jacobian >= ``target``, and the solver's checks
+        pass with a margin (skewness < :data:`MAX_SKEWNESS`, non-orthogonality <
+        :data:`MAX_NON_ORTHOGONALITY`)."""
+        return (self.n_bad == 0 and self.min_quality >= target
+                and (self.solver is None or self.solver.passes(MAX_SKEWNESS, MAX_NON_ORTHOGONALITY)))
 
 
 @dataclass(eq=False)

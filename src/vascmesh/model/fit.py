@@ -325,7 +325,7 @@ def recut_outlets(model: NetworkModel, furcation: int, outlet_cut_radii: float) 
 
 
 def adjust_cuts(model: NetworkModel, furcation: int, outlet_cut_radii: float | None = None,
-                inlet_cut_radii: float | None = None) -> ModelEdit:
+                inlet_cut_radii: float | None = None, blend_radii: tuple | None = None) -> ModelEdit:
     """Move one furcation's cuts: its outlets ``outlet_cut_radii`` daughter radii past its
     apexes and / or its inlet ``inlet_cut_radii`` parent radii upstream of the furcation
     point; every other furcation and every vessel spline unchanged.
@@ -343,6 +343,9 @@ def adjust_cuts(model: NetworkModel, furcation: int, outlet_cut_radii: float | N
     model : the NetworkModel; left untouched (the new model shares its vessel splines).
     furcation : furcation id.
     outlet_cut_radii, inlet_cut_radii : the new distances (> 0), or None to keep them.
+    blend_radii : the reaches tried for the tubes' Hermite blend around the furcation point
+        (see :data:`vascmesh.model.furcation.BLEND_RADII`; short reaches make the tubes
+        follow the vessels and part where the data part), or None to keep them.
 
     Returns
     -------
@@ -375,6 +378,8 @@ def adjust_cuts(model: NetworkModel, furcation: int, outlet_cut_radii: float | N
                 group.outlet_cut_radii = float(outlet_cut_radii)
             if inlet_cut_radii is not None:
                 group.inlet_cut_radii = float(inlet_cut_radii)
+            if blend_radii is not None:
+                group.blend_radii = tuple(float(b) for b in blend_radii)
         members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
         _own_vessels(new, members)
         try:
@@ -396,6 +401,8 @@ def adjust_cuts(model: NetworkModel, furcation: int, outlet_cut_radii: float | N
     new.warnings.extend(warnings)
     what = ", ".join(f"{n} {v:g} radii" for n, v in (("outlets cut", outlet_cut_radii),
                                                        ("inlet cut", inlet_cut_radii)) if v is not None)
+    if blend_radii is not None:
+        what += (", " if what else "") + f"tubes blended within {blend_radii[0]:g} radii"
     return ModelEdit(new, tuple(sorted(changed_vessels)), tuple(sorted(rebuilt)), f"furcation {furcation}: {what}")
 
 

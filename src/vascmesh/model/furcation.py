@@ -53,6 +53,8 @@ class Group:
     # set by :func:`vascmesh.model.fit.adjust_cuts` where the mesher needs longer cuts
     outlet_cut_radii: float | None = None
     inlet_cut_radii: float | None = None
+    # the Hermite blend reaches of this furcation's tubes (None: BLEND_RADII)
+    blend_radii: tuple | None = None
 
 
 class CutConflict(Exception):
@@ -205,7 +207,8 @@ def _tangent4(vessel, t) -> tuple[np.ndarray, np.ndarray]:
     return e, d / np.linalg.norm(d[:3])
 
 
-def _hermite_tube(vessels, parent: int, t_in: float, daughter: int, t_out: float, max_kr: float = 0.48):
+def _hermite_tube(vessels, parent: int, t_in: float, daughter: int, t_out: float, max_kr: float = 0.48,
+                  blend_radii=BLEND_RADII):
     """The tube from the parent's inlet section to a daughter's outlet section.
 
     Near the furcation point the tube is a cubic Hermite blend whose end derivatives are
@@ -226,7 +229,7 @@ def _hermite_tube(vessels, parent: int, t_in: float, daughter: int, t_out: float
     r_p = float(pv.evaluate(1.0)[0, 3])
     r_d = float(dv.evaluate(0.0)[0, 3])
     best = None
-    for k in BLEND_RADII:
+    for k in blend_radii:
         b_p = min(k * r_p, L - s_in)
         b_d = min(k * r_d, s_out)
         whole = b_p >= L - s_in - 1e-9 and b_d >= s_out - 1e-9
@@ -342,6 +345,7 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
         inlet = _section(pv, t_in)
         s_out = np.maximum(s_out, [s_out_prev.get(d, 0.0) for d, _ in daughters])
     max_kr = 0.96 * options.get("max_curvature_radius", 0.5)
+    blend = BLEND_RADII if group.blend_radii is None else tuple(group.blend_radii)
     s_in_lo = max(s_lo, s_in - 8.0 * r_f)
     _tube_cache: dict = {}
     # a daughter that feeds a furcation keeps room for that one's inlet cut (no merging
@@ -354,7 +358,7 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
         t_outs = [float(t_at_arc(vessels[d], s)) for (d, _), s in zip(daughters, s_out)]
         # only the tubes whose cuts moved are rebuilt (the length search is the costly part)
         tubes = [_tube_cache.get((d, t_in, to)) or _tube_cache.setdefault(
-                 (d, t_in, to), _hermite_tube(vessels, group.parent, t_in, d, to, max_kr))
+                 (d, t_in, to), _hermite_tube(vessels, group.parent, t_in, d, to, max_kr, blend))
                  for (d, _), to in zip(daughters, t_outs)]
         outlets = [_section(vessels[d], to) for (d, _), to in zip(daughters, t_outs)]
         kr = np.array([tb.max_curvature_radius for tb in tubes])
