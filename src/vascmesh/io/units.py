@@ -3,7 +3,7 @@
 A file carries no unit; read as millimetres, a file in metres or centimetres gives a vessel tree
 a thousand or ten times too small.  Human vessels worth meshing have radii from about 0.2 mm
 (small cerebral arteries) to 30 mm (an aneurysmal aorta), and a network or surface spans from
-a few millimetres (a short segment) to a few metres; a scale is *plausible* when both the
+a fraction of a millimetre (a stub of two points) to a few metres; a scale is *plausible* when both the
 typical radius and the extent (bounding-box diagonal) fall in those ranges.  A file that is
 implausible in millimetres but plausible in exactly one of centimetres (x10) or metres (x1000)
 is reported as such (if both, the one whose radius is nearer 1.5 mm); a file implausible in all
@@ -24,7 +24,7 @@ from vascmesh.errors import ReadError
 
 TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "um": 1e-3}
 RADIUS_RANGE_MM = (0.2, 30.0)
-EXTENT_RANGE_MM = (4.0, 3000.0)
+EXTENT_RANGE_MM = (0.2, 3000.0)
 _NAMES = {"m": "metres", "cm": "centimetres"}
 
 
