@@ -53,25 +53,33 @@ def corner_scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, gradient: 
     """
     # Structure of arrays: (H, 8) per coordinate; numpy vectorises these far better than
     # (H, 8, 3) arrays with np.cross (an inner dimension of 3).
+    if not gradient and hexahedra.shape[0] > _CHUNK_CELLS:
+        # a whole block: chunks of cells whose ~40 work arrays stay in cache (the same
+        # operations per cell, so the same values)
+        px, py, pz = (np.ascontiguousarray(points[:, k]) for k in range(3))
+        out = np.empty(hexahedra.shape)
+        for start in range(0, hexahedra.shape[0], _CHUNK_CELLS):
+            rows = hexahedra[start:start + _CHUNK_CELLS]
+            out[start:start + _CHUNK_CELLS] = _corner_values(px[rows], py[rows], pz[rows])
+        return out
     if 3 * hexahedra.size < points.shape[0]:
         # a few cells of a large block (the optimisation's trial steps): gather them first
         corners = points[hexahedra]
         px, py, pz = corners[..., 0], corners[..., 1], corners[..., 2]
     else:
         px, py, pz = (np.ascontiguousarray(points[:, k])[hexahedra] for k in range(3))
+    if not gradient:
+        return _corner_values(px, py, pz)
     ax, ay, az = px[:, _XI] - px, py[:, _XI] - py, pz[:, _XI] - pz
     bx, by, bz = px[:, _ETA] - px, py[:, _ETA] - py, pz[:, _ETA] - pz
     cx, cy, cz = px[:, _ZETA] - px, py[:, _ZETA] - py, pz[:, _ZETA] - pz
     # b x c, c x a, a x b
     bcx, bcy, bcz = by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx
-    det = ax * bcx + ay * bcy + az * bcz
     la2 = np.maximum(ax * ax + ay * ay + az * az, 1e-300)
     lb2 = np.maximum(bx * bx + by * by + bz * bz, 1e-300)
     lc2 = np.maximum(cx * cx + cy * cy + cz * cz, 1e-300)
     inv_length = 1.0 / np.sqrt(la2 * lb2 * lc2)
-    s = det * inv_length
-    if not gradient:
-        return s
+    s = (ax * bcx + ay * bcy + az * bcz) * inv_length
     cax, cay, caz = cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax
     abx, aby, abz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
     fa, fb, fc = s / la2, s / lb2, s / lc2
@@ -81,6 +89,22 @@ def corner_scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, gradient: 
     grad = np.stack([-(ga + gb + gc), ga, gb, gc], axis=2)
     nodes = np.stack([hexahedra[:, _CORNER], hexahedra[:, _XI], hexahedra[:, _ETA], hexahedra[:, _ZETA]], axis=2)
     return s, nodes, grad
+
+
+#: cells per chunk of :func:`corner_scaled_jacobian` on a whole block
+_CHUNK_CELLS = 2048
+
+
+def _corner_values(px: np.ndarray, py: np.ndarray, pz: np.ndarray) -> np.ndarray:
+    """(H, 8) corner scaled Jacobians from the (H, 8) corner coordinates of H cells."""
+    ax, ay, az = px[:, _XI] - px, py[:, _XI] - py, pz[:, _XI] - pz
+    bx, by, bz = px[:, _ETA] - px, py[:, _ETA] - py, pz[:, _ETA] - pz
+    cx, cy, cz = px[:, _ZETA] - px, py[:, _ZETA] - py, pz[:, _ZETA] - pz
+    det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+    la2 = np.maximum(ax * ax + ay * ay + az * az, 1e-300)
+    lb2 = np.maximum(bx * bx + by * by + bz * bz, 1e-300)
+    lc2 = np.maximum(cx * cx + cy * cy + cz * cz, 1e-300)
+    return det * (1.0 / np.sqrt(la2 * lb2 * lc2))
 
 
 def _corner_gradient(points: np.ndarray, corner_nodes: np.ndarray):
@@ -103,6 +127,51 @@ def _corner_gradient(points: np.ndarray, corner_nodes: np.ndarray):
     gb = cxa * inv_length[:, None] - (s / lb2)[:, None] * b
     gc = axb * inv_length[:, None] - (s / lc2)[:, None] * c
     return s, np.stack([-(ga + gb + gc), ga, gb, gc], axis=1)
+
+
+def _soa_corner_values(p: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Scaled Jacobian of individual corners from (3, P) coordinates ``p`` and (4, m) corner
+    rows (corner node, xi, eta, zeta): the operations of :func:`corner_scaled_jacobian`, in
+    the same order (so the same values, bit for bit), on the corners given only (the
+    optimisation's trial steps recompute the corners whose nodes moved)."""
+    (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = (np.take(q, rows) for q in p)
+    ax, ay, az = x1 - x0, y1 - y0, z1 - z0
+    bx, by, bz = x2 - x0, y2 - y0, z2 - z0
+    cx, cy, cz = x3 - x0, y3 - y0, z3 - z0
+    det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+    la2 = np.maximum(ax * ax + ay * ay + az * az, 1e-300)
+    lb2 = np.maximum(bx * bx + by * by + bz * bz, 1e-300)
+    lc2 = np.maximum(cx * cx + cy * cy + cz * cz, 1e-300)
+    return det * (1.0 / np.sqrt(la2 * lb2 * lc2))
+
+
+def _soa_corner_gradient(p: np.ndarray, rows: np.ndarray):
+    """:func:`_corner_gradient` on (3, P) coordinates and (4, m) corner rows, the same
+    operations in the same order: s (m,) and the gradient (3, m, 4) (component, corner,
+    node of the corner row)."""
+    x0 = p[:, rows[0]]
+    a = p[:, rows[1]] - x0
+    b = p[:, rows[2]] - x0
+    c = p[:, rows[3]] - x0
+    bxc = b[_NEXT] * c[_PREV] - b[_PREV] * c[_NEXT]
+    cxa = c[_NEXT] * a[_PREV] - c[_PREV] * a[_NEXT]
+    axb = a[_NEXT] * b[_PREV] - a[_PREV] * b[_NEXT]
+    # np.einsum("mi,mi->m") of the (m, 3) formulation sums (x0 y0 + x2 y2) + x1 y1 (its
+    # two-lane inner loop, numpy 2.4): the same association here gives the same values
+    la2 = np.maximum((a[0] * a[0] + a[2] * a[2]) + a[1] * a[1], 1e-300)
+    lb2 = np.maximum((b[0] * b[0] + b[2] * b[2]) + b[1] * b[1], 1e-300)
+    lc2 = np.maximum((c[0] * c[0] + c[2] * c[2]) + c[1] * c[1], 1e-300)
+    inv_length = 1.0 / np.sqrt(la2 * lb2 * lc2)
+    s = ((a[0] * bxc[0] + a[2] * bxc[2]) + a[1] * bxc[1]) * inv_length
+    ga = bxc * inv_length - (s / la2) * a
+    gb = cxa * inv_length - (s / lb2) * b
+    gc = axb * inv_length - (s / lc2) * c
+    return s, np.stack([-(ga + gb + gc), ga, gb, gc], axis=2)
+
+
+# cyclic component order for the cross products on (3, m) arrays
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
 
 
 def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndarray,
@@ -212,6 +281,16 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
     eta = step
     failures = 0
     history = []
+    # (3, n) coordinates for the corner arithmetic, kept equal to ``pts``
+    pts_t = np.ascontiguousarray(pts.T)
+    corner_cols = np.ascontiguousarray(corner_rows.T)  # (4, n_cells * 8)
+    cell_min = s_cell.min(axis=1)  # per cell, for the minimum outside the moved cells
+    # The corners each node takes part in (CSR by node): a step's moved nodes give the
+    # corners that change, and their cells, without a pass over the whole region.
+    n_corners = corner_rows.shape[0]
+    by_node = np.argsort(corner_rows.ravel(), kind="stable")
+    node_corners = by_node >> 2
+    node_start = np.concatenate([[0], np.cumsum(np.bincount(corner_rows.ravel(), minlength=n_points))])
     for iteration in range(iterations):
         if min_cur >= target:
             break
@@ -226,10 +305,10 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
         # doubled, bringing them into the penalty, before giving up.
         goal = min(target, min_cur + margin * 2.0 ** failures)
         hot = np.flatnonzero((s_cell < goal).ravel())
-        s_hot, grad = _corner_gradient(pts, corner_rows[hot])
+        hot_rows = corner_cols[:, hot]
+        s_hot, grad = _soa_corner_gradient(pts_t, hot_rows)
         weight = 2.0 * (goal - s_hot)  # -dE/ds
-        nodes = corner_rows[hot].ravel()
-        g = (grad * weight[:, None, None]).reshape(-1, 3)
+        nodes = hot_rows.T.ravel()
         # Gradient summed per node over the whole block's numbering (bincount over P is
         # cheaper than a sort-based unique of the hot corners' nodes).
         touched = np.zeros(n_points, dtype=bool)
@@ -237,19 +316,30 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
         moved = np.flatnonzero(touched & free)
         if moved.size == 0:
             break
-        ascent = np.stack([np.bincount(nodes, weights=g[:, k], minlength=n_points)[moved]
+        ascent = np.stack([np.bincount(nodes, weights=(grad[k] * weight[:, None]).ravel(), minlength=n_points)[moved]
                            for k in range(3)], axis=1) * (h[moved] ** 2)[:, None]
         norm = np.linalg.norm(ascent, axis=1) / np.maximum(h[moved], 1e-300)
         if not norm.max() > 0:
             break
         ascent /= norm.max()
-        is_moved = np.zeros(n_points, dtype=bool)
-        is_moved[moved] = True
-        affected = np.flatnonzero(is_moved[cells].any(axis=1))
-        e_old = np.sum(np.maximum(goal - s_cell[affected], 0.0) ** 2)
+        # The corners with a moved node (sorted), and their cells (the cells with a moved
+        # node): only those corners change, the trial steps recompute them and keep the
+        # others' values (the same numbers a full recomputation gives).
+        start, count = node_start[moved], node_start[moved + 1] - node_start[moved]
+        entries = np.repeat(start - np.concatenate([[0], np.cumsum(count[:-1])]), count) + np.arange(count.sum())
+        changed = np.zeros(n_corners, dtype=bool)
+        changed[node_corners[entries]] = True
+        dirty_corners = np.flatnonzero(changed)
+        cell_of = dirty_corners >> 3
+        new_cell = np.concatenate([[True], cell_of[1:] != cell_of[:-1]])
+        affected = cell_of[new_cell]
+        dirty = (np.cumsum(new_cell) - 1) * 8 + (dirty_corners & 7)  # in the affected cells' (A, 8) values
+        dirty_rows = np.take(corner_cols, dirty_corners, axis=1)  # (4, d)
+        s_affected = s_cell[affected]
+        e_old = np.sum(np.maximum(goal - s_affected, 0.0) ** 2)
         others = np.ones(n_cells, dtype=bool)
         others[affected] = False
-        min_others = float(s_cell[others].min()) if others.any() else np.inf
+        min_others = float(cell_min[others].min()) if others.any() else np.inf
         saved = pts[moved].copy()
         slots = wall_slot[moved]
         w = slots >= 0
@@ -259,11 +349,14 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
             if w.any():
                 trial[w] = project(trial[w]) + offset[slots[w]]
             pts[moved] = trial
-            s_new = corner_scaled_jacobian(pts, cells[affected])
+            pts_t[:, moved] = trial.T
+            s_new = s_affected.copy()
+            s_new.reshape(-1)[dirty] = _soa_corner_values(pts_t, dirty_rows)
             e_new = np.sum(np.maximum(goal - s_new, 0.0) ** 2)
             min_new = min(float(s_new.min()), min_others)
             if e_new < e_old and min_new >= min_cur - 1e-12:
                 s_cell[affected] = s_new
+                cell_min[affected] = s_new.min(axis=1)
                 min_cur = min_new
                 eta = min(eta * 1.5, step)
                 accepted = True
@@ -273,6 +366,7 @@ def optimise_hexahedra(points: np.ndarray, hexahedra: np.ndarray, fixed: np.ndar
             failures = 0
             continue
         pts[moved] = saved
+        pts_t[:, moved] = saved.T
         failures += 1
         eta = step
         if failures > 4:

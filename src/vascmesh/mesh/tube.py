@@ -111,7 +111,9 @@ def ray_exit(origin: np.ndarray, directions: np.ndarray, centers: np.ndarray, ra
         inside = (t_in <= d[:, None] + 1e-12) & (t_out >= d[:, None])
         d_new = np.where(inside, t_out, -np.inf).max(axis=1)
         d_new = np.maximum(d_new, d)
-        if np.allclose(d_new, d, rtol=0, atol=1e-12):
+        # np.allclose(d_new, d, rtol=0, atol=1e-12) for these finite distances, without its
+        # general-case cost (half of this function's time on a whole-brain network)
+        if (np.abs(d_new - d) <= 1e-12).all():
             break
         d = d_new
     return d
