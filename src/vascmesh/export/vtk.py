@@ -44,10 +44,10 @@ def cell_arrays(mesh, scaled_jacobian=None) -> dict[str, np.ndarray]:
     kinds = np.array([REGION_KINDS.get(kind, 2) for kind, _ in mesh.regions] or [0], dtype=np.uint8)
     ids = np.array([rid for _, rid in mesh.regions] or [0], dtype=np.int32)
     arrays = {
-        "region": region.astype(np.int32),
+        "region": region.astype(np.int32, copy=False),
         "region_kind": kinds[region],
         "region_id": ids[region],
-        "section": np.asarray(mesh.cell_section).astype(np.int32),
+        "section": np.asarray(mesh.cell_section).astype(np.int32, copy=False),
     }
     if scaled_jacobian is not None:
         arrays["scaled_jacobian"] = np.asarray(scaled_jacobian, dtype=np.float64)

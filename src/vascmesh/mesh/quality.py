@@ -321,36 +321,47 @@ def swept_scaled_jacobian(sections: np.ndarray, quads: np.ndarray, chunk_cells: 
     # Corner-major layout (K, 4, Q): reductions over the 4 corners run along a
     # non-contiguous axis, which numpy vectorises over the contiguous quads.
     q_corner = np.ascontiguousarray(quads.T)  # (4, Q)
-    q_next = q_corner[[1, 2, 3, 0]]
-    q_prev = q_corner[[3, 0, 1, 2]]
+    q_ring = q_corner[[0, 1, 2, 3, 0]]
     step = max(1, chunk_cells // n_quads)
     for k0 in range(0, n_sections - 1, step):
         k1 = min(k0 + step, n_sections - 1)
         rows = sections[k0:k1 + 1]
         xyz = [np.ascontiguousarray(rows[..., i]) for i in range(3)]  # (K+1, n) each
-        corner = [c[:, q_corner] for c in xyz]  # (K+1, 4, Q)
-        # In-section corner frames: xi to the next quad corner, eta to the previous one.
-        ax, ay, az = (c[:, q_next] - cc for c, cc in zip(xyz, corner))
-        bx, by, bz = (c[:, q_prev] - cc for c, cc in zip(xyz, corner))
-        la = ax * ax
-        la += ay * ay
-        la += az * az
-        lb = bx * bx
-        lb += by * by
-        lb += bz * bz
+        # Quad corners 0..3 and corner 0 again, (K+1, 5, Q): the next corner of corner k is
+        # slot k + 1, a view (no second gather).
+        ring = [np.take(c, q_ring, axis=1) for c in xyz]
+        corner = [r[:, :4] for r in ring]  # (K+1, 4, Q)
+        # In-section corner frames: xi (a) to the next quad corner, eta (b) to the previous
+        # one. The previous corner's xi edge is eta reversed, b_k = -a_{k-1} exactly (IEEE
+        # subtraction is antisymmetric), so a is computed once, in slots 1..4 of a (K+1, 5, Q)
+        # array whose slot 0 repeats slot 4: a = slots 1..4, a_{k-1} = slots 0..3 (views).
+        # Then |b|^2 = |a_{k-1}|^2 and a x b = a_{k-1} x a, operation for operation the
+        # same numbers as from b itself.
+        edge = []
+        for r in ring:
+            e = np.empty_like(r)
+            np.subtract(r[:, 1:], r[:, :4], out=e[:, 1:])
+            e[:, 0] = e[:, 4]
+            edge.append(e)
+        (ax, ay, az), (px, py, pz) = ([e[:, 1:] for e in edge], [e[:, :4] for e in edge])
+        ex, ey, ez = edge
+        len2 = ex * ex
+        len2 += ey * ey
+        len2 += ez * ez
+        la, lb = len2[:, 1:], len2[:, :4]
         flat = np.minimum(la, lb) <= VERDICT_DBL_MIN
-        la *= lb
+        la = la * lb
         np.sqrt(la, out=la)
         with np.errstate(divide="ignore", invalid="ignore"):
             np.divide(1.0, la, out=la)
-        nx = ay * bz
-        nx -= az * by
+        nx = az * py
+        nx -= ay * pz
         nx *= la
-        ny = az * bx
-        ny -= ax * bz
+        ny = ax * pz
+        ny -= az * px
         ny *= la
-        nz = ax * by
-        nz -= ay * bx
+        nz = ay * px
+        nz -= ax * py
         nz *= la
         # Longitudinal edges, per node, between sections k and k+1.
         u = [c[1:] - c[:-1] for c in xyz]  # (K, n)

@@ -107,28 +107,6 @@ def _corner_values(px: np.ndarray, py: np.ndarray, pz: np.ndarray) -> np.ndarray
     return det * (1.0 / np.sqrt(la2 * lb2 * lc2))
 
 
-def _corner_gradient(points: np.ndarray, corner_nodes: np.ndarray):
-    """Scaled Jacobian of individual corners and its gradient.
-
-    corner_nodes : (m, 4) the corner node and its xi, eta, zeta neighbours.
-    Returns s (m,) and grad (m, 4, 3).
-    """
-    x0 = points[corner_nodes[:, 0]]
-    a = points[corner_nodes[:, 1]] - x0
-    b = points[corner_nodes[:, 2]] - x0
-    c = points[corner_nodes[:, 3]] - x0
-    bxc, cxa, axb = np.cross(b, c), np.cross(c, a), np.cross(a, b)
-    la2 = np.maximum(np.einsum("mi,mi->m", a, a), 1e-300)
-    lb2 = np.maximum(np.einsum("mi,mi->m", b, b), 1e-300)
-    lc2 = np.maximum(np.einsum("mi,mi->m", c, c), 1e-300)
-    inv_length = 1.0 / np.sqrt(la2 * lb2 * lc2)
-    s = np.einsum("mi,mi->m", a, bxc) * inv_length
-    ga = bxc * inv_length[:, None] - (s / la2)[:, None] * a
-    gb = cxa * inv_length[:, None] - (s / lb2)[:, None] * b
-    gc = axb * inv_length[:, None] - (s / lc2)[:, None] * c
-    return s, np.stack([-(ga + gb + gc), ga, gb, gc], axis=1)
-
-
 def _soa_corner_values(p: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Scaled Jacobian of individual corners from (3, P) coordinates ``p`` and (4, m) corner
     rows (corner node, xi, eta, zeta): the operations of :func:`corner_scaled_jacobian`, in
@@ -146,9 +124,13 @@ def _soa_corner_values(p: np.ndarray, rows: np.ndarray) -> np.ndarray:
 
 
 def _soa_corner_gradient(p: np.ndarray, rows: np.ndarray):
-    """:func:`_corner_gradient` on (3, P) coordinates and (4, m) corner rows, the same
-    operations in the same order: s (m,) and the gradient (3, m, 4) (component, corner,
-    node of the corner row)."""
+    """Scaled Jacobian of individual corners and its gradient, from (3, P) coordinates and
+    (4, m) corner rows (corner node, xi, eta, zeta).
+
+    Returns s (m,) and the gradient (3, m, 4): component, corner, node of the corner row
+    (ds/da of the module docstring for xi, eta, zeta; minus their sum for the corner node).
+    The operations are those of the (m, 3) formulation with ``np.cross`` and
+    ``np.einsum`` (tests/test_mesh_kernels.py), bit for bit."""
     x0 = p[:, rows[0]]
     a = p[:, rows[1]] - x0
     b = p[:, rows[2]] - x0

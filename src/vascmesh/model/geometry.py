@@ -150,13 +150,22 @@ class HermiteTube(Curve4D):
         self.max_curvature_radius = float(max_curvature_radius)
 
     def evaluate(self, t, derivative: int = 0) -> np.ndarray:
-        t = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, 1.0)[:, None]
+        t = np.clip(np.atleast_1d(np.asarray(t, dtype=np.float64)), 0.0, 1.0)
+        # t**2 and t**3 once (the furcation blocks evaluate their tubes at ~10^7 points), and
+        # the sum built as (4, n) rows, not (n, 1) x (4,) broadcasts: the same operations on
+        # each number, so the same values
         if derivative == 0:
-            h = (2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2)
+            t2, t3 = t**2, t**3
+            h = (2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2)
         elif derivative == 1:
-            h = (6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t)
+            t2 = t**2
+            h = (6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t)
         elif derivative == 2:
             h = (12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2)
         else:
             raise ValueError("derivative must be 0, 1 or 2")
-        return h[0] * self.p0 + h[1] * self.d0 + h[2] * self.p1 + h[3] * self.d1
+        out = self.p0[:, None] * h[0]
+        out += self.d0[:, None] * h[1]
+        out += self.p1[:, None] * h[2]
+        out += self.d1[:, None] * h[3]
+        return np.ascontiguousarray(out.T)
