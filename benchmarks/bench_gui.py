@@ -304,7 +304,7 @@ def control_point_remesh(server, page, network, timeout=900):
     return {"error": "no control point in view"}
 
 
-def local_view(surface_path, seconds=4.0):
+def local_view(browser, surface_path, seconds=4.0):
     """The mesh surface in a vtk.js (WebGL) view: frames drawn per second while turning it."""
     import subprocess
 
@@ -312,50 +312,46 @@ def local_view(surface_path, seconds=4.0):
     process = subprocess.Popen([sys.executable, __file__, "--serve-local", str(surface_path), "--port", str(port)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        from playwright.sync_api import sync_playwright
-
-        with sync_playwright() as playwright:
-            browser = G.launch(playwright)
-            page = browser.new_page(viewport=G.VIEWPORT)
-            page.add_init_script("""
-              window.__draws = 0; window.__frames = 0; window.__drawn = false;
-              for (const k of ['drawElements', 'drawArrays']) {
-                const f = WebGL2RenderingContext.prototype[k];
-                WebGL2RenderingContext.prototype[k] = function (...a) { window.__drawn = true; return f.apply(this, a); };
-              }
-              const loop = () => { if (window.__drawn) { window.__frames++; window.__drawn = false; }
-                                   requestAnimationFrame(loop); };
-              requestAnimationFrame(loop);
-            """)
-            deadline = time.time() + 120
-            while True:
-                try:
-                    page.goto(f"http://127.0.0.1:{port}/")
-                    break
-                except Exception:  # noqa: BLE001 - the server is still starting
-                    if time.time() > deadline:
-                        raise
-                    time.sleep(1)
-            start = time.perf_counter()
-            page.wait_for_function("window.__frames > 0", timeout=180_000)
-            first = time.perf_counter() - start
-            page.wait_for_timeout(1500)
-            box = page.locator("canvas").first.bounding_box()
-            x0, y0 = box["x"] + box["width"] * 0.3, box["y"] + box["height"] * 0.5
-            page.mouse.move(x0, y0)
-            page.mouse.down()
-            n0 = page.evaluate("window.__frames")
-            t0 = time.perf_counter()
-            k = 0
-            while time.perf_counter() - t0 < seconds:
-                k += 1
-                page.mouse.move(x0 + 3 * (k % 120), y0 + np.sin(k / 10) * 20)
-                page.wait_for_timeout(30)
-            n1 = page.evaluate("window.__frames")
-            elapsed = time.perf_counter() - t0
-            page.mouse.up()
-            browser.close()
-            return {"first_frame_s": round(first, 1), "fps_while_rotating": round((n1 - n0) / elapsed, 1)}
+        page = browser.new_page(viewport=G.VIEWPORT)
+        page.add_init_script("""
+          window.__draws = 0; window.__frames = 0; window.__drawn = false;
+          for (const k of ['drawElements', 'drawArrays']) {
+            const f = WebGL2RenderingContext.prototype[k];
+            WebGL2RenderingContext.prototype[k] = function (...a) { window.__drawn = true; return f.apply(this, a); };
+          }
+          const loop = () => { if (window.__drawn) { window.__frames++; window.__drawn = false; }
+                               requestAnimationFrame(loop); };
+          requestAnimationFrame(loop);
+        """)
+        deadline = time.time() + 120
+        while True:
+            try:
+                page.goto(f"http://127.0.0.1:{port}/")
+                break
+            except Exception:  # noqa: BLE001 - the server is still starting
+                if time.time() > deadline:
+                    raise
+                time.sleep(1)
+        start = time.perf_counter()
+        page.wait_for_function("window.__frames > 0", timeout=180_000)
+        first = time.perf_counter() - start
+        page.wait_for_timeout(1500)
+        box = page.locator("canvas").first.bounding_box()
+        x0, y0 = box["x"] + box["width"] * 0.3, box["y"] + box["height"] * 0.5
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        n0 = page.evaluate("window.__frames")
+        t0 = time.perf_counter()
+        k = 0
+        while time.perf_counter() - t0 < seconds:
+            k += 1
+            page.mouse.move(x0 + 3 * (k % 120), y0 + np.sin(k / 10) * 20)
+            page.wait_for_timeout(30)
+        n1 = page.evaluate("window.__frames")
+        elapsed = time.perf_counter() - t0
+        page.mouse.up()
+        page.close()
+        return {"first_frame_s": round(first, 1), "fps_while_rotating": round((n1 - n0) / elapsed, 1)}
     finally:
         process.terminate()
         process.wait(timeout=10)
@@ -401,12 +397,22 @@ def main():
     parser.add_argument("--no-mesh", action="store_true", help="skip the mesh figures (3, 4, 5)")
     parser.add_argument("--no-local", action="store_true", help="skip the local-rendering figure (5)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--local-only", type=Path, metavar="WALL.vtp",
+                        help="only figure 5, on this surface file")
     parser.add_argument("--serve-local", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.serve_local:
         sys.argv = sys.argv[:1]
         serve_local(args.serve_local, args.port)
+        return
+    if args.local_only:
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as playwright:
+            browser = G.launch(playwright)
+            print(json.dumps({"local_view": local_view(browser, args.local_only)}, indent=1))
+            browser.close()
         return
     if not args.network.exists():
         print(f"network not found: {args.network} (../shared/data is needed)")
@@ -444,12 +450,16 @@ def main():
             server.wait(lambda s: s["panes"]["show_topology"] and s["panes"]["show_model"])
             results["window_size"] = server.state()["window_size"]
             results["drag"] = drag_round_trip(server, page, network)
+            print("drag", json.dumps(results["drag"]), flush=True)
             results["rotate"] = rotate_key(server, page, network)
+            print("rotate", json.dumps(results["rotate"]), flush=True)
             page.focus("#view-wrap")
             page.keyboard.press("Control+z")
             if not args.no_mesh:
                 results["mesh"] = mesh_and_rotate(server, page)
+                print("mesh", json.dumps(results["mesh"]), flush=True)
                 results["remesh"] = control_point_remesh(server, page, network)
+                print("remesh", json.dumps(results["remesh"]), flush=True)
                 if not args.no_local:
                     page.click("#drawer .v-expansion-panel-title >> nth=0")
                     page.evaluate("window.trame.state.set('export_kind', 'wall_vtp')")
@@ -458,7 +468,7 @@ def main():
                     page.click("#btn-export")
                     page.wait_for_function("(window.trame.state.get('last_export') || '').startsWith('wall.vtp')",
                                            timeout=300_000)
-                    results["local_view"] = local_view(work / "wall.vtp")
+                    results["local_view"] = local_view(browser, work / "wall.vtp")
             browser.close()
     finally:
         server.stop()

@@ -231,3 +231,26 @@ def test_scene_picks_what_is_under_the_mouse(tree):
     assert np.allclose(scene.world_to_display(xyz)[0, :2], [x + 20, y], atol=1e-6)
     frame = scene.screenshot()
     assert frame.shape == (300, 400, 3) and np.mean(np.any(frame < 235, axis=2)) > 0.02
+
+
+def test_remesh_parts_equal_the_cores_remesh(tree):
+    from vascmesh import mesh
+
+    params = engine.MeshParams(nodes=16, density=0.6)
+    first = engine.mesh(engine.fit(tree), params)
+    vessel = 2
+    k = first.model.vessels[vessel].control_points.shape[0] // 2
+    xyz = first.model.vessels[vessel].control_points[k, :3] + [0.0, 0.3, 0.0]
+    edit_record = engine.move_control_point(first.model, vessel, k, xyz=xyz)
+    second = engine.remesh(first, edit_record, params)
+    core = mesh.remesh(first.mesh, edit_record)  # the core's rule, assembled
+    assert second.parts is not None and not second.assembled
+    reused = [v for v, p in second.parts.vessels.items() if p is first.parts.vessels[v]]
+    assert reused and vessel not in reused  # untouched parts shared, the edited one rebuilt
+    for v, part in second.parts.vessels.items():
+        assert np.array_equal(part.points, core.parts.vessels[v].points)
+    for a, b in zip(second.parts.furcations, core.parts.furcations):
+        assert np.array_equal(a.points, b.points)
+    assembled = second.mesh  # assembled on demand
+    assert np.array_equal(assembled.points, core.points) and np.array_equal(assembled.hexahedra, core.hexahedra)
+    assert second.quality()["cells"] == core.n_cells

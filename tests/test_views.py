@@ -132,3 +132,26 @@ def test_image_slice_plane_and_orientation_letters():
     letters = views.orientation_labels(section.u_axis, section.v_axis)
     assert {letters["left"], letters["right"]} == {"R", "L"} and {letters["top"], letters["bottom"]} == {"A", "P"}
     assert views.orientation_labels([0.8, 0.6, 0], [0, 0, 1])["right"] == "RA"
+
+
+def test_parts_surface_is_the_assembled_surface(bifurcation):
+    _, _, hexmesh = bifurcation
+    assembled = views.mesh_surface(hexmesh)
+    cache = {}
+    from_parts = views.parts_surface(hexmesh.parts, cache)
+    assert from_parts.n_cells == assembled.n_cells
+    order_a = np.lexsort(np.round(assembled.cell_centers().points, 6).T)
+    order_p = np.lexsort(np.round(from_parts.cell_centers().points, 6).T)
+    assert np.allclose(assembled.cell_centers().points[order_a], from_parts.cell_centers().points[order_p])
+    normals = [s.compute_normals(cell_normals=True, point_normals=False, auto_orient_normals=False,
+                                 consistent_normals=False, split_vertices=False).cell_data["Normals"]
+               for s in (assembled, from_parts)]
+    assert np.allclose(normals[0][order_a], normals[1][order_p], atol=1e-9)  # outward alike
+    for name in ("scaled_jacobian", "quality_flag", "region_kind", "region_id"):
+        assert np.array_equal(np.asarray(assembled.cell_data[name])[order_a],
+                              np.asarray(from_parts.cell_data[name])[order_p]), name
+    again = views.parts_surface(hexmesh.parts, cache)  # every piece from the cache
+    assert again.n_cells == from_parts.n_cells and len(cache) == len(hexmesh.parts.furcations) + len(
+        hexmesh.parts.vessels)
+    quality = views.parts_quality(hexmesh.parts)
+    assert quality["cells"] == hexmesh.n_cells and quality["min"] == pytest.approx(hexmesh.scaled_jacobian().min())

@@ -474,27 +474,20 @@ def _wall_edge_quads(template) -> np.ndarray:
     return out
 
 
-def part_surface(part, template):
-    """The boundary of one mesh part (:mod:`vascmesh.mesh.parts`): its wall faces, and the
-    inlet / outlet cap of a vessel part that starts at an inlet / ends at an outlet.
+_FACE_ARRAYS = ("region_kind", "region_id", "section", "scaled_jacobian", "quality_flag", "patch")
 
-    The faces are those the assembly makes (``[a[e0], a[e1], b[e1], b[e0]]`` between
-    consecutive sections over the template's wall edges, outward), on the part's own
-    nodes, so a part's surface is known without assembling the whole mesh.
 
-    Parameters
-    ----------
-    part : a ``VesselPart`` or ``FurcationPart``.
-    template : the parts' ``SectionTemplate`` (``MeshParts.template``).
+def _coarse(index_count: int, stride: int) -> np.ndarray:
+    """Every ``stride``-th index of ``range(index_count)``, the last one always included."""
+    picked = np.arange(0, index_count, stride)
+    return picked if picked[-1] == index_count - 1 else np.append(picked, index_count - 1)
 
-    Returns
-    -------
-    pyvista.PolyData of quads with cell arrays ``region_kind`` (0 vessel, 1 furcation),
-    ``region_id``, ``section``, ``scaled_jacobian`` (of the cell under the face),
-    ``quality_flag`` (see :func:`quality_flags`) and ``patch`` (0 wall, 1 cap).
-    """
-    edges = np.asarray(template.wall_edges)
+
+def _part_faces(part, template, stride: int = 1) -> dict:
+    """The boundary quads of a part as numpy arrays (see :func:`part_surface`)."""
+    wall = np.asarray(template.wall)
     quads = np.asarray(template.quads)
+    n_wall = wall.size
     edge_quads = _wall_edge_quads(template)
     n_nodes = template.n_nodes
     vessel = hasattr(part, "vessel")
@@ -506,6 +499,9 @@ def part_surface(part, template):
         points = np.asarray(part.points)
         sweeps = [np.asarray(rows) for rows in part.sweeps]
         qualities = [np.asarray(q) for q in part.quality]
+    # around the wall: node k to node k + stride (the template's wall edges when stride is 1)
+    around = _coarse(n_wall + 1, stride) if stride > 1 else np.arange(n_wall + 1)
+    w0, w1 = wall[around[:-1] % n_wall], wall[around[1:] % n_wall]
     faces, sj, section, flag, patch = [], [], [], [], []
     any_bad = any((q <= 0).any() for q in qualities)
     first = 0
@@ -513,81 +509,108 @@ def part_surface(part, template):
         n_pairs = rows.shape[0] - 1
         if n_pairs < 1:
             continue
-        a, b = rows[:-1], rows[1:]
-        f = np.stack([a[:, edges[:, 0]], a[:, edges[:, 1]], b[:, edges[:, 1]], b[:, edges[:, 0]]], axis=-1)
-        faces.append(f.reshape(-1, 4))
-        q = quality[:, edge_quads]
-        sj.append(q.reshape(-1))
-        section.append(np.repeat(np.arange(first, first + n_pairs), edges.shape[0]))
-        bad_section = (quality <= 0).any(axis=1)
-        flag.append(np.repeat(bad_section if vessel else np.full(n_pairs, any_bad), edges.shape[0]))
-        patch.append(np.zeros(n_pairs * edges.shape[0], dtype=np.int64))
+        keep = _coarse(rows.shape[0], stride)
+        a, b = rows[keep[:-1]], rows[keep[1:]]
+        faces.append(np.stack([a[:, w0], a[:, w1], b[:, w1], b[:, w0]], axis=-1).reshape(-1, 4))
+        # the worst fine cell under each coarse face (its sections, its wall edges)
+        fine = quality[:, edge_quads]  # (pairs, n_wall)
+        fine = np.minimum.reduceat(fine, keep[:-1], axis=0)
+        fine = np.minimum.reduceat(fine, around[:-1], axis=1)
+        sj.append(fine.reshape(-1))
+        section.append(np.repeat(first + keep[:-1], w0.size))
+        bad_section = np.maximum.reduceat((quality <= 0).any(axis=1).astype(np.int64), keep[:-1]) > 0
+        flag.append(np.repeat(bad_section if vessel else np.full(keep.size - 1, any_bad), w0.size))
+        patch.append(np.zeros((keep.size - 1) * w0.size, dtype=np.int64))
         first += n_pairs
-    if vessel:
-        rows = sweeps[0]
-        quality = qualities[0]
+    if vessel and stride == 1:
+        rows, quality = sweeps[0], qualities[0]
         for at_end, row, qrow, flip in ((part.upstream is None, rows[0], quality[0], True),
                                         (part.downstream < 0, rows[-1], quality[-1], False)):
             if at_end:
-                caps = row[quads][:, ::-1] if flip else row[quads]
-                faces.append(caps)
+                faces.append(row[quads][:, ::-1] if flip else row[quads])
                 sj.append(qrow)
                 section.append(np.full(quads.shape[0], 0 if flip else first - 1))
                 flag.append(np.full(quads.shape[0], bool((qrow <= 0).any())))
                 patch.append(np.ones(quads.shape[0], dtype=np.int64))
     faces = np.concatenate(faces) if faces else np.zeros((0, 4), dtype=np.int64)
     used, inverse = np.unique(faces, return_inverse=True)
-    local = inverse.reshape(-1, 4).astype(np.int64)
-    poly = _poly(points[used], faces=np.column_stack([np.full(local.shape[0], 4, dtype=np.int64), local]).ravel())
-    n = local.shape[0]
-    poly.cell_data["region_kind"] = np.full(n, 0 if vessel else 1, dtype=np.int64)
-    poly.cell_data["region_id"] = np.full(n, int(part.vessel if vessel else part.furcation), dtype=np.int64)
-    poly.cell_data["section"] = np.concatenate(section).astype(np.int64) if section else np.zeros(0, dtype=np.int64)
-    poly.cell_data["scaled_jacobian"] = np.concatenate(sj).astype(np.float64) if sj else np.zeros(0)
-    poly.cell_data["quality_flag"] = np.concatenate(flag).astype(np.int64) if flag else np.zeros(0, dtype=np.int64)
-    poly.cell_data["patch"] = np.concatenate(patch) if patch else np.zeros(0, dtype=np.int64)
+    n = faces.shape[0]
+    return {"points": points[used], "quads": inverse.reshape(-1, 4).astype(np.int64),
+            "region_kind": np.full(n, 0 if vessel else 1, dtype=np.int64),
+            "region_id": np.full(n, int(part.vessel if vessel else part.furcation), dtype=np.int64),
+            "section": np.concatenate(section).astype(np.int64) if section else np.zeros(0, dtype=np.int64),
+            "scaled_jacobian": np.concatenate(sj).astype(np.float64) if sj else np.zeros(0),
+            "quality_flag": np.concatenate(flag).astype(np.int64) if flag else np.zeros(0, dtype=np.int64),
+            "patch": np.concatenate(patch) if patch else np.zeros(0, dtype=np.int64)}
+
+
+def _faces_polydata(points, quads, arrays: dict):
+    poly = _poly(points, faces=np.column_stack([np.full(quads.shape[0], 4, dtype=np.int64), quads]).ravel())
+    for name in _FACE_ARRAYS:
+        poly.cell_data[name] = arrays[name]
     return poly
 
 
-def parts_surface(parts, cache: dict | None = None):
+def part_surface(part, template, stride: int = 1):
+    """The boundary of one mesh part (:mod:`vascmesh.mesh.parts`): its wall faces, and the
+    inlet / outlet cap of a vessel part that starts at an inlet / ends at an outlet.
+
+    The faces are those the assembly makes (``[a[e0], a[e1], b[e1], b[e0]]`` between
+    consecutive sections over the template's wall edges, outward), on the part's own
+    nodes, so a part's surface is known without assembling the whole mesh.
+
+    Parameters
+    ----------
+    part : a ``VesselPart`` or ``FurcationPart``.
+    template : the parts' ``SectionTemplate`` (``MeshParts.template``).
+    stride : 1 for the mesh's own faces; k > 1 for a level of detail joining every k-th
+        section and every k-th wall node (about k^2 fewer faces, no caps), each coarse face
+        carrying the worst scaled Jacobian of the cells under it.
+
+    Returns
+    -------
+    pyvista.PolyData of quads with cell arrays ``region_kind`` (0 vessel, 1 furcation),
+    ``region_id``, ``section``, ``scaled_jacobian`` (of the cell under the face),
+    ``quality_flag`` (see :func:`quality_flags`) and ``patch`` (0 wall, 1 cap).
+    """
+    faces = _part_faces(part, template, stride)
+    return _faces_polydata(faces["points"], faces["quads"], faces)
+
+
+def parts_surface(parts, cache: dict | None = None, stride: int = 1):
     """The boundary of a whole mesh from its parts (:class:`vascmesh.mesh.parts.MeshParts`).
 
     Parameters
     ----------
     parts : MeshParts (``HexMesh.parts`` of a mesh built with ``keep_parts=True``).
-    cache : optional dict (part object id -> its :func:`part_surface`) reused across calls:
-        a remesh shares its untouched parts with the mesh it came from, so only the new
-        parts are converted.  Entries of parts no longer present are dropped.
+    cache : optional dict reused across calls (keyed by part object and stride): a remesh
+        shares its untouched parts with the mesh it came from, so only the new parts are
+        converted.  Entries of parts no longer present are dropped.
+    stride : see :func:`part_surface` (> 1: a level of detail).
 
     Returns
     -------
     pyvista.PolyData of quads, the cell arrays of :func:`part_surface`.
     """
-    pv = _pv()
     cache = {} if cache is None else cache
     pieces, keep = [], {}
     for part in list(parts.furcations) + list(parts.vessels.values()):
-        key = id(part)
+        key = (id(part), stride)
         entry = cache.get(key)
         if entry is None or entry[0] is not part:
-            entry = (part, part_surface(part, parts.template))
+            entry = (part, _part_faces(part, parts.template, stride))
         keep[key] = entry
         pieces.append(entry[1])
-    cache.clear()
+    for key in [k for k in cache if k[1] == stride and k not in keep]:
+        del cache[key]
     cache.update(keep)
     if not pieces:
         return _poly(np.zeros((0, 3)))
-    offsets = np.cumsum([0] + [p.n_points for p in pieces])
-    points = np.concatenate([np.asarray(p.points) for p in pieces])
-    cells = []
-    for p, off in zip(pieces, offsets[:-1]):
-        c = np.asarray(p.faces).reshape(-1, 5).copy()
-        c[:, 1:] += off
-        cells.append(c)
-    poly = pv.PolyData(points, np.concatenate(cells).ravel())
-    for name in ("region_kind", "region_id", "section", "scaled_jacobian", "quality_flag", "patch"):
-        poly.cell_data[name] = np.concatenate([np.asarray(p.cell_data[name]) for p in pieces])
-    return poly
+    offsets = np.cumsum([0] + [p["points"].shape[0] for p in pieces])
+    points = np.concatenate([p["points"] for p in pieces])
+    quads = np.concatenate([p["quads"] + off for p, off in zip(pieces, offsets[:-1])])
+    arrays = {name: np.concatenate([p[name] for p in pieces]) for name in _FACE_ARRAYS}
+    return _faces_polydata(points, quads, arrays)
 
 
 def parts_quality(parts) -> dict:

@@ -45,6 +45,8 @@ AUTOSAVE_DELAY_S = 1.0
 MODEL_DELAY_S = 0.15
 #: clicks that move the mouse less than this (pixels) between press and release pick
 CLICK_PX = 4.0
+#: faces of the mesh's level of detail (drawn while the camera moves)
+LOD_TARGET_FACES = 30_000
 
 CENTERLINE_SUFFIXES = (".swc", ".vtp", ".vtk", ".txt", ".csv", ".gxl.xml", ".stl", ".ply", ".obj")
 IMAGE_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd", ".nrrd", ".nhdr")
@@ -111,11 +113,14 @@ class VascmeshApp:
         self.image_slice = None
         self.mesh_result = None
         self.mesh_surface = None
+        self.mesh_lod = None
         self.mesh_snapshot = None
         self._surface_cache: dict = {}
         self._jobs: dict[int, dict] = {}
         self._autosave_handle = None
         self._restoring = False
+        self._camera_moving = False
+        self._full_frame_pending = False
         self.timings: dict[str, float] = {}
         self._init_state()
         self._build_ui()
@@ -241,6 +246,7 @@ class VascmeshApp:
             for key, default in DISPLAY_DEFAULTS.items():
                 self.state[key] = display.get(key, default)
         self._restoring = False
+        self.scene.network = None  # a new session: draw everything anew
         self._draw_network()
         self._apply_display()
         camera = session.settings.get("camera") if restored else None
@@ -263,10 +269,9 @@ class VascmeshApp:
 
     # ============================================================= drawing
     def _draw_network(self) -> None:
-        net = self.session.network
-        self.scene.show_network(net, self.selection["point"], self._pending_for_scene())
-        self.scene.data_points.set_scale(self.state.data_size)
-        self.scene.show_topology(net, self.selection["branch"], bool(self.state.topo_angles))
+        self.scene.sizes["data"] = float(self.state.data_size)
+        self.scene.refresh_network(self.session.network, self.selection["point"], self._pending_for_scene(),
+                                   bool(self.state.topo_angles), self.selection["branch"])
 
     def _pending_for_scene(self) -> dict:
         return {p: (v[0], v[1]) for p, v in self.pending.items()}
@@ -320,8 +325,8 @@ class VascmeshApp:
             # updates; publish whatever is newest a little later (nothing when up to date)
             for handle in getattr(self, "_followups", []):
                 handle.cancel()
-            self._followups = [h for h in (self._later(delay, self._publish_latest) for delay in (0.05, 0.25))
-                               if h is not None]
+            self._followups = [h for h in (self._later(delay, self._publish_latest)
+                                           for delay in (0.012, 0.03, 0.08, 0.25)) if h is not None]
 
     def _publish_latest(self) -> None:
         publisher = getattr(self, "_publisher", None)
@@ -463,8 +468,12 @@ class VascmeshApp:
         result = payload["result"]
         self.mesh_result = result
         self.mesh_snapshot = snapshot
+        self.mesh_lod = None
         if result.parts is not None:
             self.mesh_surface = views.parts_surface(result.parts, self._surface_cache)
+            stride = int(math.ceil(math.sqrt(self.mesh_surface.n_cells / LOD_TARGET_FACES)))
+            if stride > 1:
+                self.mesh_lod = views.parts_surface(result.parts, self._surface_cache, stride=stride)
         else:
             self.mesh_surface = views.mesh_surface(result.mesh)
         seconds = time.perf_counter() - start
@@ -477,10 +486,22 @@ class VascmeshApp:
             {"index": k, "text": c["message"], "fly": c.get("location") is not None}
             for k, c in enumerate(result.corrections)]
         self.state.show_mesh = True
+        quick = self.mesh_lod is not None
+        if quick:  # the coarse copy first (tens of ms), the whole surface right after
+            self.scene.set_interacting(True)
         self._draw_mesh()
         self._update_info()
-        self._push()
+        self._push(now=quick)
         self.timings["mesh_shown"] = time.perf_counter() - start
+        if quick:
+            self._full_frame_pending = True
+
+            def full():
+                self._full_frame_pending = False
+                if self.drag is None and not self._camera_moving:
+                    self.scene.set_interacting(False)
+                    self._push()
+            self._later(0.01, full)
         self._later(0.3, self.scene.prepare_level_of_detail)
         self.say(f"mesh: {quality['cells']:,} hexahedra, {self.mesh_surface.n_cells:,} boundary faces, "
                  f"scaled Jacobian min {quality['min']:.3f} mean {quality['mean']:.3f}, "
@@ -502,7 +523,7 @@ class VascmeshApp:
             hexmesh = self.mesh_result.mesh
             cells = views.plane_cells(hexmesh, self._cursor_xyz(), self.scene.view_direction())
             cut = views.cells_grid(hexmesh, cells)
-        self.scene.show_mesh(self.mesh_surface, s.mesh_display, s.mesh_colour, parts, cut)
+        self.scene.show_mesh(self.mesh_surface, s.mesh_display, s.mesh_colour, parts, cut, self.mesh_lod)
         self.scene.set_visible("mesh", bool(s.show_mesh))
         big = self.scene.mesh_faces > 300_000 and s.show_mesh
         s.interactive_ratio = 0.7 if big else 1.0
@@ -510,6 +531,7 @@ class VascmeshApp:
     def _clear_mesh(self) -> None:
         self.mesh_result = None
         self.mesh_surface = None
+        self.mesh_lod = None
         self.mesh_snapshot = None
         self._surface_cache = {}
         self.scene.clear_mesh()
@@ -1237,6 +1259,7 @@ class VascmeshApp:
         @state.change("data_size")
         def _data_size(data_size, **_):
             if self.session is not None and not self._restoring:
+                self.scene.sizes["data"] = float(data_size)
                 self.scene.data_points.set_scale(float(data_size))
                 self._push()
 
@@ -1637,12 +1660,14 @@ class _Interaction:
             if app.image is not None and app.state.show_image and scene.pick_cursor(x, y):
                 depth = scene.world_to_display(app._cursor_xyz())[0, 2]
                 app.drag = {"kind": "cursor", "depth": depth}
+                scene.set_interacting(True)
                 return
             if mode == "data":
                 point = scene.pick_data_point(x, y)
                 if point is not None:
                     depth = scene.world_to_display(scene.data_position(point))[0, 2]
                     app.drag = {"kind": "point", "point": point, "depth": depth, "moved": False}
+                    scene.set_interacting(True)
                     app.select_point(point)
                     app._update_info()
                     app._push()
@@ -1657,6 +1682,7 @@ class _Interaction:
                     depth = scene.world_to_display(scene.control_point_xyz(vessel, index))[0, 2]
                     app.drag = {"kind": "control", "vessel": vessel, "index": index, "depth": depth,
                                 "work": app.session.model, "xyz": None}
+                    scene.set_interacting(True)
                     app.selection["control"] = (vessel, index)
                     app.select_vessel(vessel)
                     scene.update_vessels(app.session.model, [vessel], (vessel, index))
@@ -1724,6 +1750,8 @@ class _Interaction:
                 if app.image is not None:
                     app.cut_slice()
                 app._autosave_soon()
+        if not app._full_frame_pending and not app._camera_moving:  # else the remesh's full frame follows
+            app.scene.set_interacting(False)
         app._push()
 
     def click(self, x, y, modifier: bool):
@@ -1753,11 +1781,14 @@ class _Interaction:
         app._push()
 
     def on_start(self, _obj, _event):
+        self.app._camera_moving = True
         self.app.scene.set_interacting(True)
 
     def on_end(self, _obj, _event):
         app = self.app
-        app.scene.set_interacting(False)
+        app._camera_moving = False
+        if app.drag is None:
+            app.scene.set_interacting(False)
         if app.image is not None and app.state.image_follow:
             with app.state:
                 app.cut_slice()

@@ -123,12 +123,18 @@ class MeshResult:
         the mesh is not assembled)."""
         from vascmesh import views
 
+        known = self.__dict__.get("_quality")
+        if known is not None:
+            return known
         if self.parts is not None:
             q = views.parts_quality(self.parts)
-            return {k: q[k] for k in ("cells", "min", "mean", "inverted")}
-        report = self._mesh.quality()
-        return {"cells": self._mesh.n_cells, "min": report.min, "mean": report.mean,
-                "inverted": report.n_nonpositive}
+            known = {k: q[k] for k in ("cells", "min", "mean", "inverted")}
+        else:
+            report = self._mesh.quality()
+            known = {"cells": self._mesh.n_cells, "min": report.min, "mean": report.mean,
+                     "inverted": report.n_nonpositive}
+        self._quality = known
+        return known
 
     def __getstate__(self):
         # between processes the parts are enough (the assembly is redone where needed):

@@ -9,9 +9,10 @@ Rendering choices, measured on the 2-core CPU machine with Mesa's llvmpipe (see
   for all of them, a few milliseconds for BraVa's 2541 points where a ``vtkGlyph3D``
   mapper of 10 x 8 spheres took about 100 ms a frame;
 - multisampling is off: it cost about 90 ms a frame at 1280 x 716 with llvmpipe;
-- a mesh surface over :data:`LOD_FACES` faces is drawn during camera motion from a
-  quadric-clustered copy (about 25 k triangles, as ParaView's level of detail does) and
-  in full as soon as the motion stops.
+- a mesh surface over :data:`LOD_FACES` faces is drawn during camera motion (and drags)
+  from a coarse copy (every 4th section and wall node of each part, about 30 k faces for
+  BraVa P1 at 24 nodes; as ParaView's level of detail does) and in full as soon as the
+  motion stops: 0.4-0.6 s a frame for P1's 0.49 M faces, 40-70 ms for the copy.
 
 Picking is done in numpy on the objects' own arrays (screen-space distances from the
 camera's projection), so it costs the same for any number of points and never depends on
@@ -33,6 +34,7 @@ from vtk.util import numpy_support as ns  # noqa: E402
 from vascmesh import views  # noqa: E402
 
 #: mesh surfaces with more faces are drawn from a level of detail while the camera moves
+#: (and in the first frame after an edit)
 LOD_FACES = 150_000
 #: picking tolerance for lines, pixels
 LINE_PICK_PX = 6.0
@@ -326,6 +328,8 @@ class Scene:
         self._mesh_face_region = None
         self._interacting = False
         self._branch_points = None
+        self._branch_point_ids = None
+        self._key_points = None
         self.sizes = {"data": 1.0, "topology": 1.0, "model": 1.0}
 
     # ------------------------------------------------------------ generic
@@ -373,6 +377,53 @@ class Scene:
         lines.points = xyz
         self.data_lines.set(lines, _rgb("line"))
 
+    def refresh_network(self, network, selected=None, pending=None, angles: bool = False,
+                        selected_branch=None) -> None:
+        """Redraw the data and topology panes for ``network``: in place when only positions
+        or radii changed since the last draw (same graph: a rotation, a move), else anew."""
+        old = self.network
+        same_graph = (old is not None and old.n_points == network.n_points and
+                      (old.topology() is network.topology() or np.array_equal(old.edges, network.edges)))
+        if not same_graph or self._key_points is None:
+            self.show_network(network, selected, pending)
+            self.data_points.set_scale(self.sizes["data"])
+            self.show_topology(network, selected_branch, angles)
+            return
+        self.network = network
+        xyz = self.data_points.xyz
+        radius = self.data_points.radius
+        xyz[:] = network.positions
+        radius[:] = network.radii
+        colour = self.data_points.colour
+        colour[:] = _rgb("data")
+        for p, (pxyz, pr) in (pending or {}).items():
+            if pxyz is not None:
+                xyz[p] = pxyz
+            if pr is not None:
+                radius[p] = pr
+            colour[p] = _rgb("pending")
+        if selected is not None and 0 <= selected < network.n_points:
+            colour[selected] = _rgb("selected")
+        self.data_points._scaled[:] = radius * self.data_points.scale
+        self.data_points.moved()
+        line_points = self.data_lines.poly.GetPoints()
+        ns.vtk_to_numpy(line_points.GetData())[:] = xyz
+        line_points.Modified()
+        self.data_lines.poly.Modified()
+        keys = self.topo_points
+        keys.xyz[:] = network.positions[self._key_points]
+        keys.moved()
+        branch_points = self.topo_lines.poly.GetPoints()
+        ns.vtk_to_numpy(branch_points.GetData())[:] = network.positions[self._branch_point_ids]
+        branch_points.Modified()
+        self.topo_lines.poly.Modified()
+        self._branch_points = (network.positions[self._branch_point_ids], network.topology().branch_offsets)
+        self.select_branch(selected_branch)
+        if angles:
+            records = views.topology_angles(network)
+            self.topo_labels.set([r["position"] for r in records], [f"{r['angle_deg']:.1f}" for r in records])
+        self.set_visible("topology_labels", angles)
+
     def move_data_point(self, point: int, xyz=None, radius=None, colour: str | None = None) -> None:
         """Move / resize / recolour one sphere in place (a drag step): no pipeline rebuild."""
         splats = self.data_points
@@ -398,6 +449,7 @@ class Scene:
         """Draw the topology pane: key points coloured by kind, branches as polylines,
         optional topology-method angles as labels."""
         keys = views.topology_key_points(network)
+        self._key_points = np.asarray(keys.point_data["point"])
         kinds = np.asarray(keys.point_data["kind"])
         palette = np.array([COLOURS[k] for k in views.KEY_KINDS], dtype=np.uint8)
         mean_r = float(np.mean(network.radii)) if network.n_points else 1.0
@@ -405,6 +457,7 @@ class Scene:
         self.topo_points.set(np.asarray(keys.points), radius, palette[kinds])
         self.topo_points.set_scale(self.sizes["topology"])
         branches = views.topology_branches(network)
+        self._branch_point_ids = np.asarray(branches.point_data["point"])
         self._branch_points = (np.asarray(branches.points), network.topology().branch_offsets)
         self.topo_lines.set(branches, self._branch_colours(network.topology().n_branches, selected_branch))
         if angles:
@@ -508,7 +561,7 @@ class Scene:
 
     # --------------------------------------------------------------- mesh
     def show_mesh(self, surface, display: str = "default", colour: str = "quality", parts=None,
-                  cut=None) -> None:
+                  cut=None, lod=None) -> None:
         """Draw the mesh pane.
 
         Parameters
@@ -520,26 +573,19 @@ class Scene:
         colour : ``"quality"``, ``"check"`` or ``"plain"`` (see :func:`quality_colours`).
         parts : None (whole mesh) or a set of (region_kind, region_id) to show.
         cut : for the section display, the cells a plane crosses (:func:`vascmesh.views.cells_grid`).
+        lod : a coarse copy of ``surface`` (``vascmesh.views.parts_surface(..., stride=k)``) drawn
+            during camera motion when the surface has over :data:`LOD_FACES` faces; None: a
+            quadric-clustered copy is made on the first motion.
         """
-        faces = surface
-        kind = np.asarray(faces.cell_data["region_kind"])
-        rid = np.asarray(faces.cell_data["region_id"])
-        if parts is not None:
-            wanted = np.array(sorted(parts), dtype=np.int64).reshape(-1, 2)
-            keep = np.zeros(faces.n_cells, dtype=bool)
-            for k, i in wanted:
-                keep |= (kind == k) & (rid == i)
-            faces = faces.extract_cells(np.flatnonzero(keep)).extract_surface(
-                algorithm="dataset_surface", pass_pointid=False, pass_cellid=False)
-        sj = np.asarray(faces.cell_data["scaled_jacobian"])
-        flags = np.asarray(faces.cell_data["quality_flag"])
-        faces.cell_data["colour"] = quality_colours(sj, flags, colour)
+        faces = self._filtered(surface, parts, colour)
         self._mesh_face_region = np.column_stack([np.asarray(faces.cell_data["region_kind"]),
                                                   np.asarray(faces.cell_data["region_id"])])
         self._mesh_full = faces
-        self._mesh_lod = None
-        self._lod_pending = faces.n_cells > LOD_FACES
-        self.mesh_mapper.SetInputData(faces)
+        big = faces.n_cells > LOD_FACES
+        self._mesh_lod = self._filtered(lod, parts, colour) if (lod is not None and big) else None
+        self._lod_pending = big and self._mesh_lod is None
+        self.mesh_mapper.SetInputData(self._mesh_lod if self._interacting and self._mesh_lod is not None
+                                      else faces)
         self.mesh_mapper.SetScalarModeToUseCellFieldData()
         self.mesh_mapper.SelectColorArray("colour")
         self.mesh_mapper.SetColorModeToDirectScalars()
@@ -558,6 +604,26 @@ class Scene:
             self.cut_mapper.SelectColorArray("colour")
             self.cut_mapper.SetColorModeToDirectScalars()
             self.cut_mapper.ScalarVisibilityOn()
+
+    @staticmethod
+    def _filtered(surface, parts, colour):
+        """``surface`` restricted to some (region_kind, region_id) parts, with face colours."""
+        faces = surface
+        if parts is not None:
+            kind = np.asarray(faces.cell_data["region_kind"])
+            rid = np.asarray(faces.cell_data["region_id"])
+            keep = np.zeros(faces.n_cells, dtype=bool)
+            for k, i in np.array(sorted(parts), dtype=np.int64).reshape(-1, 2):
+                keep |= (kind == k) & (rid == i)
+            faces = faces.extract_cells(np.flatnonzero(keep)).extract_surface(
+                algorithm="dataset_surface", pass_pointid=False, pass_cellid=False)
+        faces.cell_data["colour"] = quality_colours(np.asarray(faces.cell_data["scaled_jacobian"]),
+                                                    np.asarray(faces.cell_data["quality_flag"]), colour)
+        return faces
+
+    @property
+    def interacting(self) -> bool:
+        return self._interacting
 
     def prepare_level_of_detail(self) -> None:
         """Make the camera-motion copy of a big mesh surface (about 0.3 s for 0.5 M faces),
