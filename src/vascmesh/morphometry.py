@@ -174,7 +174,8 @@ def murray_exponent(parent_radius: np.ndarray, daughter_radii: list) -> np.ndarr
     ok = (ratio < 1.0).all(axis=1) & (np.count_nonzero(ratio, axis=1) >= 2) & (parent_radius > 0)
     lo, hi = np.full(n, np.log(1e-3)), np.full(n, np.log(1e3))
     with np.errstate(divide="ignore"):
-        log_ratio = np.where(ratio > 0, np.log(np.where(ratio > 0, ratio, 1.0)), -np.inf)
+        # rows with a ratio >= 1 are not solved; clipping them at 0 keeps exp from overflowing
+        log_ratio = np.where(ratio > 0, np.minimum(np.log(np.where(ratio > 0, ratio, 1.0)), 0.0), -np.inf)
 
     def f(logx):
         return np.exp(np.exp(logx)[:, None] * log_ratio).sum(axis=1) - 1.0
