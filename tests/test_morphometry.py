@@ -207,7 +207,8 @@ def test_against_vmtk_centerline_geometry_and_bifurcation_angles(shared_data, tm
                     "-groupidsarray", "GroupIds", "-centerlineidsarray", "CenterlineIds", "-tractidsarray", "TractIds",
                     "-blankingarray", "Blanking", "-ofile", str(vectors)], check=True, capture_output=True, timeout=300)
     v = pv.read(vectors)
-    daughters = np.asarray(v.point_data["BifurcationVectors"])[np.asarray(v.point_data["BifurcationVectorsOrientation"]) == 1]
+    orientation = np.asarray(v.point_data["BifurcationVectorsOrientation"])
+    daughters = np.asarray(v.point_data["BifurcationVectors"])[orientation == 1]
     vmtk_angle = angle(daughters[0], daughters[1])
     (f,) = m.furcations
     assert f["angle_between_daughters_deg"][0] == pytest.approx(vmtk_angle, abs=2.0)
