@@ -637,7 +637,11 @@ def declare(network, stenoses=(), aneurysms=(), clear: bool = False):
     for template in [parse_stenosis(t) for t in stenoses] + [parse_aneurysm(t) for t in aneurysms]:
         network = place(network, template).network
         placed = network.pathologies[-1]
-        records.append({"edit": placed.kind, **{k: v for k, v in to_dict(placed).items() if k != "kind"}})
+        record = {"edit": placed.kind, **{k: v for k, v in to_dict(placed).items() if k != "kind"}}
+        if isinstance(placed, SaccularAneurysm):
+            record["note"] = ("not meshed: a structured O-grid sweep cannot carry a side pouch; "
+                              "--dome-surface FILE writes its dome")
+        records.append(record)
     return network, records
 
 

@@ -1,6 +1,7 @@
 """``vascmesh info FILE``: what a centerline (or image) file holds.
 
-For centerline files the JSON has exactly the keys of :data:`INFO_KEYS`; for image
+For centerline files the JSON has exactly the keys of :data:`INFO_KEYS` (``--branches`` adds
+``branch_list`` and ``furcation_list``, :mod:`vascmesh.morphometry`'s records); for image
 files (``.nii``, ``.nii.gz``, ``.mha``, ``.mhd``, ``.nrrd``, ``.nhdr``) it is the
 dictionary of :func:`vascmesh.image.describe`.
 """
