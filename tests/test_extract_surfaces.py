@@ -92,13 +92,17 @@ def test_siphon_with_a_narrowing():
     assert net.radii.min() <= 0.9
 
 
-def test_aneurysm_at_a_t_junction():
-    """A saccular aneurysm (2 r) on the apex of a T: the trunk's last sections are lost to its neck; the
-    furcation comes from the converging axes, at the junction (it sat 1.3 r below it)."""
-    case = _surfaces.aneurysm_junction()
+@pytest.mark.parametrize("angle", [90.0, 60.0])
+def test_aneurysm_at_a_junction(angle):
+    """A saccular aneurysm (2 r of the trunk) on the apex of a T (90 degrees) or a Y (60): the trunk's last
+    sections are lost to its neck (T) or end where it begins (Y), the furcation comes from the converging
+    axes, at the junction (on the T it sat 1.3 r below it); the daughters do not walk into the sac (a
+    radius jump of more than 1.6 x in a step)."""
+    case = _surfaces.aneurysm_junction(angle_deg=angle)
     net, report = _extract(case)
     _check_all(case, net)
-    assert report["furcations_placed_by"]["converging axes"] == 1
+    placed = report["furcations_placed_by"]
+    assert placed["converging axes"] + placed["ridge split and axes"] == 1, placed
 
 
 def test_coarse_y_tree():

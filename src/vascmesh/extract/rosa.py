@@ -31,9 +31,11 @@ Pipeline (``rosa``):
    smoothed centres is >= 0.4 (Tagliasacchi's joint test; with one point per
    section it rarely fires: the shape tests do most of the work).  The continuity
    walk (:mod:`vascmesh.extract.walk`) keeps the trusted sections that continue
-   each branch's longest continuous run through any radius change, skipping up to
-   two samples but never a lobed, unfilled one; skipped samples are cut again with
-   planes interpolated between their neighbours;
+   each branch's longest continuous run through stenoses and dilations (up to 1.6 x
+   in radius per sample), skipping up to two samples but never a lobed, unfilled
+   one; skipped samples are cut again with planes interpolated between their
+   neighbours; a parent branch's trailing sections wider than 1.4 x its median (an
+   aneurysm sac over the junction) are left to the junction;
 6. each furcation is placed where the upstream branch's last kept section is (the
    ridge split) when the cuts beyond it show two lobes forming, refined to the
    least-squares point of the incident branches' axis lines (from their round
@@ -338,6 +340,24 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     # another reason (an aneurysm or a bulge at the junction: the cuts beyond are open, huge or
     # round), the last kept section says nothing about the junction: the furcation is where
     # the branches' axes converge.
+    # A bulge at the downstream end of a junction's parent branch (an aneurysm sac over the
+    # junction) belongs to the junction, not to the vessel: a dilation inside a branch is followed
+    # by the vessel again, this one is not.  Its trailing sections wider than _END_BULGE x the
+    # branch's median are dropped.  (A daughter may start with a bulge of its own: the carotid
+    # bulb at the origin of the internal carotid.)
+    for c, path in enumerate(chains):
+        ids = chain_trusted[c]
+        if len(ids) < 3:
+            continue
+        wide = sec.radius[ids] > _END_BULGE * np.median(sec.radius[ids])
+        lo, hi = 0, len(ids)
+        if deg[path[-1]] >= 3 and hops[path[-2]] < hops[path[-1]]:
+            while hi > lo + 1 and wide[hi - 1]:
+                hi -= 1
+        if deg[path[0]] >= 3 and hops[path[1]] < hops[path[0]]:
+            while lo < hi - 1 and wide[lo]:
+                lo += 1
+        chain_trusted[c] = ids[lo:hi]
     chain_samples = [np.flatnonzero(owner == c) for c in range(len(chains))]
     placement = {"ridge split": 0, "ridge split and axes": 0, "converging axes": 0, "skeleton": 0}
     for node in np.flatnonzero(keep & (deg >= 3)).tolist():
@@ -475,6 +495,7 @@ def rosa(surface, seed: int = 0, inlet=None, units: str = "mm", spacing: float =
     return net.with_warnings(*warnings) if warnings else net
 
 
+_END_BULGE = 1.4  # x the branch's median radius: wider kept sections at a parent's junction end are the junction's
 _CAP_INSET = 0.1  # radii: a closed end's point lies this far inside its cap
 _REFINE_ABOVE = 1.5  # level spacing / smallest radius above which the surface is subdivided (cerebral: 1.3)
 _LEVELS_PER_RADIUS = 1.5  # levels per smallest radius on a subdivided surface

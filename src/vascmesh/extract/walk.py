@@ -9,9 +9,10 @@ geometry alone:
 - two consecutive trusted sections of one vessel are *continuous*: the later centre steps less
   than ``max_side_step`` radii across the earlier plane per sample step between them, and the
   planes turn by less than ``max_turn_deg`` (mesh noise tilts a plane by ~10 degrees; a siphon
-  turns ~33 degrees per half radius).  The radius is
-  free to change: a stenosis (to 70 % area reduction over a few radii: a 35 % radius change from
-  one sample to the next), a dilation or an aneurysm neck changes the radius, not the vessel;
+  turns ~33 degrees per half radius).  The radius follows stenoses (to 70 % area reduction over
+  a couple of radii: up to 1.55 x from one sample to the next) and dilations; only a jump larger
+  than 1.6 x in one step (an aneurysm sac or a junction entered), or a radius that does not come
+  back within 1.25 x across skipped samples, says another vessel begins;
 - the *core* of the branch is its longest run of continuous sections (not the sample nearest the
   middle of the chain, which can be a bulge whose plane ROSA cannot fix);
 - from the core the walk goes outwards, to the first section within ``max_gap`` samples that is
@@ -42,18 +43,27 @@ class BranchSections:
     gaps: list = field(default_factory=list)
 
 
+_MAX_RADIUS_RATIO = 1.6  # per sample step: a 70 % stenosis over 2 radii changes it by 1.55 at most
+_MAX_SKIP_RADIUS_RATIO = 1.25  # across skipped samples: the vessel resumes its radius after a bulge
+
+
 def _continuous(a, b, centre, normal, radius, max_turn, max_side_step, steps=None):
     """Whether section ``b`` continues section ``a``, ``steps`` samples further along the chain.
 
     The side step limit is per sample step; the turn limit is not scaled: a skipped sample is a
     bulge or a defect of a vessel that keeps its direction, while a sample that slid into the
-    next vessel at a junction has turned towards it.
+    next vessel at a junction has turned towards it.  The radius may change by a factor
+    ``_MAX_RADIUS_RATIO`` from one sample to the next (stenoses, dilations), not more (the cut
+    has entered an aneurysm sac or a junction), and by no more than ``_MAX_SKIP_RADIUS_RATIO``
+    across skipped samples.
     """
     steps = abs(int(b) - int(a)) if steps is None else steps
     step = centre[b] - centre[a]
     side = np.linalg.norm(step - (step @ normal[a]) * normal[a]) / radius[a]
     turn_ok = abs(float(normal[b] @ normal[a])) >= np.cos(max_turn)
-    return bool(turn_ok and side <= max_side_step * steps)
+    ratio = max(radius[b] / radius[a], radius[a] / radius[b])
+    radius_ok = ratio <= (_MAX_RADIUS_RATIO if steps == 1 else _MAX_SKIP_RADIUS_RATIO)
+    return bool(turn_ok and radius_ok and side <= max_side_step * steps)
 
 
 def follow_branch(ids, trusted, centre, normal, radius, barrier=None, max_turn_deg: float = 40.0,
