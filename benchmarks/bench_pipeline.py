@@ -1,0 +1,130 @@
+"""Benchmark: the whole pipeline stage by stage, the CLI end to end, BLAS threads (issues 11, 15).
+
+Run by hand (one case per process for honest peak memory):
+
+    .venv/bin/python benchmarks/bench_pipeline.py ica|brava [--workers N] [--cli] [--blas]
+
+- default: ``vascmesh.pipeline`` in this process at the defaults (48 nodes, density 0.25),
+  a table of CPU seconds (this process and its finished worker processes) and wall
+  seconds per stage: read + condition, fit, corrections (the furcation blocks and the
+  correction ladder), vessel sweeps, assembly, quality report, VTU write; then the
+  peak RSS of this process and of its largest worker.
+- ``--cli``: ``vascmesh mesh FILE -o mesh.vtu --workers N`` as a child process, its CPU
+  (user + system), wall and peak RSS from ``wait4`` (what the issue's targets are about:
+  BraVa P1 <= 15 s CPU, <= 2 GB, wall <= 10 s with 2 workers; ICA <= 1 s CPU).
+- ``--blas``: the ICA fit with one BLAS thread and with OpenBLAS's default pool (CPU and
+  wall): on a loaded machine the default pool costs several times the CPU (issue 11).
+
+Targets and figures: see the closing note of issue 15.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "centerlines" / "vascularmd"
+CASES = {"ica": DATA / "example_centerline_ICA.swc", "brava": DATA / "P1_whole_brain_BraVa.swc"}
+
+
+def _clocks():
+    from vascmesh.parallel import cpu_seconds
+
+    return cpu_seconds(), time.perf_counter()
+
+
+def stages(path: Path, workers) -> None:
+    from vascmesh import pipeline
+    from vascmesh.export import write_mesh
+
+    rows = []
+    c0, w0 = _clocks()
+    network = pipeline.load(path)
+    c1, w1 = _clocks()
+    rows.append(("read + condition", c1 - c0, w1 - w0))
+    model = pipeline.fit(network)
+    c2, w2 = _clocks()
+    rows.append(("fit", c2 - c1, w2 - w1))
+    result = pipeline.mesh(model, keep_parts=False, workers=workers)
+    c3, w3 = _clocks()
+    s = result.seconds
+    rows.append(("corrections (blocks + ladder)", s["corrections"], float("nan")))
+    rows.append(("  the kept blocks' own CPU*", s.get("mesh: furcation blocks", 0.0), float("nan")))
+    rows.append(("vessel sweeps*", s.get("mesh: vessel sweeps", 0.0), float("nan")))
+    rows.append(("assembly", s.get("mesh: assembly", 0.0), float("nan")))
+    rows.append(("mesh stage total (pipeline.mesh)", c3 - c2, w3 - w2))
+    with tempfile.TemporaryDirectory() as tmp:
+        write_mesh(result.mesh, Path(tmp) / "mesh.vtu", scaled_jacobian=result.quality.scaled_jacobian,
+                   allow_invalid=True)
+        c4, w4 = _clocks()
+    rows.append(("write VTU + boundary", c4 - c3, w4 - w3))
+    rows.append(("total", c4 - c0, w4 - w0))
+    q = result.quality
+    print(f"{path.name}: {result.mesh.n_cells} hexahedra, scaled Jacobian min {q.min:.4f} mean {q.mean:.4f}, "
+          f"{q.n_nonpositive} <= 0, {len(result.corrections)} corrections, workers={workers}")
+    print(f"  {'stage':36s} {'CPU s':>8s} {'wall s':>8s}")
+    for name, cpu, wall in rows:
+        print(f"  {name:36s} {cpu:8.2f} {wall:8.2f}")
+    print("  (* sums of the parts' own CPU seconds, inside the stage above them)")
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print(f"  peak RSS: this process {own:.0f} MB, largest worker {children:.0f} MB")
+
+
+def cli(path: Path, workers) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        command = [str(ROOT / ".venv" / "bin" / "vascmesh"), "mesh", str(path), "-o", f"{tmp}/mesh.vtu", "--json"]
+        if workers is not None:
+            command += ["--workers", str(workers)]
+        start = time.perf_counter()
+        child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        out = child.stdout.read()
+        _, status, usage = os.wait4(child.pid, 0)
+        wall = time.perf_counter() - start
+    record = json.loads(out) if status == 0 else {}
+    # ru_maxrss of wait4: the largest of the command and its (worker) children, KiB
+    print(f"CLI {path.name} --workers {workers}: exit {status >> 8}, CPU {usage.ru_utime + usage.ru_stime:.2f} s "
+          f"(user {usage.ru_utime:.2f}, sys {usage.ru_stime:.2f}), wall {wall:.2f} s, peak RSS "
+          f"{usage.ru_maxrss / 1024:.0f} MB (largest process), command's own peak "
+          f"{record.get('peak_memory_mb', float('nan')):.0f} MB, {record.get('hexahedra')} hexahedra")
+
+
+def blas(path: Path) -> None:
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from vascmesh import model as vmodel
+    from vascmesh import pipeline
+
+    network = pipeline.load(path)
+    default = [p["num_threads"] for p in threadpool_info()]
+    for label, limit in (("1 BLAS thread", 1), (f"default pool {default}", None)):
+        best = None
+        for _ in range(3):
+            with threadpool_limits(limits=limit):
+                c0, w0 = time.process_time(), time.perf_counter()
+                vmodel.fit(network)
+                c1, w1 = time.process_time(), time.perf_counter()
+            best = (c1 - c0, w1 - w0) if best is None or c1 - c0 < best[0] else best
+        print(f"fit {path.name} with {label}: CPU {best[0]:.3f} s, wall {best[1]:.3f} s (best of 3)")
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    which = args[0] if args and not args[0].startswith("-") else "ica"
+    workers = int(args[args.index("--workers") + 1]) if "--workers" in args else None
+    path = CASES[which]
+    if not path.exists():
+        sys.exit(f"{path} not found (../shared/data)")
+    if "--blas" in args:
+        blas(CASES["ica"])
+    elif "--cli" in args:
+        cli(path, workers)
+    else:
+        stages(path, workers)
