@@ -32,3 +32,15 @@ def data_file(shared: Path, relative: str) -> Path:
 @pytest.fixture(scope="session")
 def examples() -> Path:
     return EXAMPLES
+
+
+@pytest.fixture(scope="session")
+def brava_p1(shared_data):
+    """BraVa P1 (the whole brain) through the pipeline at the defaults, once per session:
+    (conditioned network, fitted model, MeshResult)."""
+    from vascmesh import pipeline
+
+    network = pipeline.load(data_file(shared_data, "centerlines/vascularmd/P1_whole_brain_BraVa.swc"))
+    model = pipeline.fit(network)
+    return network, model, pipeline.mesh(model, nodes=48, density=0.25, counts=(4, 4), allow_invalid=True,
+                                         keep_parts=False)

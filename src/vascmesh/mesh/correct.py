@@ -28,7 +28,7 @@ import numpy as np
 from vascmesh.corrections import Correction, point_ids_of
 from vascmesh.errors import EditError, MeshError, ModelError
 from vascmesh.mesh.parts import MeshOptions, build_furcation, is_swept
-from vascmesh.model.adjust import bound_vessel_radius, scale_furcation_radius
+from vascmesh.model.adjust import bound_vessel_radius, regularize_furcation, scale_furcation_radius
 from vascmesh.model.fit import adjust_cuts
 from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline
 from vascmesh.parallel import build_furcations, resolve_workers
@@ -50,6 +50,10 @@ FURCATION_LADDER = (
     ("tubes_reshaped", {"blend_radii": FOLLOW, "outlet_cut_radii": 4.0}),
     ("cuts_moved", {"outlet_cut_radii": 4.0, "inlet_cut_radii": 4.0}),
     ("inlet_moved", {"inlet_cut_radii": 6.0}),
+    ("junction_regularized", {"spread_deg": 30.0, "max_turn_deg": 40.0, "reach_radii": 3.0}),
+    ("junction_regularized", {"spread_deg": 25.0, "max_turn_deg": 30.0, "reach_radii": 4.0}),
+    ("junction_regularized", {"spread_deg": 25.0, "max_turn_deg": 30.0, "reach_radii": 4.0,
+                              "outlet_cut_radii": 3.0}),
     ("radius_scaled", {"factor": 0.85}),
     ("radius_scaled", {"factor": 0.7}),
     ("radius_scaled", {"factor": 0.7, "outlet_cut_radii": 4.0}),
@@ -160,18 +164,30 @@ def _departure(model, fid) -> tuple[float, float]:
     return float(best_d.max()), float(best_d[k] / best_r[k])
 
 
+def _merge(first, second):
+    from vascmesh.model.base import ModelEdit
+
+    return ModelEdit(second.model, tuple(sorted(set(first.vessels) | set(second.vessels))),
+                     tuple(sorted(set(first.furcations) | set(second.furcations))), second.description)
+
+
 def _apply(model, fid, kind, options):
+    """The trial edit of one ladder rung, and its own departure (mm, radii) when it moves
+    the lumen (None: measured afterwards from the data in the block)."""
+    if kind == "junction_regularized":
+        shape = {k: v for k, v in options.items() if k in ("spread_deg", "max_turn_deg", "reach_radii")}
+        edit, dev_mm, dev_r = regularize_furcation(model, fid, **shape)
+        cuts = {k: v for k, v in options.items() if k not in shape}
+        if cuts:
+            edit = _merge(edit, adjust_cuts(edit.model, fid, **cuts))
+        return edit, (dev_mm, dev_r)
     if kind == "radius_scaled":
         edit, _ = scale_furcation_radius(model, fid, options["factor"])
         cuts = {k: v for k, v in options.items() if k != "factor"}
         if cuts:
-            second = adjust_cuts(edit.model, fid, **cuts)
-            from vascmesh.model.base import ModelEdit
-
-            edit = ModelEdit(second.model, tuple(sorted(set(edit.vessels) | set(second.vessels))),
-                             tuple(sorted(set(edit.furcations) | set(second.furcations))), second.description)
-        return edit
-    return adjust_cuts(model, fid, **options)
+            edit = _merge(edit, adjust_cuts(edit.model, fid, **cuts))
+        return edit, None
+    return adjust_cuts(model, fid, **options), None
 
 
 def _quality_text(part) -> str:
@@ -186,7 +202,9 @@ def _describe(kind, options, before, after):
             "inlet_moved": "inlet cut {inlet_cut_radii:g} radii upstream",
             "cuts_moved": "outlets cut {outlet_cut_radii:g} radii past the apex, inlet {inlet_cut_radii:g} upstream",
             "radius_scaled": "lumen thinned to {factor:g} x near the junction",
-            "tubes_reshaped": "furcation tubes made to follow the vessels past 1.5 radii of the junction"
+            "tubes_reshaped": "furcation tubes made to follow the vessels past 1.5 radii of the junction",
+            "junction_regularized": "junction made a regular Y (daughters {spread_deg:g} deg either side of their "
+                                    "bisector, rejoining their data {reach_radii:g} radii on)",
             }[kind].format(**options)
     if kind == "tubes_reshaped" and "outlet_cut_radii" in options:
         what += ", outlets cut {outlet_cut_radii:g} radii past the apex".format(**options)
@@ -222,36 +240,41 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     the target is kept (at most :data:`FULL_TRIALS` full builds; else the best)."""
     before = part
     rough_trials = []
+    departures = {}  # rung index -> the rung's own departure, when it measures one
     full = []  # (rank, kind, options, edit, trial parts)
     for kind, options in FURCATION_LADDER:
         try:
-            edit = _apply(model, fid, kind, options)
+            edit, own = _apply(model, fid, kind, options)
             rough = _rough_part(fid, edit.model.furcations[fid], template, density)
         except (EditError, ModelError, MeshError):
             continue
+        departures[len(rough_trials)] = own
         rough_trials.append((rough.rank(), kind, options, edit))
         if len(full) >= FULL_TRIALS or (rough.n_bad and rough.min_quality < target - ROUGH_MARGIN):
             continue
         outcome = _full_trial(edit, fid, template, density, parts, target)
         if outcome is None:
             continue
-        full.append((outcome[fid].rank(), kind, options, edit, outcome))
+        full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[len(rough_trials) - 1]))
         if outcome[fid].passes(target):
             break
     if not full and rough_trials:  # nothing looked close: build the most promising in full
-        _, kind, options, edit = min(rough_trials, key=lambda item: item[0])
+        i = min(range(len(rough_trials)), key=lambda j: rough_trials[j][0])
+        _, kind, options, edit = rough_trials[i]
         outcome = _full_trial(edit, fid, template, density, parts, target)
         if outcome is not None:
-            full.append((outcome[fid].rank(), kind, options, edit, outcome))
+            full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[i]))
     reached = [item for item in full if item[4][fid].passes(target)]
     chosen = reached[0] if reached else (min(full, key=lambda item: item[0]) if full else None)
     if chosen is None or chosen[0] >= part.rank():
         return model, part, None
-    _, kind, options, edit, trial = chosen
+    _, kind, options, edit, trial, own = chosen
     new_model = edit.model
     after = trial[fid]
     f = new_model.furcations[fid]
     dev_mm, dev_r = _departure(new_model, fid)
+    if own is not None:
+        dev_mm, dev_r = max(dev_mm, own[0]), max(dev_r, own[1])
     if kind == "radius_scaled":
         dev_r = max(dev_r, 1.0 - options["factor"])
         dev_mm = max(dev_mm, (1.0 - options["factor"]) * float(f.inlet.radius))

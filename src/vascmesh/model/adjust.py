@@ -156,3 +156,111 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
     _find_hairpins(new)
     return ModelEdit(new, tuple(sorted(set(members))), tuple(rebuilt),
                      f"furcation {furcation}: radius x {factor:g} near the junction"), worst
+
+
+def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float = 30.0,
+                         max_turn_deg: float = 40.0, reach_radii: float = 3.0):
+    """Give a furcation a regular junction: its daughters leave the furcation point straight,
+    in the plane of their own directions, ``spread_deg`` either side of their bisector,
+    which turns at most ``max_turn_deg`` from the parent, and join their data again
+    ``reach_radii`` radii further on (the daughters' data nearer the junction are replaced).
+
+    The last resort of :mod:`vascmesh.mesh.correct` for a block no cut or blend makes
+    meshable: a junction whose data kink, run back, or fuse the daughters for several radii
+    gets the shape of a regular Y, which the bifurcation block meshes well, and only there.
+
+    Returns
+    -------
+    (ModelEdit, the largest distance (mm) from a replaced data point to the new daughter
+    centerline, and that distance in local radii).
+
+    Raises
+    ------
+    EditError : unknown furcation, not a bifurcation, or a daughter that was not fitted.
+    """
+    from vascmesh.geometry import unit
+    from vascmesh.model import spline
+    from vascmesh.model.fit import _fit_vessel, _vessel_problem
+    from vascmesh.model.geometry import sample_polyline, t_at_arc
+
+    if not 0 <= furcation < len(model.furcations):
+        raise EditError(f"furcation {furcation} does not exist (the model has {len(model.furcations)})")
+    f = model.furcations[furcation]
+    if f.degree != 2 or f.internal:
+        raise EditError(f"furcation {furcation}: the junction is regularised for plain bifurcations only")
+    network = model.network
+    topo = network.topology()
+    pv = model.vessels[f.parent]
+    origin = pv.evaluate(1.0)[0, :3]
+    p_dir = unit(pv.evaluate(1.0, 1)[0, :3])
+    # the daughters' own directions, seen from past the junction
+    reach_t, dirs, radii = [], [], []
+    for d in f.daughters:
+        dv = model.vessels[d]
+        r_d = float(dv.evaluate(0.0)[0, 3])
+        t_far = float(t_at_arc(dv, min(dv.length_mm, (reach_radii + 2.0) * r_d)))
+        reach_t.append(t_far)
+        dirs.append(unit(dv.evaluate(t_far)[0, :3] - origin))
+        radii.append(r_d)
+    dirs = np.array(dirs)
+    bis = unit(dirs[0] + dirs[1]) if np.linalg.norm(dirs[0] + dirs[1]) > 1e-9 else p_dir
+    turn = np.degrees(np.arccos(np.clip(bis @ p_dir, -1.0, 1.0)))
+    if turn > max_turn_deg:  # turn the bisector back toward the parent
+        axis = unit(np.cross(p_dir, bis))
+        from vascmesh.geometry import rotate_about
+
+        bis = unit(rotate_about(p_dir[None], np.zeros(3), axis, max_turn_deg)[0])
+    normal = np.cross(dirs[0], dirs[1])
+    if np.linalg.norm(normal) < 1e-9:
+        normal = np.cross(bis, p_dir)
+    if np.linalg.norm(normal) < 1e-9:
+        from vascmesh.geometry import any_perpendicular
+
+        normal = any_perpendicular(bis)
+    normal = unit(normal - (normal @ bis) * bis)
+    side = unit(np.cross(normal, bis))  # in the daughters' plane, perpendicular to the bisector
+    sign = np.sign(side @ (dirs[0] - dirs[1])) or 1.0
+    a = np.radians(spread_deg)
+    canonical = [unit(np.cos(a) * bis + sign * np.sin(a) * side), unit(np.cos(a) * bis - sign * np.sin(a) * side)]
+    new = model.copy()
+    _own_vessels(new, list(f.daughters))
+    worst_mm, worst_r = 0.0, 0.0
+    for k, d in enumerate(f.daughters):
+        dv = new.vessels[d]
+        pts = topo.branch(dv.branch)
+        problem, pinned = _vessel_problem(network, pts, pv, model.options)
+        data = problem.data
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(data[:, :3], axis=0), axis=1))])
+        reach = reach_radii * radii[k]
+        near = (arc > 0) & (arc < 1.5 * reach)
+        # the junction's data replaced by a straight start along the regular direction,
+        # sampled every quarter radius (sparse files have no point there to move)
+        n_new = max(2, int(np.ceil(reach / (0.25 * radii[k]))))
+        s_new = reach * np.arange(1, n_new + 1) / n_new
+        r_new = np.interp(s_new, arc, data[:, 3])
+        straight = np.column_stack([origin + s_new[:, None] * canonical[k], r_new])
+        kept = data[~near]
+        merged = np.vstack([kept[:1], straight, kept[1:]])
+        u_new, _ = spline.chord_parameter(merged)
+        K = spline.n_control_points(merged.shape[0], model.options["control_ratio"], model.options["max_control"])
+        problem = spline.PSplineProblem(u=u_new, data=merged, knots=spline.clamped_knots(K), order=problem.order,
+                                        fixed=problem.fixed)
+        old = model.vessels[d]
+        dv.problem = problem
+        dv.fixed_start = pinned
+        _fit_vessel(dv, problem, None, None, model.options)
+        # how far the junction moved: the old centerline (and the replaced data) from the new
+        t_old = np.linspace(0.0, float(t_at_arc(old, 1.5 * reach)), 64)
+        probes = old.evaluate(t_old)[:, :3]
+        if near.any():
+            probes = np.vstack([probes, merged[:0, :3], data[near, :3]])
+        dist, rr, _ = sample_polyline(dv, 400)[0].nearest(probes)
+        worst_mm = max(worst_mm, float(dist.max()))
+        worst_r = max(worst_r, float((dist / np.maximum(rr, 1e-12)).max()))
+    fresh = copy.copy(new.groups[furcation])
+    fresh.cuts = None
+    new.groups[furcation] = fresh
+    rebuilt = _rebuild_furcations(new, list(f.daughters))
+    _find_hairpins(new)
+    return ModelEdit(new, tuple(sorted(f.daughters)), tuple(rebuilt),
+                     f"furcation {furcation}: junction regularised"), worst_mm, worst_r

@@ -97,8 +97,12 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
 
     Raises
     ------
-    ModelError : empty network, a zero-length branch, or an unknown option.
+    ModelError : empty network, a zero-length branch, a negative or non-finite smoothing
+        weight, or an unknown option.
     """
+    for name, lam in (("lambda_s", lambda_s), ("lambda_r", lambda_r)):
+        if lam is not None and not (isinstance(lam, (int, float, np.floating)) and np.isfinite(lam) and lam >= 0):
+            raise ModelError(f"{name} must be a finite number >= 0 (or None for AIC), got {lam!r}")
     unknown = set(options) - set(DEFAULTS)
     if unknown:
         raise ModelError(f"unknown model option(s): {', '.join(sorted(unknown))} (known: {', '.join(DEFAULTS)})")

@@ -1,0 +1,150 @@
+"""Benchmark: every centerline network of ../shared/data through the pipeline, as a new user runs it.
+
+Run by hand::
+
+    .venv/bin/python benchmarks/bench_corpus.py [--nodes 48] [--density 0.25] [--extensions R]
+        [--checkmesh] [--only SUBSTRING] [--timeout S] [--json OUT]
+
+Each network runs in its own subprocess (a crash or a timeout is a result, not the end of
+the benchmark) through :mod:`vascmesh.pipeline` -- load (with input conditioning), fit,
+correct, mesh -- as ``vascmesh mesh`` does; with ``--checkmesh`` the OpenFOAM case is
+written and ``checkMesh -allGeometry -allTopology`` run on it (OpenFOAM v1912 needed).
+Printed per network: hexahedra, min / mean scaled Jacobian, inverted cells, corrections
+(count and kinds), the largest in radii, the share of the network's length they touch,
+the model's distance to the data outside the corrected places (p95, radii), CPU
+seconds, peak memory, the checkMesh verdict; then the success rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "centerlines"
+#: length units of the files that are not in mm (MANIFEST.tsv)
+UNITS = {"centerlinesCAROTID.vtk": "m", "KD_lima_model_2_centerline.vtp": "cm"}
+SUFFIXES = (".swc", ".vtk", ".vtp", ".gxl.xml")
+
+
+def corpus() -> list[Path]:
+    files = []
+    for path in sorted(DATA.rglob("*")):
+        name = path.name
+        if path.is_file() and (name.endswith(SUFFIXES) or name == "vertices.csv" or name.endswith("_nds.txt")
+                               or name == "ideal_model.txt"):
+            files.append(path)
+    return files
+
+
+def run_one(path: str, nodes: int, density: float, extensions, checkmesh: bool) -> dict:
+    """The pipeline on one file, in this process; returns the figures."""
+    from threadpoolctl import threadpool_limits
+
+    from vascmesh import pipeline
+
+    start = time.process_time()
+    units = UNITS.get(Path(path).name, "mm")
+    with threadpool_limits(1):
+        network = pipeline.load(path, units=units)
+        model = pipeline.fit(network)
+        result = pipeline.mesh(model, nodes=nodes, density=density, extensions=extensions, allow_invalid=True,
+                               keep_parts=False, workers=1)
+    cpu = time.process_time() - start
+    report = result.report()
+    within = pipeline.corrections_within(result.corrections, network)
+    record = {
+        "file": str(Path(path).relative_to(DATA)),
+        "hexahedra": report["hexahedra"],
+        "sj_min": report["scaled_jacobian"]["min"],
+        "sj_mean": report["scaled_jacobian"]["mean"],
+        "inverted": report["scaled_jacobian"]["n_nonpositive"],
+        "corrections": len(result.corrections),
+        "kinds": sorted({c.kind for c in result.corrections}),
+        "largest_correction_radii": report["largest_correction_radii"],
+        "corrected_length_fraction": within["fraction"],
+        "fit_p95_radii": pipeline.fit_accuracy(result)["p95"] if extensions is None else None,
+        "cpu_s": cpu,
+        "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+    if checkmesh:
+        import shutil
+        import tempfile
+
+        from vascmesh.export.openfoam import write_case
+
+        case = Path(tempfile.mkdtemp(prefix="vascmesh-corpus-")) / "case"
+        try:
+            write_case(result.mesh, case)
+            env = dict(os.environ, WM_PROJECT_DIR="/usr/share/openfoam")
+            out = subprocess.run(["checkMesh", "-allGeometry", "-allTopology", "-case", str(case)],
+                                 capture_output=True, text=True, env=env).stdout
+            failed = [line.strip() for line in out.splitlines() if "***" in line]
+            record["checkmesh"] = "OK" if ("Mesh OK" in out and not failed) else "; ".join(failed)[:300] or "no verdict"
+        finally:
+            shutil.rmtree(case.parent, ignore_errors=True)
+    return record
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--nodes", type=int, default=48)
+    parser.add_argument("--density", type=float, default=0.25)
+    parser.add_argument("--extensions", type=float, default=None)
+    parser.add_argument("--checkmesh", action="store_true")
+    parser.add_argument("--only", default=None, help="run the files whose path contains this")
+    parser.add_argument("--timeout", type=float, default=1800.0)
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.one:
+        print(json.dumps(run_one(args.one, args.nodes, args.density, args.extensions, args.checkmesh)))
+        return
+    if not DATA.is_dir():
+        print(f"no shared data at {DATA}")
+        return
+    rows = []
+    for path in corpus():
+        if args.only and args.only not in str(path):
+            continue
+        cmd = [sys.executable, __file__, "--one", str(path), "--nodes", str(args.nodes), "--density", str(args.density)]
+        if args.extensions is not None:
+            cmd += ["--extensions", str(args.extensions)]
+        if args.checkmesh:
+            cmd.append("--checkmesh")
+        t0 = time.perf_counter()
+        try:
+            run = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
+            line = next((ln for ln in run.stdout.splitlines()[::-1] if ln.startswith("{")), None)
+            row = json.loads(line) if line else {"file": str(path.relative_to(DATA)),
+                                                  "error": (run.stderr.strip().splitlines() or ["?"])[-1][:300]}
+        except subprocess.TimeoutExpired:
+            row = {"file": str(path.relative_to(DATA)), "error": f"timeout after {args.timeout:.0f} s"}
+        row["wall_s"] = time.perf_counter() - t0
+        rows.append(row)
+        if "error" in row:
+            print(f"{row['file']:55s} ERROR {row['error']}", flush=True)
+        else:
+            print(f"{row['file']:55s} {row['hexahedra']:>10d} hex  SJ min {row['sj_min']:.3f} mean {row['sj_mean']:.3f}"
+                  f"  inv {row['inverted']}  corr {row['corrections']:3d} (max {row['largest_correction_radii']:.2f} r,"
+                  f" {100 * row['corrected_length_fraction']:.1f} % of length)"
+                  f"  fit p95 {row['fit_p95_radii'] if row['fit_p95_radii'] is None else round(row['fit_p95_radii'], 3)} r"
+                  f"  {row['cpu_s']:.0f} s CPU {row['peak_mb']:.0f} MB"
+                  + (f"  checkMesh {row['checkmesh']}" if "checkmesh" in row else "")
+                  + f"  [{', '.join(row['kinds'])}]", flush=True)
+    ok = [r for r in rows if "error" not in r and r["inverted"] == 0]
+    good = [r for r in ok if r["sj_min"] >= 0.3 and r.get("checkmesh", "OK") == "OK"]
+    print(f"\n{len(ok)}/{len(rows)} meshed without an inverted cell; {len(good)}/{len(rows)} also with min scaled "
+          f"Jacobian >= 0.3{' and checkMesh OK' if args.checkmesh else ''}")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
