@@ -76,7 +76,7 @@ document.addEventListener('load', e => {
     let n = 0, sxp = 0, syp = 0;
     for (let y = 0; y < y1 - y0; y++) for (let x = 0; x < x1 - x0; x++) {
       const k = 4 * (y * (x1 - x0) + x);
-      if (d[k] > 190 && d[k + 1] > 140 && d[k + 2] < 100) { n++; sxp += x; syp += y; }
+      if (d[k] > 200 && d[k + 1] > 175 && d[k + 2] < 90) { n++; sxp += x; syp += y; }
     }
     if (n) window.__yellow.push([t, rect.left + (x0 + sxp / n) / sx, rect.top + (y0 + syp / n) / sy, n]);
   }
@@ -151,6 +151,7 @@ def drag_round_trip(server, page, network, moves=30, gap_ms=110, step=(4.0, -3.0
     server.wait(lambda s: s["mode"] == "data")
     zoom(page, server)
     candidates, display, window = _front_points(server, page, network)
+    tried = []
     for point in candidates:
         start = G.to_page(page, display[point], window)
         end = (start[0] + moves * step[0], start[1] + moves * step[1])
@@ -186,11 +187,14 @@ def drag_round_trip(server, page, network, moves=30, gap_ms=110, step=(4.0, -3.0
                     break
             latencies.append(hit[0] - t if hit is not None else None)
         found = [v for v in latencies if v is not None]
+        tried.append({"point": state["selected_point"], "moves": len(latencies), "matched": len(found),
+                      "frames_with_yellow": len(yellow), "first_moves": [[round(v, 1) for v in m] for m in events[:4]],
+                      "first_yellow": [[round(v, 1) for v in f] for f in yellow[:6]]})
         if len(found) >= 0.8 * len(latencies):
             return {"point": state["selected_point"], "moves": len(latencies), "matched": len(found),
                     "round_trip_ms": _ms(found), "server_drag_step_ms": round(1000 * state["timings"].get(
                         "drag_step", float("nan")), 1)}
-    return {"error": "no draggable sphere found"}
+    return {"error": "no draggable sphere found", "tried": tried}
 
 
 def rotate_key(server, page, network, presses=5):

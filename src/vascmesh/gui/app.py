@@ -22,6 +22,7 @@ import asyncio
 import base64
 import io
 import math
+import os
 import time
 from pathlib import Path
 
@@ -47,6 +48,12 @@ MODEL_DELAY_S = 0.15
 CLICK_PX = 4.0
 #: faces of the mesh's level of detail (drawn while the camera moves)
 LOD_TARGET_FACES = 30_000
+#: frames rendered during a camera motion or a drag have this fraction of the view's
+#: size (the browser scales them up): llvmpipe's cost is mostly per pixel for the splats
+#: and the JPEG encoding (BraVa P1, three panes: 78 ms at 910 x 680, 40 ms at half size)
+INTERACTIVE_RATIO = 0.5
+#: VASCMESH_GUI_TRACE=1 prints the time of each drag step (for benchmarks)
+TRACE = bool(os.environ.get("VASCMESH_GUI_TRACE"))
 
 CENTERLINE_SUFFIXES = (".swc", ".vtp", ".vtk", ".txt", ".csv", ".gxl.xml", ".stl", ".ply", ".obj")
 IMAGE_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd", ".nrrd", ".nhdr")
@@ -164,7 +171,7 @@ class VascmeshApp:
         s.image_range = [0.0, 1.0]
         s.slice_png = ""
         s.slice_labels = {"top": "", "bottom": "", "left": "", "right": ""}
-        s.interactive_ratio = 1.0
+        s.interactive_ratio = INTERACTIVE_RATIO
         s.source_name = ""
         self._refresh_files()
 
@@ -306,34 +313,68 @@ class VascmeshApp:
         sc.set_visible("cursor", bool(s.show_image and self.image is not None))
 
     def _push(self, now: bool = False) -> None:
-        """Send a new frame to the browser.
+        """Send a new frame to the browser: rendered and published once the current event is
+        handled (several updates in one event make one frame).
 
-        ``now``: render and publish at once even while the view is in an interaction (a
-        drag step), instead of at the protocol's next animation tick (up to 1/30 s later).
+        ``now``: render it before returning (a frame that must go out before more work).
         """
         if not self.server.protocol:
             return
         publisher = getattr(self, "_publisher", None)
-        if now and publisher is not None:
-            publisher.app.InvalidateCache(self.scene.render_window)
-            publisher.push_render(self._view_id, True)
+        if publisher is None or self._view_id not in publisher.tracking_views:
+            self.ctrl.view_update()  # the page has not subscribed yet: the protocol's own path
             return
-        self.ctrl.view_update()
-        if publisher is not None:
-            # frames are encoded in a thread: the one just rendered may not be ready when the
-            # protocol publishes, and its retry logic can drop the last of quick successive
-            # updates; publish whatever is newest a little later (nothing when up to date)
-            for handle in getattr(self, "_followups", []):
-                handle.cancel()
-            self._followups = [h for h in (self._later(delay, self._publish_latest)
-                                           for delay in (0.012, 0.03, 0.08, 0.25)) if h is not None]
+        if now:
+            self._frame_scheduled = False
+            self._publish_frame(publisher)
+            return
+        if getattr(self, "_frame_scheduled", False):
+            return
+        self._frame_scheduled = True
 
-    def _publish_latest(self) -> None:
-        publisher = getattr(self, "_publisher", None)
-        if publisher is not None and self.server.protocol:
-            publisher.push_render(self._view_id, True)
+        def frame():
+            if self._frame_scheduled:
+                self._frame_scheduled = False
+                self._publish_frame(publisher)
 
-    # ============================================================ modelling
+        try:
+            loop = asyncio.get_event_loop()
+        except RuntimeError:
+            loop = None
+        if loop is not None and loop.is_running():
+            loop.call_soon(frame)
+        else:
+            frame()
+
+    def _publish_frame(self, publisher) -> None:
+        """Render, encode (JPEG, libjpeg-turbo through Pillow: ~7 ms at 910 x 680) and publish a
+        frame at once.
+
+        The protocol's own path encodes in a thread and publishes the previous frame when the
+        new one is not encoded yet, re-sending later (0.25 - 0.5 s on a loaded machine): a key
+        press then shows a quarter of a second late.  The view stream of the page uses the
+        message's ``id``, ``image``, ``size``, ``memsize`` and ``workTime`` only.
+        """
+        from PIL import Image as PILImage
+
+        start = time.perf_counter()
+        window = self.scene.render_window
+        self.scene.render()
+        pixels = self.scene.frame_pixels()
+        quality = int(publisher.tracking_views[self._view_id].get("quality", 90))
+        buffer = io.BytesIO()
+        PILImage.fromarray(pixels).save(buffer, format="JPEG", quality=max(10, min(quality, 95)))
+        data = buffer.getvalue()
+        width, height = window.GetSize()
+        reply = {"stale": False, "mtime": 0, "size": [width, height], "memsize": len(data), "format": "jpeg",
+                 "global_id": self._view_id, "localTime": 0, "id": self._view_id,
+                 "workTime": round(1000 * (time.perf_counter() - start)), "image": publisher.addAttachment(data)}
+        publisher.publish("viewport.image.push.subscription", reply)
+        self.timings["frame"] = time.perf_counter() - start
+        if TRACE:
+            print(f"trace frame {time.time():.3f} {width}x{height} q{quality} {1000 * self.timings['frame']:.0f} ms",
+                  flush=True)
+
     def _ensure_model(self) -> None:
         """Compute the current state's model if it has none (inline when small, else in the worker)."""
         session = self.session
@@ -525,8 +566,6 @@ class VascmeshApp:
             cut = views.cells_grid(hexmesh, cells)
         self.scene.show_mesh(self.mesh_surface, s.mesh_display, s.mesh_colour, parts, cut, self.mesh_lod)
         self.scene.set_visible("mesh", bool(s.show_mesh))
-        big = self.scene.mesh_faces > 300_000 and s.show_mesh
-        s.interactive_ratio = 0.7 if big else 1.0
 
     def _clear_mesh(self) -> None:
         self.mesh_result = None
@@ -738,10 +777,14 @@ class VascmeshApp:
         if action is None or self.session is None:
             return
         handler = getattr(self, f"_key_{action}", None)
+        if TRACE:
+            print(f"trace key {key} start {time.time():.3f}", flush=True)
         if handler is not None:
             with self.state:
                 handler()
         self.timings[f"key:{action}"] = time.perf_counter() - start
+        if TRACE:
+            print(f"trace key {key} end {time.time():.3f} ({1000 * self.timings[f'key:{action}']:.0f} ms)", flush=True)
 
     def _key_undo(self):
         self.undo()
@@ -1567,7 +1610,7 @@ class VascmeshApp:
                                                         "$event.metaKey]")):
                         view = vtk_widgets.VtkRemoteView(self.scene.render_window, ref="view",
                                                          interactive_ratio=("interactive_ratio",),
-                                                         interactive_quality=70, still_quality=95)
+                                                         interactive_quality=60, still_quality=92)
                         self.ctrl.view_update = view.update
                         self.ctrl.view_reset_camera = view.reset_camera
                     with html.Div(v_if="image_loaded && slice_png", id="slice-pane",
@@ -1721,6 +1764,10 @@ class _Interaction:
             app._draw_cursor()
         app.timings["drag_step"] = time.perf_counter() - start
         app._push(now=True)
+        app.timings["drag_frame"] = time.perf_counter() - start
+        if TRACE:
+            print(f"trace move {time.time():.3f} step {1000 * app.timings['drag_step']:.1f} ms "
+                  f"frame {1000 * app.timings['drag_frame']:.1f} ms", flush=True)
 
     def on_release(self, _obj, _event):
         app = self.app

@@ -863,6 +863,13 @@ class Scene:
             return None
         return tuple(int(v) for v in self._mesh_face_region[cell])
 
+    def frame_pixels(self) -> np.ndarray:
+        """The frame just rendered as (rows, cols, 3) uint8, top row first (no re-render)."""
+        width, height = self.render_window.GetSize()
+        pixels = vtk.vtkUnsignedCharArray()
+        self.render_window.GetPixelData(0, 0, width - 1, height - 1, 0, pixels, 0)
+        return ns.vtk_to_numpy(pixels).reshape(height, width, 3)[::-1]
+
     def screenshot(self) -> np.ndarray:
         """The current frame as (rows, cols, 3) uint8, top row first."""
         self.render_window.Render()
