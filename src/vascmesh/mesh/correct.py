@@ -41,23 +41,17 @@ VESSEL_MAX_KR = 0.8
 FOLLOW = (1.5, 2.0, 3.0, 4.0, 6.0, float("inf"))  # tubes follow the vessels past 1.5-6 radii
 FURCATION_LADDER = (
     ("outlets_recut", {"outlet_cut_radii": 2.0}),
-    ("tubes_reshaped", {"blend_radii": FOLLOW}),
     ("outlets_recut", {"outlet_cut_radii": 3.0}),
+    ("junction_regularized", {"spread_deg": 30.0, "max_turn_deg": 40.0, "reach_radii": 3.0}),
     ("tubes_reshaped", {"blend_radii": FOLLOW, "outlet_cut_radii": 2.0}),
+    ("junction_regularized", {"spread_deg": 25.0, "max_turn_deg": 30.0, "reach_radii": 4.0}),
     ("outlets_recut", {"outlet_cut_radii": 4.0}),
     ("inlet_moved", {"inlet_cut_radii": 3.5}),
-    ("outlets_recut", {"outlet_cut_radii": 5.0}),
-    ("tubes_reshaped", {"blend_radii": FOLLOW, "outlet_cut_radii": 4.0}),
-    ("cuts_moved", {"outlet_cut_radii": 4.0, "inlet_cut_radii": 4.0}),
-    ("inlet_moved", {"inlet_cut_radii": 6.0}),
-    ("junction_regularized", {"spread_deg": 30.0, "max_turn_deg": 40.0, "reach_radii": 3.0}),
-    ("junction_regularized", {"spread_deg": 25.0, "max_turn_deg": 30.0, "reach_radii": 4.0}),
     ("junction_regularized", {"spread_deg": 25.0, "max_turn_deg": 30.0, "reach_radii": 4.0,
                               "outlet_cut_radii": 3.0}),
+    ("outlets_recut", {"outlet_cut_radii": 5.0}),
     ("radius_scaled", {"factor": 0.85}),
-    ("radius_scaled", {"factor": 0.7}),
     ("radius_scaled", {"factor": 0.7, "outlet_cut_radii": 4.0}),
-    ("radius_scaled", {"factor": 0.55, "outlet_cut_radii": 4.0, "inlet_cut_radii": 4.0}),
 )
 
 
@@ -217,7 +211,7 @@ def _describe(kind, options, before, after):
 #: is built in full (the node optimisation lifts a block's minimum by 0.05-0.3)
 ROUGH_MARGIN = 0.15
 #: at most this many trials of one furcation are built in full (with the optimisation)
-FULL_TRIALS = 4
+FULL_TRIALS = 3
 
 
 def _rough_part(fid, furcation, template, density):
