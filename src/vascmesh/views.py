@@ -464,8 +464,22 @@ def mesh_surface(mesh, caps: bool = True, scaled_jacobian=None, face_cells=None)
     return poly
 
 
+_EDGE_QUADS: dict = {}
+
+
 def _wall_edge_quads(template) -> np.ndarray:
     """(N,) for each wall edge of an O-grid template, the quad (cell column) it bounds."""
+    key = id(template)
+    known = _EDGE_QUADS.get(key)
+    if known is not None and known[0] is template:
+        return known[1]
+    out = _edge_quads(template)
+    _EDGE_QUADS.clear()  # one template at a time is enough (one mesh's parts share theirs)
+    _EDGE_QUADS[key] = (template, out)
+    return out
+
+
+def _edge_quads(template) -> np.ndarray:
     quads = np.asarray(template.quads)
     edges = np.asarray(template.wall_edges)
     out = np.empty(edges.shape[0], dtype=np.int64)
@@ -545,9 +559,34 @@ def _part_faces(part, template, stride: int = 1) -> dict:
 
 
 def _faces_polydata(points, quads, arrays: dict):
-    poly = _poly(points, faces=np.column_stack([np.full(quads.shape[0], 4, dtype=np.int64), quads]).ravel())
+    """A PolyData of quads built straight from numpy (no legacy cell-array parsing: 0.5 M
+    quads in a few milliseconds instead of ~60)."""
+    import vtk
+    from vtk.util import numpy_support as ns
+
+    pv = _pv()
+    poly = pv.PolyData()
+    # VTK arrays share the numpy buffers (no copy); the buffers stay referenced by the
+    # arrays' Python wrappers, which numpy_support keeps alive with the data set
+    keep = []
+
+    def share(values, array_type=None):
+        values = np.ascontiguousarray(values)
+        keep.append(values)
+        return ns.numpy_to_vtk(values, deep=False, array_type=array_type)
+
+    vtk_points = vtk.vtkPoints()
+    vtk_points.SetData(share(np.asarray(points, dtype=np.float64)))
+    poly.SetPoints(vtk_points)
+    cells = vtk.vtkCellArray()
+    offsets = np.arange(0, 4 * quads.shape[0] + 1, 4, dtype=np.int64)
+    cells.SetData(share(offsets, vtk.VTK_ID_TYPE), share(np.asarray(quads, dtype=np.int64).ravel(), vtk.VTK_ID_TYPE))
+    poly.SetPolys(cells)
     for name in _FACE_ARRAYS:
-        poly.cell_data[name] = arrays[name]
+        array = share(arrays[name])
+        array.SetName(name)
+        poly.GetCellData().AddArray(array)
+    poly._numpy_buffers = keep  # noqa: SLF001 - the arrays above point into these
     return poly
 
 
@@ -613,24 +652,40 @@ def parts_surface(parts, cache: dict | None = None, stride: int = 1):
     return _faces_polydata(points, quads, arrays)
 
 
-def parts_quality(parts) -> dict:
+def _part_quality(part) -> tuple:
+    """(cells, min, sum, inverted, centre) of one part's scaled Jacobians."""
+    values = [np.asarray(q).ravel() for q in part.quality] if not hasattr(part, "vessel") else \
+        [np.asarray(part.quality).ravel()]
+    q = np.concatenate(values) if values else np.zeros(0)
+    centre = np.asarray(part.points).reshape(-1, 3).mean(axis=0)
+    return (int(q.size), float(q.min()) if q.size else np.inf, float(q.sum()), int((q <= 0).sum()), centre)
+
+
+def parts_quality(parts, cache: dict | None = None) -> dict:
     """Scaled-Jacobian figures of a mesh from its parts: cells, min, mean, inverted cells, and
-    the parts holding inverted cells (``[(kind, id, cells, centre (3,))]``)."""
-    values = [np.asarray(q).ravel() for p in parts.furcations for q in p.quality]
-    values += [np.asarray(p.quality).ravel() for p in parts.vessels.values()]
-    allq = np.concatenate(values) if values else np.zeros(0)
-    bad = []
-    for p in parts.furcations:
-        n = sum(int((np.asarray(q) <= 0).sum()) for q in p.quality)
-        if n:
-            bad.append(("furcation", int(p.furcation), n, np.asarray(p.points).mean(axis=0)))
-    for p in parts.vessels.values():
-        n = int((np.asarray(p.quality) <= 0).sum())
-        if n:
-            bad.append(("vessel", int(p.vessel), n, np.asarray(p.points).reshape(-1, 3).mean(axis=0)))
-    return {"cells": int(allq.size), "min": float(allq.min()) if allq.size else float("nan"),
-            "mean": float(allq.mean()) if allq.size else float("nan"), "inverted": int((allq <= 0).sum()),
-            "invalid_parts": bad}
+    the parts holding inverted cells (``[(kind, id, cells, centre (3,))]``).
+
+    ``cache`` (optional dict, part object id -> figures) is reused across calls, as in
+    :func:`parts_surface`: after a remesh only the new parts are measured.
+    """
+    cache = {} if cache is None else cache
+    figures, keep = [], {}
+    for part in list(parts.furcations) + list(parts.vessels.values()):
+        entry = cache.get(id(part))
+        if entry is None or entry[0] is not part:
+            entry = (part, _part_quality(part))
+        keep[id(part)] = entry
+        figures.append((part, entry[1]))
+    cache.clear()
+    cache.update(keep)
+    cells = sum(f[0] for _, f in figures)
+    total = sum(f[2] for _, f in figures)
+    bad = [("vessel" if hasattr(p, "vessel") else "furcation", int(p.vessel if hasattr(p, "vessel") else p.furcation),
+            f[3], f[4]) for p, f in figures if f[3]]
+    bad.sort(key=lambda b: (b[0] != "furcation", b[1]))
+    return {"cells": int(cells), "min": float(min((f[1] for _, f in figures), default=np.nan)),
+            "mean": float(total / cells) if cells else float("nan"),
+            "inverted": int(sum(f[3] for _, f in figures)), "invalid_parts": bad}
 
 
 def mesh_part(mesh, vessels=(), furcations=()):

@@ -379,6 +379,16 @@ class VascmeshApp:
         """Compute the current state's model if it has none (inline when small, else in the worker)."""
         session = self.session
         if session is None or session.model is not None:
+            if session is not None and self.scene.model is session.model and self.drag is None and \
+                    isinstance(session.current.edit, engine.ModelEdit):
+                # a control-point drag just committed: the scene already shows this model,
+                # its curves updated during the drag; only the furcation sections may differ
+                # (drawn when shown: ~0.2 s for BraVa P1's 78 furcations)
+                if self.scene.visible("model_sections"):
+                    self.scene.show_sections(session.model)
+                else:
+                    self._sections_stale = True
+                return
             self._draw_model()
             return
         snapshot = session.current
@@ -484,6 +494,9 @@ class VascmeshApp:
                 self.say(f"remesh failed: {exc}", "error")
                 return
             self.timings["remesh_parts"] = time.perf_counter() - start
+            if TRACE:
+                print(f"trace remeshed parts {time.time():.3f} ({1000 * self.timings['remesh_parts']:.0f} ms)",
+                      flush=True)
             self._mesh_done(snapshot, {"result": result}, start)
             return
         self.state.mesh_busy = True
@@ -1291,6 +1304,10 @@ class VascmeshApp:
             if self._restoring or self.session is None:
                 return
             self._apply_display()
+            if getattr(self, "_sections_stale", False) and self.scene.visible("model_sections") and \
+                    self.session.model is not None:
+                self.scene.show_sections(self.session.model)
+                self._sections_stale = False
             if self.image_slice is not None:
                 self.scene.slice_actor.GetProperty().SetOpacity(float(state.image_opacity))
             if self.mesh_result is not None:
@@ -1781,6 +1798,8 @@ class _Interaction:
                     self.click(x, y, press[2] or press[3])
             return
         app.drag = None
+        if TRACE:
+            print(f"trace release {drag['kind']} {time.time():.3f}", flush=True)
         with app.state:
             if drag["kind"] == "point":
                 if drag["moved"]:

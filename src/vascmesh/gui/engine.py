@@ -97,8 +97,10 @@ class MeshResult:
     mesh : the assembled HexMesh (assembled from the parts when first asked for).
     """
 
-    def __init__(self, model, corrections, params, seconds=0.0, parts=None, mesh=None):
+    def __init__(self, model, corrections, params, seconds=0.0, parts=None, mesh=None, quality_cache=None):
         self.model = model
+        #: per-part quality figures, shared with the results remeshed from this one
+        self.quality_cache = {} if quality_cache is None else quality_cache
         self.corrections = corrections
         self.params = params
         self.seconds = seconds
@@ -127,7 +129,7 @@ class MeshResult:
         if known is not None:
             return known
         if self.parts is not None:
-            q = views.parts_quality(self.parts)
+            q = views.parts_quality(self.parts, self.__dict__.setdefault("quality_cache", {}))
             known = {k: q[k] for k in ("cells", "min", "mean", "inverted")}
         else:
             report = self._mesh.quality()
@@ -142,6 +144,7 @@ class MeshResult:
         state = dict(self.__dict__)
         if state.get("parts") is not None:
             state["_mesh"] = None
+        state["quality_cache"] = {}  # keyed by object ids: meaningless in another process
         return state
 
 
@@ -411,8 +414,9 @@ def mesh(model, params: MeshParams, progress=None) -> MeshResult:
              f"{_deform_summary(deformation)}", "vessel": None, "furcation": None, "location": None}]
         corrections += invalid_regions(deformed)
         return MeshResult(meshed, corrections, params, time.perf_counter() - start, parts=None, mesh=deformed)
-    return MeshResult(meshed, _corrections(hexmesh.parts), params, time.perf_counter() - start,
-                      parts=hexmesh.parts, mesh=hexmesh)
+    cache: dict = {}
+    return MeshResult(meshed, _corrections(hexmesh.parts, cache), params, time.perf_counter() - start,
+                      parts=hexmesh.parts, mesh=hexmesh, quality_cache=cache)
 
 
 def _with_extensions(model, params: MeshParams):
@@ -423,7 +427,7 @@ def _with_extensions(model, params: MeshParams):
     return model
 
 
-def _corrections(parts) -> list[dict]:
+def _corrections(parts, quality_cache: dict | None = None) -> list[dict]:
     """The repairs the mesher made and the parts left with inverted cells, for the message bar."""
     from vascmesh import views
 
@@ -433,7 +437,7 @@ def _corrections(parts) -> list[dict]:
     out += [{"kind": "mesh_repair", "message": p.repair, "vessel": int(p.vessel), "furcation": None,
              "location": np.asarray(p.points).reshape(-1, 3).mean(axis=0).tolist()}
             for p in parts.vessels.values() if p.repair is not None]
-    for kind, rid, cells, centre in views.parts_quality(parts)["invalid_parts"]:
+    for kind, rid, cells, centre in views.parts_quality(parts, quality_cache)["invalid_parts"]:
         where = "its sections in red" if kind == "vessel" else "the whole block in red"
         out.append({"kind": "invalid_cells", "message": f"{kind} {rid}: {cells} inverted cell(s), {where}",
                     "vessel": rid if kind == "vessel" else None, "furcation": rid if kind == "furcation" else None,
@@ -533,7 +537,9 @@ def remesh(previous: MeshResult, edit: ModelEdit, params: MeshParams | None = No
         parts = remesh_parts(previous.parts, ModelEdit(meshed, list(edit.vessels), list(edit.furcations)))
     except MeshError:
         return mesh(edit.model, params, progress)
-    return MeshResult(meshed, _corrections(parts), params, time.perf_counter() - start, parts=parts)
+    cache = dict(previous.quality_cache)
+    return MeshResult(meshed, _corrections(parts, cache), params, time.perf_counter() - start, parts=parts,
+                      quality_cache=cache)
 
 
 # ----------------------------------------------------------------- exporting

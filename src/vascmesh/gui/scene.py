@@ -496,6 +496,10 @@ class Scene:
             self.model_labels.set([r["position"] for r in records], [r["label"] for r in records])
         self.set_visible("model_labels", angles)
 
+    def show_sections(self, model) -> None:
+        """Redraw the furcations' cross sections (after an edit rebuilt some furcations)."""
+        self.model_sections.set(views.model_sections(model), _rgb("section"))
+
     def _show_controls(self, model, selected_control=None):
         controls = views.control_points(model)
         self._control_offsets = np.asarray(controls.field_data["offsets"])
