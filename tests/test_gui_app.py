@@ -193,8 +193,8 @@ def test_change_lambda_by_key(gui):
     page.focus("#view-wrap")
     for _ in range(6):
         page.keyboard.press("+")
-    state = server.wait(lambda s: s["lambda_s"] > 30 * max(lambda0, 1e-4), what="lambda_s up")
-    assert state["lambda_s"] == pytest.approx(max(lambda0, 1e-4) * 2 ** 6, rel=1e-9)
+    expected = max(lambda0, 1e-4) * 2 ** 6  # six presses, each x 2
+    state = server.wait(lambda s: abs(s["lambda_s"] - expected) <= 1e-9 * expected, what="lambda_s x 64")
     assert state["lambda_r"] == pytest.approx(lambda_r0, rel=1e-9)  # only the checked lambda
     assert np.abs(np.array(state["selected_curve"]) - curve0).max() > 0.01  # the curve moved
     G.settle(page)

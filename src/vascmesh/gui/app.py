@@ -133,6 +133,9 @@ class VascmeshApp:
         self._build_ui()
         self._bind_changes()
         _Interaction(self)
+        # the page resizes the view (and halves it during interactions): publish a frame of
+        # the new size at once rather than waiting for the protocol's threaded encoder
+        self.scene.render_window.AddObserver("WindowResizeEvent", lambda *_: self._later(0.02, self._push))
         self.ctrl.on_server_ready.add(self._on_ready)
         self.ctrl.on_server_bind.add(self._bind_routes)
         if key_message:
