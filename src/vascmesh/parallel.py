@@ -91,10 +91,17 @@ def blas_threads(limit: int = 1):
 
 
 def _start_worker() -> None:
+    import warnings
+
     from threadpoolctl import threadpool_limits
 
     global _WORKER_LIMITS
     _WORKER_LIMITS = threadpool_limits(limits=1)
+    # A forked worker must not write to stderr: the parent may hold its lock at the fork
+    # (the CLI's progress bar draws from a thread), and the worker would wait on it
+    # forever. The parts report through their results; numpy's floating-point warnings
+    # (degenerate cells, already flagged by their quality) are the only other output.
+    warnings.simplefilter("ignore", RuntimeWarning)
 
 
 def _run(index: int):

@@ -54,6 +54,7 @@ import hashlib
 import itertools
 import json
 import math
+import multiprocessing
 import re
 import time
 import traceback
@@ -499,9 +500,13 @@ def run_variant(spec: dict) -> dict:
     """
     import contextvars
 
+    from vascmesh.parallel import blas_threads
+
     # the variant commits its own files at once, even inside a CLI output transaction
-    # (a study must stay resumable if it is stopped half way)
-    return contextvars.Context().run(_run_variant, spec)
+    # (a study must stay resumable if it is stopped half way); one BLAS thread, as many
+    # variants run side by side as there are cores
+    with blas_threads(1):
+        return contextvars.Context().run(_run_variant, spec)
 
 
 def _run_variant(spec: dict) -> dict:
@@ -679,8 +684,9 @@ def _as_study(study) -> Study:
 
 
 def _client(client, workers: int | None):
-    """(client, cluster to close or None): a LocalCluster when ``client`` is None, a Client
-    connected to the address when it is a string, else ``client`` itself."""
+    """(client, what to close afterwards): a LocalCluster of ``workers`` single-threaded
+    processes when ``client`` is None, a Client connected to the scheduler address when it
+    is a string, else ``client`` itself (left open: it is the caller's)."""
     from dask.distributed import Client
 
     if client is None:
@@ -689,11 +695,28 @@ def _client(client, workers: int | None):
         from vascmesh.parallel import resolve_workers
 
         n = resolve_workers(workers)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
-        return Client(cluster), cluster
+        import dask
+
+        # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 in its workers, which turns off
+        # glibc's dynamic mmap threshold: every work array over 128 KiB is then mapped and
+        # unmapped again, and a variant cost 3x the CPU of the same variant run serially
+        # (20 ICA variants: 50 s instead of 17 s). The statistical profiler (a stack sample
+        # every 10 ms) is off too. Other clusters: start their workers the same way.
+        settings = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                    "distributed.worker.profile.enabled": False}
+        # Forked workers start in 1 s (they inherit this process's imports) instead of 5 s
+        # spawned ones that import numpy, scipy, dask and vascmesh again: most of a short
+        # study's overhead on the cluster. (The progress bar starts after them.)
+        if "fork" in multiprocessing.get_all_start_methods():
+            settings["distributed.worker.multiprocessing-method"] = "fork"
+        with dask.config.set(settings):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        made = Client(cluster)
+        return made, [made, cluster]
     if isinstance(client, str):
-        return Client(client), None
-    return client, None
+        made = Client(client)
+        return made, [made]
+    return client, []
 
 
 class _Bar:
@@ -761,17 +784,22 @@ def run(study, client=None, workers: int | None = None, serial: bool = False, pr
         else:
             todo.append(spec)
     skipped = len(specs) - len(todo)
+    on_dask = bool(todo) and not serial
+    # the cluster first: its workers fork from this process before the bar's thread starts
+    dask_client, to_close = _client(client, workers) if on_dask else (None, [])
     bar = _Bar(progress and bool(todo), len(todo),
                f"{len(todo)} variant(s) of {study.network.name}" + (f" ({skipped} done before)" if skipped else ""))
     try:
-        if serial or not todo:
+        if on_dask:
+            _run_on_dask(todo, rows, dask_client, bar)
+        else:
             for spec in todo:
                 rows[spec["index"]] = run_variant(spec)
                 bar.advance()
-        else:
-            _run_on_dask(todo, rows, client, workers, bar)
     finally:
         bar.close()
+        for thing in to_close:
+            thing.close()
     columns = _columns(study, rows)
     table_path = write_table(rows, columns, study.output / "results.csv")
     plot_path = plot_table(rows, study, study.output / "results.png")
@@ -779,27 +807,21 @@ def run(study, client=None, workers: int | None = None, serial: bool = False, pr
                       seconds=time.perf_counter() - start)
 
 
-def _run_on_dask(todo: list, rows: list, client, workers, bar) -> None:
+def _run_on_dask(todo: list, rows: list, client, bar) -> None:
     from dask.distributed import as_completed
 
-    client, cluster = _client(client, workers)
-    try:
-        keys = [f"vascmesh-variant-{spec['key'][:16]}-{spec['index']}" for spec in todo]
-        futures = client.map(run_variant, todo, key=keys, pure=False)
-        index_of = {f.key: spec["index"] for f, spec in zip(futures, todo)}
-        spec_of = {f.key: spec for f, spec in zip(futures, todo)}
-        for future in as_completed(futures):
-            i = index_of[future.key]
-            try:
-                rows[i] = future.result()
-            except Exception as exc:  # noqa: BLE001 -- a worker lost (killed, out of memory): that row fails
-                spec = spec_of[future.key]
-                rows[i] = {"variant": spec["name"], "status": "failed", **spec["params"], "error": _one_line(exc)}
-            bar.advance()
-    finally:
-        if cluster is not None:
-            client.close()
-            cluster.close()
+    keys = [f"vascmesh-variant-{spec['key'][:16]}-{spec['index']}" for spec in todo]
+    futures = client.map(run_variant, todo, key=keys, pure=False)
+    index_of = {f.key: spec["index"] for f, spec in zip(futures, todo)}
+    spec_of = {f.key: spec for f, spec in zip(futures, todo)}
+    for future in as_completed(futures):
+        i = index_of[future.key]
+        try:
+            rows[i] = future.result()
+        except Exception as exc:  # noqa: BLE001 -- a worker lost (killed, out of memory): that row fails
+            spec = spec_of[future.key]
+            rows[i] = {"variant": spec["name"], "status": "failed", **spec["params"], "error": _one_line(exc)}
+        bar.advance()
 
 
 def read_table(path) -> list[dict]:
