@@ -19,9 +19,9 @@ as one Dask task::
     plot: [sj_min, hexahedra, inlet_pressure_pa]          # metrics plotted against each axis
 
 Edits use the branch ids of the loaded (conditioned) base network, those ``vascmesh edit``
-takes (:func:`vascmesh.edit.branch_angles` lists each furcation's branches): rotations (:func:`vascmesh.edit.rotate_branch`, about ``axis`` or the normal
-of the branch's plane with its parent) and radius scales
-(:func:`vascmesh.edit.scale_branch_radius`) first, removals
+takes (:func:`vascmesh.edit.branch_angles` lists each furcation's branches): rotations
+(:func:`vascmesh.edit.rotate_branch`, about ``axis`` or the normal of the branch's plane
+with its parent) and radius scales (:func:`vascmesh.edit.scale_branch_radius`) first, removals
 (:func:`vascmesh.edit.remove_branch`, which renumbers branches) last.
 
 Outputs, in the study's output folder: ``variants/<name>/`` per variant (``mesh.vtu``
@@ -40,7 +40,9 @@ process per core, one BLAS thread each) by default, or any Dask cluster given as
 ``Client`` or a scheduler address (``tcp://HOST:PORT``; a SLURM, PBS or Kubernetes
 cluster is started with dask-jobqueue / dask-kubernetes as their documentation shows,
 then passed here). The workers read the network and write the variants' folders
-themselves, so on a remote cluster both paths must be on a file system they share.
+themselves, so on a remote cluster both paths must be on a file system they share; start
+its workers without Dask's ``MALLOC_TRIM_THRESHOLD_`` (config
+``distributed.nanny.pre-spawn-environ``), which triples a variant's CPU time.
 
 >>> from vascmesh import sweep
 >>> table = sweep.run("study.yaml")                        # doctest: +SKIP
