@@ -11,7 +11,7 @@ import pytest
 from vascmesh.mesh import smoothing
 from vascmesh.mesh.quality import scaled_jacobian, swept_scaled_jacobian
 from vascmesh.mesh.section import ogrid_template
-from vascmesh.mesh.tube import ray_exit
+from vascmesh.mesh.tube import cross, ray_exit
 from vascmesh.model.geometry import HermiteTube
 
 CORNERS = (smoothing._CORNER, smoothing._XI, smoothing._ETA, smoothing._ZETA)
@@ -135,3 +135,12 @@ def test_ray_exit_of_a_chain_of_spheres(seed):
     # every exit point lies on the union's boundary
     gap = np.min(np.linalg.norm(ends[:, None] - centers[None], axis=2) - radii[None], axis=1)
     assert np.all(np.abs(gap) < 1e-9)
+
+
+def test_tube_cross_equals_numpy_cross():
+    rng = np.random.default_rng(5)
+    for shape in ((50, 3), (4, 6, 3)):
+        a, b = rng.normal(size=shape), rng.normal(size=shape)
+        assert np.array_equal(cross(a, b), np.cross(a, b))
+    axis, vectors = rng.normal(size=3), rng.normal(size=(20, 3))  # broadcast
+    assert np.array_equal(cross(axis, vectors), np.cross(axis, vectors))

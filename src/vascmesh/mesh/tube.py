@@ -15,6 +15,20 @@ from vascmesh.mesh.frames import rotation_minimizing_frames
 TUBE_SAMPLES = 129
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross(a, b)`` of (..., 3) arrays, component by component: the same operations
+    (``a1 b2 - a2 b1``, ...) without np.cross's axis handling, which costs more than the
+    arithmetic on the blocks' (n, 3) arrays (27 000 calls per whole-brain mesh)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
+
+
 class TubeFrame:
     """A daughter tube sampled once: centres, radii, tangents and a rotation-minimizing frame."""
 
@@ -36,7 +50,7 @@ class TubeFrame:
         tangent = unit(self.curve.evaluate(flat, derivative=1)[:, :3])
         u = np.stack([np.interp(flat, self.tau, self.u[:, i]) for i in range(3)], axis=1)
         u = unit(u - np.einsum("ni,ni->n", u, tangent)[:, None] * tangent)
-        w = np.cross(tangent, u)
+        w = cross(tangent, u)
         shape = np.shape(tau)
         return (xyzr[:, :3].reshape(shape + (3,)), xyzr[:, 3].reshape(shape),
                 u.reshape(shape + (3,)), w.reshape(shape + (3,)))
@@ -77,7 +91,7 @@ class TubeFrame:
             best_d2 = np.where(better, d2, best_d2)
         tau = best_tau
         c, r, u, w = self.frame(tau)
-        t = np.cross(u, w)
+        t = cross(u, w)
         d = points - c
         return np.stack([tau, np.einsum("ki,ki->k", d, u) / r, np.einsum("ki,ki->k", d, w) / r,
                          np.einsum("ki,ki->k", d, t) / r], axis=1)
@@ -136,7 +150,7 @@ def tube_path(tube, start, xy, rho, s):
     xy_mid = xy_mid * factor[..., None]
     z = (1 - s) ** 2 * start[None, :, 3]
     c, r, u, w = tube.frame(tau)
-    t = np.cross(u, w)
+    t = cross(u, w)
     return c + r[..., None] * (xy_mid[..., :1] * u + xy_mid[..., 1:] * w + z[..., None] * t)
 
 
