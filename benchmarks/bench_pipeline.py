@@ -15,7 +15,16 @@ Run by hand (one case per process for honest peak memory):
 - ``--blas``: the ICA fit with one BLAS thread and with OpenBLAS's default pool (CPU and
   wall): on a loaded machine the default pool costs several times the CPU (issue 11).
 
-Targets and figures: see the closing note of issue 15.
+Measured (this 2-core machine shared with other sessions, load average 4-7, so wall
+times are not a machine's own; CPU seconds are):
+
+- BraVa P1 CLI end to end, 20.6 M hexahedra: 74.8 s CPU, 2.30 GB, 157 s wall before
+  issue 15's work; 62.1 s CPU, 2.27 GB with ``--workers 1`` and 64.6 s CPU, 2.31 GB with
+  ``--workers 2`` after it (64.3 s for the same model code without the kernel speed-ups;
+  the second core was never free, so the wall stayed at 128-135 s).
+- ICA CLI end to end: 4.4 s CPU before (default BLAS pool), 2.6-2.9 s after (of which
+  ~1.1 s importing the command line).
+- ICA fit: 0.09 s CPU with one BLAS thread, 0.99 s with OpenBLAS's default pool of 2.
 """
 
 from __future__ import annotations

@@ -7,6 +7,11 @@ Run by hand: ``.venv/bin/python benchmarks/bench_sweep.py [--variants 20] [--wor
 the cluster's time includes starting and closing it. Prints the wall and CPU seconds of
 each run, their ratio, whether the tables (without the timing columns) are equal, and
 the variants that failed.
+
+Measured (2-core machine shared with other sessions): serial 29.9 s wall, 19.6 s CPU; the
+2-worker LocalCluster 29.2 s wall, 22.0 s CPU, the same table (the second core was
+never free; before the cluster's workers were started without Dask's
+MALLOC_TRIM_THRESHOLD_ the same 20 variants cost 50 s of worker CPU instead of 19 s).
 """
 
 from __future__ import annotations
