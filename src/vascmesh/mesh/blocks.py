@@ -43,8 +43,9 @@ class NodeStore:
             start += n
 
 
-def block_cells(block, template):
-    """The block's own node store, hexahedra (local ids), fixed and wall node masks.
+def block_cells(block, template, crease_on_wall: bool = False):
+    """The block's own node store, hexahedra (local ids), fixed and wall node masks
+    (``crease_on_wall``: the separation surface's wall nodes counted as wall too).
 
     Returns
     -------
@@ -65,7 +66,8 @@ def block_cells(block, template):
     # thin, and letting the optimisation round it off is what lifts them (an apex
     # smoothing; the crease is a line of the surface, so it stays within a fraction of a
     # cell of it).
-    wall[np.asarray(ids.get("crease", []), dtype=np.int64)] = False
+    if not crease_on_wall:
+        wall[np.asarray(ids.get("crease", []), dtype=np.int64)] = False
     fixed = np.zeros(store.count, dtype=bool)
     fixed[ids["inlet"]] = True
     for out in ids["outlets"].values():
@@ -119,3 +121,56 @@ def optimise_furcation_block(block, tubes, template) -> None:
 def all_tubes(block, tubes) -> list:
     """The real tubes and those of every sub-block (virtual group tubes, group tubes)."""
     return list(tubes) + block.all_tubes()
+
+
+#: hexahedron edges (VTK order)
+_HEX_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
+
+
+def relax_skewness(block, template, max_skewness: float, min_quality: float, iterations: int = 8) -> bool:
+    """Lower a block's face skewness (checkMesh's) by Laplacian steps of its interior nodes.
+
+    The node optimisation raises the worst scaled Jacobians but does not see skewness: at
+    a bifurcation's fold the first cells of a daughter can be well shaped and still have
+    faces whose centre sits far from the line between their cells' centres (checkMesh
+    fails at 4).  Each step moves the nodes off the wall, the crease and the shared
+    sections toward the mean of their edge neighbours (by 1/2, 1/4 or 1/10), and is kept
+    only when the largest skewness falls and the minimum scaled Jacobian stays at or
+    above ``min(min_quality, its value before)``; stops under ``max_skewness`` or when no
+    step helps.  In place; returns whether the block changed.
+    """
+    from vascmesh.mesh.quality import scaled_jacobian
+    from vascmesh.mesh.solver_quality import solver_quality
+
+    store, hexes, fixed, wall = block_cells(block, template, crease_on_wall=True)
+    pts = store.points()
+    free = ~fixed & ~wall
+    if not free.any():
+        return False
+    edges = np.unique(np.sort(hexes[:, _HEX_EDGES].reshape(-1, 2), axis=1), axis=0)
+    degree = np.bincount(edges.ravel(), minlength=pts.shape[0])
+    skew = solver_quality(pts, hexes).max_skewness
+    worst = float(scaled_jacobian(pts, hexes).min())
+    floor = min(min_quality, worst)
+    changed = False
+    for _ in range(iterations):
+        if skew < max_skewness:
+            break
+        neighbours = np.zeros_like(pts)
+        for k in range(3):
+            neighbours[:, k] = (np.bincount(edges[:, 0], weights=pts[edges[:, 1], k], minlength=pts.shape[0])
+                                + np.bincount(edges[:, 1], weights=pts[edges[:, 0], k], minlength=pts.shape[0]))
+        step = neighbours / np.maximum(degree, 1)[:, None] - pts
+        for w in (0.5, 0.25, 0.1):
+            trial = pts.copy()
+            trial[free] += w * step[free]
+            trial_skew = solver_quality(trial, hexes).max_skewness
+            trial_worst = float(scaled_jacobian(trial, hexes).min())
+            if trial_skew < skew - 1e-3 and trial_worst >= floor:
+                pts, skew, changed = trial, trial_skew, True
+                break
+        else:
+            break
+    if changed:
+        store.write_back(pts)
+    return changed

@@ -211,7 +211,7 @@ def _describe(kind, options, before, after):
 #: is built in full (the node optimisation lifts a block's minimum by 0.05-0.3)
 ROUGH_MARGIN = 0.15
 #: at most this many trials of one furcation are built in full (with the optimisation)
-FULL_TRIALS = 3
+FULL_TRIALS = 4
 
 
 def _rough_part(fid, furcation, template, density):
@@ -244,7 +244,12 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             continue
         departures[len(rough_trials)] = own
         rough_trials.append((rough.rank(), kind, options, edit))
-        if len(full) >= FULL_TRIALS or (rough.n_bad and rough.min_quality < target - ROUGH_MARGIN):
+        best_full = min((item[0] for item in full), default=None)
+        promising = not (rough.n_bad and rough.min_quality < target - ROUGH_MARGIN)
+        # a rung is built in full when it looks close, or when every full build so far
+        # still has inverted cells and this one looks better than the original block
+        hopeless = best_full is not None and best_full[0] > 0 and rough.rank() < part.rank()
+        if len(full) >= FULL_TRIALS or not (promising or hopeless):
             continue
         outcome = _full_trial(edit, fid, template, density, parts, target)
         if outcome is None:

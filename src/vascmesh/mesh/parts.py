@@ -24,7 +24,7 @@ import numpy as np
 from vascmesh.errors import MeshError
 from vascmesh.geometry import any_perpendicular
 from vascmesh.limits import check_mesh_parameters
-from vascmesh.mesh.blocks import NodeStore, optimise_furcation_block
+from vascmesh.mesh.blocks import NodeStore, optimise_furcation_block, relax_skewness
 from vascmesh.mesh.frames import rotate_about, rotation_minimizing_frames, signed_angle
 from vascmesh.mesh.furcation import furcation_block
 from vascmesh.mesh.quality import swept_scaled_jacobian
@@ -45,9 +45,13 @@ FURCATION_REPAIRS = (
 )
 
 #: a block passes when its faces stay under these (checkMesh fails at skewness 4 and
-#: warns at 70 degrees of non-orthogonality: a margin for the faces it shares with vessels)
-MAX_SKEWNESS = 3.5
-MAX_NON_ORTHOGONALITY = 65.0
+#: counts an error at 90 degrees of non-orthogonality (70: a warning); a margin for the faces
+#: a block shares with its vessels)
+MAX_SKEWNESS = 3.9
+MAX_NON_ORTHOGONALITY = 80.0
+
+#: the skewness relaxation keeps the minimum scaled Jacobian at or above this (or what it was)
+OPTIMISE_TARGET_FLOOR = 0.3
 
 #: blocks whose unoptimised construction already reaches this minimum scaled Jacobian
 #: skip the (costly) node optimisation.
@@ -118,9 +122,13 @@ class FurcationPart:
         quality = [swept_scaled_jacobian(points[rows], template.quads) for rows in sweeps]
         hexes = np.concatenate([np.concatenate([rows[:-1][:, template.quads], rows[1:][:, template.quads]],
                                                axis=2).reshape(-1, 8) for rows in sweeps])
+        interface = np.zeros(points.shape[0], dtype=bool)
+        interface[np.asarray(ids["inlet"])] = True
+        for out in ids["outlets"].values():
+            interface[np.asarray(out)] = True
         return cls(furcation, block, points, sweeps, np.asarray(ids["inlet"]),
                    {j: np.asarray(v) for j, v in ids["outlets"].items()}, quality,
-                   solver_quality(points, hexes), repair)
+                   solver_quality(points, hexes, interface), repair)
 
     @property
     def n_cells(self) -> int:
@@ -248,6 +256,9 @@ def build_furcation(fid: int, furcation, template, density: float) -> FurcationP
                 best, kept = candidate, name
             if best.n_bad == 0:
                 break
+    if best.solver is not None and best.solver.max_skewness >= MAX_SKEWNESS:
+        if relax_skewness(best.block, template, MAX_SKEWNESS, OPTIMISE_TARGET_FLOOR):
+            best = FurcationPart.of(fid, best.block, template, kept)
     best.repair = kept
     best.seconds = time.process_time() - t0
     return best

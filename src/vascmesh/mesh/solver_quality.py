@@ -71,13 +71,16 @@ def _face_geometry(points, quads):
     return centre, 0.5 * sum_n
 
 
-def solver_quality(points: np.ndarray, hexahedra: np.ndarray) -> SolverQuality:
+def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndarray | None = None) -> SolverQuality:
     """checkMesh's skewness, non-orthogonality and face-pyramid checks on hexahedra.
 
     Parameters
     ----------
     points : (P, 3) coordinates (any unit).
     hexahedra : (H, 8) node indices, VTK order, right-handed.
+    interface : optional (P,) bool, nodes of the sections a part shares with its
+        neighbours: an outer face made of them only is an internal face of the whole mesh
+        (its skewness needs the neighbour's cell), not a wall, and is left out.
 
     Returns
     -------
@@ -129,6 +132,8 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray) -> SolverQuality:
         return mag_sv / fd
 
     internal_skew = skew(first, f_c, f_a, d, cc[own], 0.2)
+    if interface is not None:
+        boundary &= ~np.asarray(interface, dtype=bool)[quads].all(axis=1)
     b_ids = np.flatnonzero(boundary)
     b_c, b_a = fc[b_ids], fa[b_ids]
     b_own = owner_cell[b_ids]
