@@ -26,6 +26,7 @@ replaces the n_lambda solves of a grid search.  The final fit at the chosen lamb
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -377,25 +378,32 @@ def _bounded_fit(problem, P, lam, max_kr, tolerance_radii, pieces):
     return attempt(i)
 
 
-_BASIS_CACHE: dict = {}
-
-
 def basis_derivatives(knots: np.ndarray, samples_per_span: int = 8):
     """Sample parameters (S,) and the (S, K) basis matrices of the value, first and second
-    derivative there, ``samples_per_span`` per knot span (cached per knot vector: the
-    clamped uniform knots depend only on K)."""
-    key = (knots.shape[0], samples_per_span, knots.tobytes())
-    hit = _BASIS_CACHE.get(key)
-    if hit is None:
-        K = knots.shape[0] - DEGREE - 1
-        spans = K - DEGREE
-        u = np.linspace(0.0, 1.0, spans * samples_per_span + 1)
-        eye = BSpline(knots, np.eye(K), DEGREE, extrapolate=False)
-        hit = (u, eye(u), eye.derivative(1)(u), eye.derivative(2)(u))
-        if len(_BASIS_CACHE) > 256:
-            _BASIS_CACHE.clear()
-        _BASIS_CACHE[key] = hit
-    return hit
+    derivative there, ``samples_per_span`` per knot span (read-only arrays)."""
+    K = knots.shape[0] - DEGREE - 1
+    if knots.shape[0] == K + DEGREE + 1 and np.array_equal(knots, clamped_knots(K)):
+        return _uniform_basis(K, int(samples_per_span))
+    return _basis(knots, samples_per_span)
+
+
+def _basis(knots: np.ndarray, samples_per_span: int):
+    K = knots.shape[0] - DEGREE - 1
+    spans = K - DEGREE
+    u = np.linspace(0.0, 1.0, spans * samples_per_span + 1)
+    eye = BSpline(knots, np.eye(K), DEGREE, extrapolate=False)
+    out = (u, eye(u), eye.derivative(1)(u), eye.derivative(2)(u))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+@functools.lru_cache(maxsize=256)
+def _uniform_basis(n_control: int, samples_per_span: int):
+    # A memo of a pure function of two integers (the fitted vessels' clamped uniform knots
+    # depend only on K), keyed by value and returning read-only arrays: safe to share
+    # between models, sessions and threads, unlike the id()-keyed caches it replaces.
+    return _basis(clamped_knots(n_control), samples_per_span)
 
 
 def curvature_radius_product(knots: np.ndarray, control_points: np.ndarray, samples_per_span: int = 8):
