@@ -277,15 +277,18 @@ def mesh_and_rotate(server, page, seconds=4.0, gap_ms=30):
                                  "lod_faces": times["lod_faces"], "window": times["window_size"]}}
 
 
-def control_point_remesh(server, page, network, timeout=900):
-    """Drag a control point (mesh shown); time from the release to the remeshed frame."""
+def control_point_remesh(server, page, network, timeout=120):
+    """Drag a control point (mesh shown); time from the release (the page's pointer-up) to the
+    page showing the first frame the server published after remeshing the touched parts
+    (the server's trace, ``VASCMESH_GUI_TRACE``, gives the remesh and frame times; the
+    clocks are the same machine's)."""
     page.click("#cb-show_model")
     page.click("#mode-model")
     server.wait(lambda s: s["mode"] == "model" and s["panes"]["show_model"])
     page.click("#cb-model_controls")
     G.settle(page)
-    state = server.state()
-    n_vessels = state["n_vessels"]
+    origin = page.evaluate("performance.timeOrigin")
+    n_vessels = server.state()["n_vessels"]
     for vessel in range(n_vessels):
         out = server.project(control=[f"{vessel}:2"])
         start = G.to_page(page, out["control"][0], out["window_size"])
@@ -294,17 +297,29 @@ def control_point_remesh(server, page, network, timeout=900):
                 box["y"] + 40 < start[1] < box["y"] + box["height"] - 40):
             continue
         before = server.state()["history_length"]
-        t_mesh = server.state()["timings"].get("mesh")
+        page.evaluate("window.__moves = []")
         G.drag(page, start, (start[0] + 12, start[1] - 8), steps=8, pause_ms=60)
-        released = time.perf_counter()
-        state = server.state()
+        state = server.wait(lambda s: not s["dragging"], what="the release")
         if state["history_length"] == before:
             continue
-        state = server.wait(lambda s: not s["mesh_busy"] and s["timings"].get("mesh") != t_mesh,
-                            timeout=timeout, what="the remesh")
-        seconds = time.perf_counter() - released
-        return {"vessel": state["selected_control"], "release_to_remeshed_s": round(seconds, 2),
-                "server_remesh_s": round(state["timings"]["mesh"], 2), "incremental": False}
+        server.wait(lambda s: s["timings"].get("remesh_parts") is not None and not s["mesh_busy"], timeout=timeout)
+        page.wait_for_timeout(2000)
+        ups = [m for m in page.evaluate("window.__moves") if len(m) == 4]
+        loads = [(origin + f) / 1000 for f in page.evaluate("window.__frames")]
+        trace = [line.split() for line in server.log().splitlines() if line.startswith("trace ")]
+        remeshed = [float(t[3]) for t in trace if t[1] == "remeshed"]
+        frames = [float(t[2]) for t in trace if t[1] == "frame"]
+        if not ups or not remeshed:
+            return {"error": "no release or no remesh in the trace"}
+        up = (origin + ups[-1][0]) / 1000
+        done = remeshed[-1]
+        first = next((f for f in frames if f > done), None)
+        shown = next((t for t in loads if first is not None and t > first), None)
+        state = server.state()
+        return {"vessel": state["selected_control"], "server_remesh_parts_s": round(state["timings"]["remesh_parts"], 3),
+                "release_to_remeshed_s": round(done - up, 3),
+                "release_to_frame_published_s": round(first - up, 3) if first else None,
+                "release_to_frame_shown_s": round(shown - up, 3) if shown else None}
     return {"error": "no control point in view"}
 
 
@@ -436,6 +451,9 @@ def main():
     source = work / args.network.name
     shutil.copy(args.network, source)
     start = time.perf_counter()
+    import os
+
+    os.environ["VASCMESH_GUI_TRACE"] = "1"  # the server prints its remesh and frame times
     server = G.GuiServer(work, source, extra=["--new"], timeout=180)
     results["server_start_s"] = round(time.perf_counter() - start, 1)
     try:
@@ -464,22 +482,24 @@ def main():
                 print("mesh", json.dumps(results["mesh"]), flush=True)
                 results["remesh"] = control_point_remesh(server, page, network)
                 print("remesh", json.dumps(results["remesh"]), flush=True)
-                if not args.no_local:
-                    page.click("#drawer .v-expansion-panel-title >> nth=0")
-                    page.evaluate("window.trame.state.set('export_kind', 'wall_vtp')")
-                    page.wait_for_timeout(300)
-                    page.fill("#export-name", "wall.vtp")
-                    page.click("#btn-export")
-                    page.wait_for_function("(window.trame.state.get('last_export') || '').startsWith('wall.vtp')",
-                                           timeout=300_000)
-                    results["local_view"] = local_view(browser, work / "wall.vtp")
+            page.close()
+            server.stop()
+            if not args.no_mesh and not args.no_local:
+                from vascmesh.export import write_mesh
+                from vascmesh.gui import engine
+
+                wall = work / "wall.vtp"
+                result = engine.mesh(engine.fit(network), engine.MeshParams(24, 0.5))
+                write_mesh(result.mesh, wall, allow_invalid=True)
+                results["local_view"] = local_view(browser, wall)
+                print("local_view", json.dumps(results["local_view"]), flush=True)
             browser.close()
     finally:
         server.stop()
     targets = {"drag round trip median <= 150 ms": results.get("drag", {}).get("round_trip_ms", {}).get("median"),
                "rotate key to frame <= 300 ms": results.get("rotate", {}).get("key_to_frame_ms", {}).get("median"),
                "mesh fps while rotating >= 10": results.get("mesh", {}).get("fps_while_rotating"),
-               "refit + remesh visible <= 0.5 s": results.get("remesh", {}).get("release_to_remeshed_s"),
+               "refit + remesh visible <= 0.5 s": results.get("remesh", {}).get("release_to_frame_shown_s"),
                "local (vtk.js) mesh fps": results.get("local_view", {}).get("fps_while_rotating")}
     results["targets"] = targets
     if args.json:

@@ -48,6 +48,8 @@ MODEL_DELAY_S = 0.15
 CLICK_PX = 4.0
 #: faces of the mesh's level of detail (drawn while the camera moves)
 LOD_TARGET_FACES = 30_000
+#: seconds between the coarse frame after a remesh and the frame of the whole surface
+FULL_FRAME_DELAY_S = 0.15
 #: frames rendered during a camera motion or a drag have this fraction of the view's
 #: size (the browser scales them up): llvmpipe's cost is mostly per pixel for the splats
 #: and the JPEG encoding (BraVa P1, three panes: 78 ms at 910 x 680, 40 ms at half size)
@@ -548,7 +550,7 @@ class VascmeshApp:
             self.scene.set_interacting(True)
         self._draw_mesh()
         self._update_info()
-        self._push(now=quick)
+        self._push()
         self.timings["mesh_shown"] = time.perf_counter() - start
         if quick:
             self._full_frame_pending = True
@@ -558,7 +560,9 @@ class VascmeshApp:
                 if self.drag is None and not self._camera_moving:
                     self.scene.set_interacting(False)
                     self._push()
-            self._later(0.01, full)
+            # late enough for the coarse frame to leave the socket before the whole surface
+            # (0.4-0.6 s to render) holds the event loop
+            self._later(FULL_FRAME_DELAY_S, full)
         self._later(0.3, self.scene.prepare_level_of_detail)
         self.say(f"mesh: {quality['cells']:,} hexahedra, {self.mesh_surface.n_cells:,} boundary faces, "
                  f"scaled Jacobian min {quality['min']:.3f} mean {quality['mean']:.3f}, "
@@ -1783,7 +1787,9 @@ class _Interaction:
             app._cursor = xyz
             app._draw_cursor()
         app.timings["drag_step"] = time.perf_counter() - start
-        app._push(now=True)
+        # one frame once the queued events are handled: moves that arrive faster than
+        # frames render merge into one frame instead of piling up behind each other
+        app._push()
         app.timings["drag_frame"] = time.perf_counter() - start
         if TRACE:
             print(f"trace move {time.time():.3f} step {1000 * app.timings['drag_step']:.1f} ms "
