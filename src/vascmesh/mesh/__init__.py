@@ -6,9 +6,9 @@ per swept vessel); ``remesh(mesh, model_edit)`` rebuilds only the parts an edit 
 """
 
 from vascmesh.mesh import quality
-from vascmesh.mesh.build import build, build_with, remesh
+from vascmesh.mesh.build import build, build_with, remesh, remesh_parts
 from vascmesh.mesh.deform import deform_to_surface
 from vascmesh.mesh.hexmesh import HexMesh
 from vascmesh.mesh.parts import MeshOptions, MeshParts
 
-__all__ = ["build", "build_with", "remesh", "HexMesh", "MeshOptions", "MeshParts", "quality", "deform_to_surface"]
+__all__ = ["build", "build_with", "remesh", "remesh_parts", "HexMesh", "MeshOptions", "MeshParts", "quality", "deform_to_surface"]

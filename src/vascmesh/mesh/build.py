@@ -149,13 +149,47 @@ def build_with(model, options: MeshOptions, allow_invalid: bool = False, progres
     return _finish(model, parts, timings, allow_invalid, keep_parts)
 
 
-def remesh(previous: HexMesh, edit, allow_invalid: bool = True, progress=None) -> HexMesh:
-    """The mesh of ``edit.model``, rebuilding only what the edit touched.
+def remesh_parts(previous: MeshParts, edit, progress=None, timings: dict | None = None) -> MeshParts:
+    """The parts of ``edit.model``'s mesh, rebuilding only those the edit touched.
 
     The furcations in ``edit.furcations`` are rebuilt; the vessels in ``edit.vessels`` and
-    those joining a rebuilt furcation are swept again; every other part is reused.  The
-    result equals ``build(edit.model, <the same options>)`` bit for bit (each part is a
-    pure function of its inputs).
+    those joining a rebuilt furcation are swept again; every other part is reused (the
+    same objects).  Each part is a pure function of its inputs, so the parts equal those
+    of a full build of ``edit.model`` bit for bit.  No assembly: a viewer draws the parts,
+    :func:`vascmesh.mesh.assembly.assemble` joins them when a whole mesh is wanted.
+
+    Raises
+    ------
+    MeshError : the edit changed the number of furcations (build again).
+    """
+    model = edit.model
+    if len(model.furcations) != len(previous.furcations):
+        raise MeshError(f"the edit changed the furcations ({len(previous.furcations)} -> "
+                        f"{len(model.furcations)}): build the mesh again")
+    report = progress or (lambda stage, fraction: None)
+    timings = {"furcation blocks": 0.0, "vessel sweeps": 0.0} if timings is None else timings
+    parts = MeshParts(options=previous.options, template=previous.template, furcations=list(previous.furcations))
+    rebuilt = sorted(set(int(f) for f in edit.furcations))
+    for fid in rebuilt:
+        parts.furcations[fid] = build_furcation(fid, model.furcations[fid], parts.template, parts.options.density)
+        timings["furcation blocks"] = timings.get("furcation blocks", 0.0) + parts.furcations[fid].seconds
+    touched = set(int(v) for v in edit.vessels)
+    for fid in rebuilt:
+        f = model.furcations[fid]
+        touched |= {f.parent, *f.daughters}
+    for vid, part in previous.vessels.items():
+        if vid not in touched:
+            parts.vessels[vid] = part
+    timings.setdefault("vessel sweeps", 0.0)
+    _sweep_all(model, parts, touched, report, timings)
+    return parts
+
+
+def remesh(previous: HexMesh, edit, allow_invalid: bool = True, progress=None) -> HexMesh:
+    """The mesh of ``edit.model``, rebuilding only what the edit touched
+    (:func:`remesh_parts`, then one assembly).
+
+    The result equals ``build(edit.model, <the same options>)`` bit for bit.
 
     Parameters
     ----------
@@ -174,27 +208,9 @@ def remesh(previous: HexMesh, edit, allow_invalid: bool = True, progress=None) -
     MeshError : ``previous`` has no parts, the edit changed the number of furcations, or
         (without ``allow_invalid``) inverted cells.
     """
-    old = previous.parts
-    if old is None:
+    if previous.parts is None:
         raise MeshError("remesh needs a mesh built with keep_parts=True (its parts)")
-    model = edit.model
-    if len(model.furcations) != len(old.furcations):
-        raise MeshError(f"the edit changed the furcations ({len(old.furcations)} -> {len(model.furcations)}): "
-                        "build the mesh again")
-    report = progress or (lambda stage, fraction: None)
-    _check_tree(model)
+    _check_tree(edit.model)
     timings = {"furcation blocks": 0.0, "vessel sweeps": 0.0, "assembly": 0.0}
-    parts = MeshParts(options=old.options, template=old.template, furcations=list(old.furcations))
-    rebuilt = sorted(set(int(f) for f in edit.furcations))
-    for fid in rebuilt:
-        parts.furcations[fid] = build_furcation(fid, model.furcations[fid], parts.template, parts.options.density)
-        timings["furcation blocks"] += parts.furcations[fid].seconds
-    touched = set(int(v) for v in edit.vessels)
-    for fid in rebuilt:
-        f = model.furcations[fid]
-        touched |= {f.parent, *f.daughters}
-    for vid, part in old.vessels.items():
-        if vid not in touched:
-            parts.vessels[vid] = part
-    _sweep_all(model, parts, touched, report, timings)
-    return _finish(model, parts, timings, allow_invalid, keep_parts=True)
+    parts = remesh_parts(previous.parts, edit, progress, timings)
+    return _finish(edit.model, parts, timings, allow_invalid, keep_parts=True)

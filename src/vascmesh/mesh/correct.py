@@ -186,8 +186,7 @@ def _apply(model, fid, kind, options):
 
 def _quality_text(part) -> str:
     text = f"min scaled Jacobian {part.min_quality:.3f}"
-    if part.solver is not None:
-        text += f", max skewness {part.solver.max_skewness:.2f}"
+    text += f", max skewness {part.solver.max_skewness:.2f}"
     return text
 
 
@@ -243,12 +242,12 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
         except (EditError, ModelError, MeshError):
             continue
         departures[len(rough_trials)] = own
-        rough_trials.append((rough.rank(), kind, options, edit))
+        rough_trials.append((rough.cell_rank(), kind, options, edit))
         best_full = min((item[0] for item in full), default=None)
         promising = not (rough.n_bad and rough.min_quality < target - ROUGH_MARGIN)
         # a rung is built in full when it looks close, or when every full build so far
         # still has inverted cells and this one looks better than the original block
-        hopeless = best_full is not None and best_full[0] > 0 and rough.rank() < part.rank()
+        hopeless = best_full is not None and best_full[0] > 0 and rough.cell_rank() < part.cell_rank()
         if len(full) >= FULL_TRIALS or not (promising or hopeless):
             continue
         outcome = _full_trial(edit, fid, template, density, parts, target)

@@ -109,9 +109,10 @@ class FurcationPart:
     inlet: np.ndarray
     outlets: dict
     quality: list
-    solver: SolverQuality | None = None
     repair: str | None = None
     seconds: float = 0.0
+    quads: np.ndarray | None = field(default=None, repr=False)
+    _solver: SolverQuality | None = field(default=None, init=False, repr=False)
 
     @classmethod
     def of(cls, furcation: int, block, template, repair: str | None = None) -> "FurcationPart":
@@ -120,15 +121,27 @@ class FurcationPart:
         points = store.points()
         sweeps = [np.stack(rows) for rows in ids["sweeps"]]
         quality = [swept_scaled_jacobian(points[rows], template.quads) for rows in sweeps]
-        hexes = np.concatenate([np.concatenate([rows[:-1][:, template.quads], rows[1:][:, template.quads]],
-                                               axis=2).reshape(-1, 8) for rows in sweeps])
-        interface = np.zeros(points.shape[0], dtype=bool)
-        interface[np.asarray(ids["inlet"])] = True
-        for out in ids["outlets"].values():
-            interface[np.asarray(out)] = True
         return cls(furcation, block, points, sweeps, np.asarray(ids["inlet"]),
-                   {j: np.asarray(v) for j, v in ids["outlets"].items()}, quality,
-                   solver_quality(points, hexes, interface), repair)
+                   {j: np.asarray(v) for j, v in ids["outlets"].items()}, quality, repair, quads=template.quads)
+
+    @property
+    def solver(self) -> SolverQuality:
+        """checkMesh's skewness, non-orthogonality and face pyramids of the block's cells
+        (computed on first use: ~0.1 s for a block of 50 k cells), leaving out the
+        sections it shares with its vessels."""
+        if self._solver is None:
+            hexes = np.concatenate([np.concatenate([rows[:-1][:, self.quads], rows[1:][:, self.quads]],
+                                                   axis=2).reshape(-1, 8) for rows in self.sweeps])
+            interface = np.zeros(self.points.shape[0], dtype=bool)
+            interface[self.inlet] = True
+            for out in self.outlets.values():
+                interface[out] = True
+            self._solver = solver_quality(self.points, hexes, interface)
+        return self._solver
+
+    def cell_rank(self) -> tuple[int, float]:
+        """Sort key on the cells alone: (inverted cells, -min scaled Jacobian)."""
+        return self.n_bad, -self.min_quality
 
     @property
     def n_cells(self) -> int:
@@ -147,15 +160,14 @@ class FurcationPart:
         """Sort key: (inverted cells, face-pyramid errors, skewness over :data:`MAX_SKEWNESS`,
         -min scaled Jacobian): a block the solver rejects ranks below any it accepts."""
         s = self.solver
-        over = 0.0 if s is None else round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3)
-        return self.n_bad, 0 if s is None else s.pyramid_errors, over, -self.min_quality
+        return self.n_bad, s.pyramid_errors, round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3), -self.min_quality
 
     def passes(self, target: float) -> bool:
         """No inverted cell, minimum scaled Jacobian >= ``target``, and the solver's checks
         pass with a margin (skewness < :data:`MAX_SKEWNESS`, non-orthogonality <
         :data:`MAX_NON_ORTHOGONALITY`)."""
         return (self.n_bad == 0 and self.min_quality >= target
-                and (self.solver is None or self.solver.passes(MAX_SKEWNESS, MAX_NON_ORTHOGONALITY)))
+                and self.solver.passes(MAX_SKEWNESS, MAX_NON_ORTHOGONALITY))
 
 
 @dataclass(eq=False)
@@ -244,7 +256,7 @@ def build_furcation(fid: int, furcation, template, density: float) -> FurcationP
                 variants.append((FurcationPart.of(fid, construct(params), template, name), name, params))
             except MeshError:
                 continue
-    order = sorted(range(len(variants)), key=lambda i: variants[i][0].rank())
+    order = sorted(range(len(variants)), key=lambda i: variants[i][0].cell_rank())
     best, kept = variants[order[0]][0], variants[order[0]][1]
     if best.min_quality < OPTIMISE_BELOW:
         tried = [0] + [i for i in order[:2] if i != 0]
@@ -252,11 +264,11 @@ def build_furcation(fid: int, furcation, template, density: float) -> FurcationP
             rough, name, _ = variants[i]
             optimise_furcation_block(rough.block, furcation.tubes, template)
             candidate = FurcationPart.of(fid, rough.block, template, name)
-            if candidate.rank() < best.rank() or (i == order[0] and candidate.rank() <= rough.rank()):
+            if candidate.cell_rank() < best.cell_rank() or (i == order[0] and candidate.cell_rank() <= rough.cell_rank()):
                 best, kept = candidate, name
             if best.n_bad == 0:
                 break
-    if best.solver is not None and best.solver.max_skewness >= MAX_SKEWNESS:
+    if best.solver.max_skewness >= MAX_SKEWNESS:
         if relax_skewness(best.block, template, MAX_SKEWNESS, OPTIMISE_TARGET_FLOOR):
             best = FurcationPart.of(fid, best.block, template, kept)
     best.repair = kept

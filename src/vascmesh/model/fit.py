@@ -310,15 +310,7 @@ def _rebuild_furcations(model: NetworkModel, vessel_ids) -> list[int]:
         members = {g.parent, *g.internal, *(d for d, _ in g.daughters)}
         if members & wanted:
             touched.append(fid)
-    for fid in touched:
-        group = copy.copy(model.groups[fid])
-        model.groups[fid] = group
-        _own_vessels(model, [group.parent, *group.internal, *(d for d, _ in group.daughters)])
-        try:
-            model.furcations[fid] = build_group(model.vessels, group, fid, model.options, model.warnings,
-                                                warm_start=True)
-        except CutConflict:
-            model.warnings.append(f"furcation {fid}: parent vessel now too short for its cuts; cuts kept")
+    _rebuild_furcation_ids(model, touched)
     return touched
 
 
@@ -585,12 +577,40 @@ def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r
     w.control_points = P
     w.length_mm = float(vessel_arc(w)[1][-1])
     new.vessels[vessel] = w
-    touched = [vessel]
+    # A control point shapes the knot spans [knots[k], knots[k + degree + 1]]: a furcation
+    # at the vessel's start needs a rebuild only when they reach its outlet cut, one at its
+    # end only when they reach its inlet cut (a drag in the middle of a vessel moves no block).
+    lo, hi = float(v.knots[index]), float(v.knots[index + v.degree + 1])
+    ends = []
+    if v.upstream_furcation >= 0 and lo < v.t_start + 1e-12:
+        ends.append(v.upstream_furcation)
+    if v.downstream_furcation >= 0 and hi > v.t_end - 1e-12:
+        ends.append(v.downstream_furcation)
+    furcations = set(ends)
     if index == K - 1:
         _, downstream = _reconstrain_daughters(new, vessel)
-        touched += downstream
-    _rebuild_furcations(new, touched)
+        for d in downstream:
+            if new.vessels[d].downstream_furcation >= 0:
+                furcations.add(new.vessels[d].downstream_furcation)
+        for d in _daughters_of(new, vessel):
+            if new.vessels[d].upstream_furcation >= 0:
+                furcations.add(new.vessels[d].upstream_furcation)
+    _rebuild_furcation_ids(new, sorted(furcations))
     return _edit_record(model, new, f"move control point {index} of vessel {vessel}")
+
+
+def _rebuild_furcation_ids(model: NetworkModel, furcation_ids) -> None:
+    """Rebuild, in ``model`` (a copy), the furcations ``furcation_ids`` (warm start, no
+    merging), their groups and member vessels copied first."""
+    for fid in furcation_ids:
+        group = copy.copy(model.groups[fid])
+        model.groups[fid] = group
+        _own_vessels(model, [group.parent, *group.internal, *(d for d, _ in group.daughters)])
+        try:
+            model.furcations[fid] = build_group(model.vessels, group, fid, model.options, model.warnings,
+                                                warm_start=True)
+        except CutConflict:
+            model.warnings.append(f"furcation {fid}: parent vessel now too short for its cuts; cuts kept")
 
 
 def sample_model(model: NetworkModel, spacing_mm: float):

@@ -1,0 +1,96 @@
+"""Benchmark: the interactive core (issue 11) -- refit / remesh of the touched parts only.
+
+Run by hand: ``.venv/bin/python benchmarks/bench_interactive.py [ica|brava] [--nodes 48] [--density 0.25]``.
+
+For the network (the ICA, or BraVa P1 when ../shared/data is present) it meshes once at the
+given resolution (through ``vascmesh.pipeline``, parts kept), then times, in CPU seconds
+of this process (one BLAS thread):
+
+- moving one control point in the middle of a vessel and remeshing (``move_control_point``
+  + ``vascmesh.mesh.remesh_parts``: the parts a viewer redraws, no assembly of the whole
+  mesh), over several vessels (median and max);
+- the same for the last control point of a vessel with daughters (its furcation and the
+  daughters' first spans follow);
+- changing one vessel's smoothing (``refit_vessel`` with 10 x lambda_s) and remeshing;
+
+and checks each remeshed mesh against a full build of the edited model (bit for bit).
+Targets (issue 11): refit + remesh <= 0.3 s CPU on BraVa P1, <= 50 ms on the ICA.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "centerlines" / "vascularmd"
+CASES = {"ica": "example_centerline_ICA.swc", "brava": "P1_whole_brain_BraVa.swc"}
+
+
+def main() -> None:
+    from threadpoolctl import threadpool_limits
+
+    from vascmesh import pipeline
+    from vascmesh.mesh import build, remesh_parts
+    from vascmesh.mesh.assembly import assemble
+    from vascmesh.model import move_control_point, refit_vessel
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("case", nargs="?", default="ica", choices=sorted(CASES))
+    parser.add_argument("--nodes", type=int, default=48)
+    parser.add_argument("--density", type=float, default=0.25)
+    parser.add_argument("--samples", type=int, default=5)
+    parser.add_argument("--check", action="store_true", help="compare every remesh with a full build")
+    args = parser.parse_args()
+    path = DATA / CASES[args.case]
+    if not path.exists():
+        print(f"{path} not found")
+        return
+    with threadpool_limits(1):
+        t0 = time.process_time()
+        model = pipeline.fit(pipeline.load(path))
+        result = pipeline.mesh(model, nodes=args.nodes, density=args.density, allow_invalid=True, workers=1)
+        print(f"{args.case}: {result.mesh.n_cells} hexahedra, first mesh {time.process_time() - t0:.1f} s CPU, "
+              f"{len(result.corrections)} corrections")
+        rng = np.random.default_rng(0)
+        swept = [v for v in result.model.vessels if v.swept and v.control_points.shape[0] > 6]
+        order = rng.permutation(len(swept))[:args.samples]
+
+        def timed(make_edit):
+            times = []
+            for i in order:
+                v = swept[i]
+                t0 = time.process_time()
+                edit = make_edit(result.model, v)
+                parts = remesh_parts(result.mesh.parts, edit)  # what a viewer redraws
+                times.append(time.process_time() - t0)
+                if args.check:
+                    again = assemble(parts, edit.model.vessels)
+                    full = build(edit.model, nodes=args.nodes, density=args.density, allow_invalid=True)
+                    assert np.array_equal(full.points, again.points), "remesh differs from a full build"
+                    assert np.array_equal(full.hexahedra, again.hexahedra)
+            return np.median(times), max(times)
+
+        def mid(model, v):
+            k = v.control_points.shape[0] // 2
+            r = float(v.control_points[k, 3])
+            return move_control_point(model, v.id, k, xyz=v.control_points[k, :3] + [0.2 * r, 0.0, 0.0])
+
+        def end(model, v):
+            k = v.control_points.shape[0] - 1
+            return move_control_point(model, v.id, k, xyz=v.control_points[k, :3] + [0.1, 0.0, 0.0])
+
+        def smoothing(model, v):
+            return refit_vessel(model, v.id, lambda_s=10.0 * max(v.lambda_s, 1e-6))
+
+        for name, make in (("control point (middle)", mid), ("control point (end)", end),
+                           ("smoothing x 10", smoothing)):
+            med, worst = timed(make)
+            print(f"  {name:24s} refit + remesh: median {1000 * med:7.1f} ms CPU, max {1000 * worst:7.1f} ms"
+                  + ("  (each equal to a full build)" if args.check else ""))
+
+
+if __name__ == "__main__":
+    main()
