@@ -228,6 +228,52 @@ def test_mesh_in_background_with_quality_colours(gui):
     server.wait(lambda s: s["panes"]["show_data"], what="data back")
 
 
+def test_mesh_displays_and_quality_check(gui):
+    server, page = gui["server"], gui["page"]
+    assert server.state()["mesh_hexahedra"] > 0
+    page.click("#cb-show_data")
+    for display in ("wireframe", "section", "solid", "default"):
+        page.evaluate(f"window.trame.state.set('mesh_display', {display!r})")
+        state = server.wait(lambda s: s["mesh"]["display"] == display, what=f"display {display}")
+        assert state["visible"]["mesh_cut"] == (display == "section")
+    page.evaluate("window.trame.state.set('mesh_colour', 'check')")
+    server.wait(lambda s: s["mesh"]["colour"] == "check", what="check colours")
+    G.settle(page)
+    pixels = G.view_pixels(page).astype(np.int64)
+    plain = np.all(np.abs(pixels - [200, 205, 215]) < 40, axis=2)
+    assert np.mean(plain) > 0.01 and G.reddish_fraction(pixels.astype(np.uint8)) < 0.001  # valid mesh: no red
+    page.evaluate("window.trame.state.set('mesh_colour', 'quality')")
+    page.click("#cb-show_data")
+    server.wait(lambda s: s["panes"]["show_data"] and s["mesh"]["colour"] == "quality")
+
+
+def test_point_edits_by_key_and_resampling(gui):
+    server, page = gui["server"], gui["page"]
+    _set_mode(gui, "data")
+    n0 = server.state()["n_points"]
+    G.click(page, _point_on_page(gui, 12))
+    server.wait(lambda s: s["selected_point"] is not None, what="a point selected")
+    page.focus("#view-wrap")
+    page.keyboard.press("a")
+    state = server.wait(lambda s: s["n_points"] == n0 + 1, what="a point added")
+    assert state["pending"] == 0  # a click selects, it does not move the point
+    page.keyboard.press("Control+z")
+    server.wait(lambda s: s["n_points"] == n0, what="undo the added point")
+    G.click(page, _point_on_page(gui, 12))
+    server.wait(lambda s: s["selected_point"] is not None)
+    page.keyboard.press("Delete")
+    server.wait(lambda s: s["n_points"] == n0 - 1, what="the point deleted")
+    page.keyboard.press("Control+z")
+    server.wait(lambda s: s["n_points"] == n0, what="undo the deletion")
+    page.evaluate("window.trame.state.set('resample', 0.5)")
+    state = server.wait(lambda s: s["n_points"] < 0.7 * n0, what="resampled")
+    assert state["n_branches"] == 5
+    page.evaluate("window.trame.state.set('resample', 1.0)")
+    page.focus("#view-wrap")
+    page.keyboard.press("Control+z")
+    server.wait(lambda s: s["n_points"] == n0, what="undo the resampling")
+
+
 def test_reload_finds_the_session(gui):
     server, page = gui["server"], gui["page"]
     state = server.state()
@@ -239,6 +285,6 @@ def test_reload_finds_the_session(gui):
         assert after[key] == state[key]
     assert np.allclose(after["positions"], state["positions"])
     assert np.allclose(after["camera"]["position"], state["camera"]["position"])
-    assert page.locator("#mode-mesh").get_attribute("class").count("v-btn--active") == 1
+    assert "v-btn--active" in page.locator(f"#mode-{after['mode']}").get_attribute("class")  # the page's mode too
     pixels = G.view_pixels(page).astype(np.int64)
     assert np.mean((pixels[..., 1] > 120) & (pixels[..., 1] > pixels[..., 2] + 60)) > 0.01  # the mesh is back

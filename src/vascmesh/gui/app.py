@@ -1733,7 +1733,7 @@ class _Interaction:
                 point = scene.pick_data_point(x, y)
                 if point is not None:
                     depth = scene.world_to_display(scene.data_position(point))[0, 2]
-                    app.drag = {"kind": "point", "point": point, "depth": depth, "moved": False}
+                    app.drag = {"kind": "point", "point": point, "depth": depth, "moved": False, "at": (x, y)}
                     scene.set_interacting(True)
                     app.select_point(point)
                     app._update_info()
@@ -1768,6 +1768,8 @@ class _Interaction:
         start = time.perf_counter()
         x, y = self._position()
         scene = app.scene
+        if not drag.get("moved", True) and math.hypot(x - drag["at"][0], y - drag["at"][1]) < 1.0:
+            return  # the pointer has not left the pixel it pressed: a click, not a drag (yet)
         xyz = scene.display_to_world(x, y, drag["depth"])
         if drag["kind"] == "point":
             p = drag["point"]
