@@ -254,3 +254,24 @@ def test_remesh_parts_equal_the_cores_remesh(tree):
     assembled = second.mesh  # assembled on demand
     assert np.array_equal(assembled.points, core.points) and np.array_equal(assembled.hexahedra, core.hexahedra)
     assert second.quality()["cells"] == core.n_cells
+
+
+def test_engine_mesh_with_extensions_and_deformation(tree, tmp_path):
+    from vascmesh.export import write_mesh
+
+    model = engine.fit(tree)
+    plain = engine.mesh(model, engine.MeshParams(nodes=8, density=0.8))
+    extended = engine.mesh(model, engine.MeshParams(nodes=8, density=0.8, extensions_radii=3.0))
+    assert extended.model.options.get("flow_extensions_radii") == 3.0
+    assert extended.quality()["cells"] > plain.quality()["cells"]
+    wall = tmp_path / "wall.stl"
+    write_mesh(plain.mesh, wall)
+    deformed = engine.mesh(model, engine.MeshParams(nodes=8, density=0.8, deform_surface=str(wall), deform_max_mm=1.0))
+    assert deformed.parts is None and deformed.mesh.n_cells == plain.mesh.n_cells  # drawn from the assembled mesh
+    assert any(c["kind"] == "deformed" for c in deformed.corrections)
+    assert not engine.can_remesh(deformed, deformed.params)
+    assert engine.can_remesh(plain, plain.params) and not engine.can_remesh(plain, engine.MeshParams(nodes=16))
+    written = engine.export("mesh_vtu", tmp_path / "m.vtu", mesh_result=plain)
+    assert written[0].exists()
+    with pytest.raises(VascmeshError, match="no mesh"):
+        engine.export("mesh_msh", tmp_path / "m.msh")

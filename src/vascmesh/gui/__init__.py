@@ -3,7 +3,9 @@
 Start it with ``vascmesh gui [FILE]`` (or ``make gui``) and open the printed URL.  The
 only package of vascmesh that imports trame; its parts:
 
-- :mod:`~vascmesh.gui.app`: the trame application (layout, state, events) and :func:`serve`;
+- :mod:`~vascmesh.gui.app`: the trame application (state, edits, jobs, frames) and :func:`serve`;
+- :mod:`~vascmesh.gui.layout`: the page (Vuetify widgets bound to the state);
+- :mod:`~vascmesh.gui.interaction`: mouse picking and dragging on the server's interactor;
 - :mod:`~vascmesh.gui.scene`: the VTK scene (panes, picking), no trame;
 - :mod:`~vascmesh.gui.session`: the session (edits, undo / redo, save / restore), no trame, no VTK;
 - :mod:`~vascmesh.gui.engine`: the one adapter to the pipeline (load, fit, mesh, remesh, export);

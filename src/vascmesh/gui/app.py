@@ -8,7 +8,7 @@ orientation letters; a message bar (guidance, algorithm output, errors, and the 
 corrections, each flying the camera to its place).
 
 Remote rendering (``VtkRemoteView``): picking and dragging go through the server's VTK
-interactor, whose events the application intercepts (see :class:`_Interaction`).  The
+interactor, whose events the application intercepts (:mod:`vascmesh.gui.interaction`).  The
 measurements behind the choice are in ``benchmarks/bench_gui.py``'s docstring.
 
 State kept on the server survives a browser reload (a new page gets the same session);
@@ -32,6 +32,7 @@ from vascmesh import views
 from vascmesh.errors import EditError, VascmeshError
 from vascmesh.gui import engine
 from vascmesh.gui.jobs import Worker
+from vascmesh.gui.interaction import Interaction
 from vascmesh.gui.keys import KeySettings
 from vascmesh.gui.scene import Scene
 from vascmesh.gui.session import Session
@@ -44,8 +45,6 @@ INLINE_FIT_POINTS = 1200
 AUTOSAVE_DELAY_S = 1.0
 #: seconds between the last of a burst of data edits and the model's refit
 MODEL_DELAY_S = 0.15
-#: clicks that move the mouse less than this (pixels) between press and release pick
-CLICK_PX = 4.0
 #: faces of the mesh's level of detail (drawn while the camera moves)
 LOD_TARGET_FACES = 30_000
 #: seconds between the coarse frame after a remesh and the frame of the whole surface
@@ -130,11 +129,12 @@ class VascmeshApp:
         self._restoring = False
         self._camera_moving = False
         self._full_frame_pending = False
+        self.trace = TRACE
         self.timings: dict[str, float] = {}
         self._init_state()
         self._build_ui()
         self._bind_changes()
-        _Interaction(self)
+        Interaction(self)
         # the page resizes the view (and halves it during interactions): publish a frame of
         # the new size at once rather than waiting for the protocol's threaded encoder
         self.scene.render_window.AddObserver("WindowResizeEvent", lambda *_: self._later(0.02, self._push))
@@ -448,7 +448,7 @@ class VascmeshApp:
         self._update_info()
         self._push()
         if self.mesh_result is not None and self.state.auto_remesh and self.mesh_snapshot is not snapshot:
-            self.run_mesh(incremental_from=snapshot)
+            self.run_mesh()
 
     # ============================================================== meshing
     def _mesh_params(self) -> engine.MeshParams:
@@ -467,7 +467,7 @@ class VascmeshApp:
                                  extensions_radii=float(s.mesh_extensions or 0.0),
                                  deform_surface=deform, deform_max_mm=float(s.deform_distance or 1.0))
 
-    def run_mesh(self, incremental_from=None) -> None:
+    def run_mesh(self) -> None:
         """Mesh the current model: a remesh of the touched parts (in the server, a fraction of a
         second) when the mesh shown is the previous state's, else a background job."""
         session = self.session
@@ -1460,214 +1460,14 @@ class VascmeshApp:
         self._push()
 
     def _build_ui(self) -> None:
-        from trame.ui.vuetify3 import VAppLayout
-        from trame.widgets import html
-        from trame.widgets import vtk as vtk_widgets
-        from trame.widgets import vuetify3 as v3
+        from vascmesh.gui.layout import build_layout
 
-        def checkbox(model, label, ident=None, **kw):
-            return v3.VCheckbox(v_model=(model,), label=label, density="compact", hide_details=True,
-                                id=ident or f"cb-{model}", **kw)
-
-        def slider(model, label, lo, hi, step, ident=None):
-            return v3.VSlider(v_model=(model,), label=label, min=lo, max=hi, step=step, density="compact",
-                              hide_details=True, thumb_label=True, id=ident or f"sl-{model}",
-                              classes="my-1")
-
-        with VAppLayout(self.server, full_height=True) as layout:
-            layout.root.classes = "vascmesh"
-            with v3.VAppBar(density="compact", elevation=1):
-                v3.VAppBarTitle("vascmesh", classes="text-h6")
-                html.Div("{{ source_name }}", classes="text-caption mx-3", id="source-name")
-                v3.VSpacer()
-                html.Span("edit:", classes="text-caption mr-2")
-                with v3.VBtnToggle(v_model=("mode",), mandatory=True, density="compact", divided=True,
-                                   variant="outlined", id="mode-toggle"):
-                    for mode in ("off", "data", "topology", "model", "mesh"):
-                        v3.VBtn(mode, value=mode, id=f"mode-{mode}", size="small")
-                v3.VBtn(icon="mdi-undo", click=self.undo, id="btn-undo", disabled=("!info.can_undo",), size="small")
-                v3.VBtn(icon="mdi-redo", click=self.redo, id="btn-redo", disabled=("!info.can_redo",), size="small")
-                v3.VBtn(icon="mdi-crop-free", click=self.reset_camera, id="btn-reset-camera", size="small")
-
-            with v3.VNavigationDrawer(width=370, permanent=True, id="drawer"):
-                with html.Div(classes="d-flex flex-wrap px-2 pt-1", id="panes"):
-                    html.Span("panes:", classes="text-caption mt-2 mr-1")
-                    for key, title in (("show_data", "data"), ("show_topology", "topology"), ("show_model", "model"),
-                                       ("show_mesh", "mesh"), ("show_image", "image")):
-                        checkbox(key, title, classes="mr-1")
-                with v3.VExpansionPanels(multiple=True, v_model=("open_panels", ["data", "topology", "model", "mesh", "image"]), variant="accordion"):
-                    with v3.VExpansionPanel(title="Import / export / session", value="io"):
-                        with v3.VExpansionPanelText():
-                            html.Div("working folder: {{ workdir_name }}", classes="text-caption")
-                            v3.VSelect(v_model=("import_name",), items=("centerline_files",), label="centerline or "
-                                       "surface file", density="compact", hide_details=True, id="import-select")
-                            v3.VBtn("Open", click=self.import_selected, size="small", id="btn-open", classes="my-1")
-                            v3.VFileInput(v_model=("upload_file",), label="upload (file picker)", density="compact",
-                                          hide_details=True, id="upload", show_size=True)
-                            v3.VSelect(v_model=("export_kind",), items=("export_kinds",), label="export",
-                                       density="compact", hide_details=True, id="export-kind", classes="mt-2")
-                            v3.VTextField(v_model=("export_name",), label="file name (in the working folder)",
-                                          density="compact", hide_details=True, id="export-name")
-                            v3.VBtn("Export", click=self.export, size="small", id="btn-export", classes="my-1")
-                            html.A("{{ last_export }}", href=("'vascmesh/download/' + last_export.split(', ')[0]",),
-                                   v_if="last_export", classes="text-caption", id="last-export")
-                            v3.VTextField(v_model=("session_name",), label="session name", density="compact",
-                                          hide_details=True, id="session-name", classes="mt-2")
-                            v3.VBtn("Save session", click=self.save_session, size="small", id="btn-save-session")
-                            v3.VSelect(v_model=("open_session_name",), items=("session_files",),
-                                       label="saved sessions", density="compact", hide_details=True,
-                                       id="session-select")
-                            v3.VBtn("Open session", click=self.open_session, size="small", id="btn-open-session")
-                    with v3.VExpansionPanel(value="data", title="Data"):
-                        with v3.VExpansionPanelText():
-                            slider("data_opacity", "opacity", 0, 1, 0.05)
-                            slider("data_size", "size", 0.1, 2, 0.05)
-                            slider("resample", "resample", 0.05, 1, 0.05)
-                            with html.Div(classes="d-flex flex-wrap"):
-                                v3.VBtn("Update", click=self.update_pending, size="small", id="btn-update",
-                                        color="primary", classes="ma-1")
-                                v3.VBtn("Reset", click=self.reset_pending, size="small", id="btn-reset",
-                                        classes="ma-1")
-                                v3.VBtn("Delete point", click=lambda: self._data_action("_key_delete"),
-                                        size="small", id="btn-delete-point", classes="ma-1")
-                                v3.VBtn("Add point", click=lambda: self._data_action("_key_add_point"),
-                                        size="small", id="btn-add-point", classes="ma-1")
-                                v3.VBtn("Add branch", click=lambda: self._data_action("_key_add_branch"),
-                                        size="small", id="btn-add-branch", classes="ma-1")
-                                v3.VBtn("Crop", click=self.crop, size="small", id="btn-crop", classes="ma-1")
-                                v3.VBtn("Uncrop", click=self.uncrop, size="small", id="btn-uncrop", classes="ma-1")
-                    with v3.VExpansionPanel(value="topology", title="Topology"):
-                        with v3.VExpansionPanelText():
-                            slider("topo_opacity", "opacity", 0, 1, 0.05)
-                            slider("topo_size", "size", 0.2, 3, 0.1)
-                            checkbox("topo_angles", "show angles (topology method)")
-                    with v3.VExpansionPanel(value="model", title="Model"):
-                        with v3.VExpansionPanelText():
-                            slider("model_opacity", "opacity", 0, 1, 0.05)
-                            slider("model_size", "size", 0.2, 3, 0.1)
-                            with html.Div(classes="d-flex flex-wrap"):
-                                checkbox("model_controls", "control points")
-                                checkbox("model_sections", "furcation sections")
-                                checkbox("model_angles", "show angles (model method)")
-                            with html.Div(classes="d-flex"):
-                                checkbox("smooth_s", "λs")
-                                checkbox("smooth_r", "λr")
-                            html.Div("vessel {{ info.selected_vessel }}: λs {{ (info.lambda_s || 0).toPrecision(3) }}"
-                                     ", λr {{ (info.lambda_r || 0).toPrecision(3) }}",
-                                     v_if="info.selected_vessel !== null && info.selected_vessel !== undefined",
-                                     classes="text-caption", id="lambda-info")
-                            v3.VProgressLinear(indeterminate=True, v_if="model_busy", color="primary")
-                    with v3.VExpansionPanel(value="mesh", title="Mesh"):
-                        with v3.VExpansionPanelText():
-                            with html.Div(classes="d-flex"):
-                                v3.VTextField(v_model=("mesh_nodes",), label="nodes N", type="number",
-                                              density="compact", hide_details=True, id="mesh-nodes", classes="mr-1")
-                                v3.VTextField(v_model=("mesh_density",), label="density d", type="number",
-                                              step=0.05, density="compact", hide_details=True, id="mesh-density")
-                            with html.Div(classes="d-flex"):
-                                v3.VTextField(v_model=("mesh_layers",), label="layer ratios", density="compact",
-                                              hide_details=True, id="mesh-layers", classes="mr-1")
-                                v3.VTextField(v_model=("mesh_counts",), label="layer counts", density="compact",
-                                              hide_details=True, id="mesh-counts")
-                            with html.Div(classes="d-flex"):
-                                v3.VTextField(v_model=("mesh_grading",), label="grading (0: none)", type="number",
-                                              density="compact", hide_details=True, id="mesh-grading", classes="mr-1")
-                                v3.VTextField(v_model=("mesh_extensions",), label="flow extensions (radii)",
-                                              type="number", density="compact", hide_details=True,
-                                              id="mesh-extensions")
-                            with html.Div(classes="d-flex"):
-                                v3.VSelect(v_model=("deform_surface",), items=("surface_files",),
-                                           label="deform onto", clearable=True, density="compact", hide_details=True,
-                                           id="deform-surface", classes="mr-1")
-                                v3.VTextField(v_model=("deform_distance",), label="max mm", type="number",
-                                              density="compact", hide_details=True, id="deform-distance")
-                            with html.Div(classes="d-flex align-center my-1"):
-                                v3.VBtn("Mesh", click=self.run_mesh, color="primary", size="small", id="btn-mesh",
-                                        disabled=("mesh_busy",))
-                                v3.VBtn("Cancel", click=self.cancel_mesh, size="small", id="btn-cancel-mesh",
-                                        v_if="mesh_busy", classes="ml-1")
-                                checkbox("auto_remesh", "remesh after edits", classes="ml-2")
-                            v3.VProgressLinear(model_value=("mesh_progress",), v_if="mesh_busy", height=8,
-                                               color="primary", id="mesh-progress")
-                            html.Div("{{ mesh_stage }}", v_if="mesh_busy", classes="text-caption")
-                            v3.VSelect(v_model=("mesh_display",), items=(["default", "solid", "wireframe",
-                                                                           "section"],),
-                                       label="display", density="compact", hide_details=True, id="mesh-display")
-                            v3.VSelect(v_model=("mesh_colour",), items=(["quality", "check", "plain"],),
-                                       label="colour (quality: scaled Jacobian; check: invalid parts red)",
-                                       density="compact", hide_details=True, id="mesh-colour")
-                            checkbox("mesh_parts_only", "only the ctrl-clicked vessels")
-                            slider("mesh_opacity", "opacity", 0, 1, 0.05)
-                            html.Div("{{ (info.mesh_hexahedra || 0).toLocaleString() }} hexahedra",
-                                     classes="text-caption", id="mesh-count")
-                    with v3.VExpansionPanel(value="image", title="Image"):
-                        with v3.VExpansionPanelText():
-                            v3.VSelect(v_model=("image_name",), items=("image_files",), label="image (NIfTI, "
-                                       "MHA, NRRD)", density="compact", hide_details=True, id="image-select")
-                            with html.Div(classes="d-flex flex-wrap"):
-                                v3.VBtn("Load", click=lambda: self.load_image(self.state.image_name), size="small",
-                                        id="btn-load-image", classes="ma-1")
-                                v3.VBtn("Cut slice", click=self.cut_slice, size="small", id="btn-cut-slice",
-                                        classes="ma-1")
-                                v3.VBtn("Cursor to selection", click=self.cursor_to_selection, size="small",
-                                        id="btn-cursor", classes="ma-1")
-                            checkbox("image_follow", "follow the camera")
-                            slider("image_opacity", "slice opacity", 0, 1, 0.05)
-                            slider("image_size_mm", "slice size (mm)", 5, 200, 1)
-                            v3.VSelect(v_model=("image_preset",), items=(["auto", "cta", "mra", "manual"],),
-                                       label="window", density="compact", hide_details=True, id="image-preset")
-                            v3.VSlider(v_model=("image_level",), label="level", min=("image_range[0]",),
-                                       max=("image_range[1]",), step=("(image_range[1] - image_range[0]) / 500",),
-                                       density="compact", hide_details=True, id="sl-image_level",
-                                       disabled=("image_preset === 'cta' || image_preset === 'mra'",))
-                            v3.VSlider(v_model=("image_width",), label="width", min=0,
-                                       max=("image_range[1] - image_range[0]",),
-                                       step=("(image_range[1] - image_range[0]) / 500",), density="compact",
-                                       hide_details=True, id="sl-image_width",
-                                       disabled=("image_preset === 'cta' || image_preset === 'mra'",))
-
-            with v3.VMain():
-                with html.Div(classes="d-flex", style="height: calc(100vh - 48px - 132px); width: 100%;"):
-                    with html.Div(id="view-wrap", tabindex="0", style="flex: 1 1 auto; position: relative; "
-                                  "outline: none; min-width: 200px;",
-                                  keydown=(self.on_key, "[$event.key, $event.shiftKey, $event.ctrlKey || "
-                                                        "$event.metaKey]")):
-                        view = vtk_widgets.VtkRemoteView(self.scene.render_window, ref="view",
-                                                         interactive_ratio=("interactive_ratio",),
-                                                         interactive_quality=60, still_quality=92)
-                        self.ctrl.view_update = view.update
-                        self.ctrl.view_reset_camera = view.reset_camera
-                    with html.Div(v_if="image_loaded && slice_png", id="slice-pane",
-                                  style="width: 300px; position: relative; background: #111; padding: 18px;"):
-                        html.Img(src=("slice_png",), id="slice-image",
-                                 style="width: 264px; height: 264px; image-rendering: pixelated; display: block;")
-                        label = "position: absolute; color: #ffd54f; font: bold 13px monospace;"
-                        html.Div("{{ slice_labels.top }}", style=label + "top: 2px; left: 148px;", id="label-top")
-                        html.Div("{{ slice_labels.bottom }}", style=label + "bottom: 2px; left: 148px;",
-                                 id="label-bottom")
-                        html.Div("{{ slice_labels.left }}", style=label + "top: 142px; left: 2px;", id="label-left")
-                        html.Div("{{ slice_labels.right }}", style=label + "top: 142px; right: 2px;",
-                                 id="label-right")
-                with html.Div(id="message-bar", style="height: 132px; overflow-y: auto; border-top: 1px solid #ccc;"
-                              " padding: 4px 10px; font: 12px/1.35 monospace; background: #fafafa;"):
-                    with html.Div(v_if="corrections.length", classes="mb-1", id="corrections"):
-                        html.Span("corrections: ", classes="font-weight-bold")
-                        v3.VChip("{{ c.text }}", v_for="c in corrections", key="c.index", size="x-small",
-                                 classes="ma-1", color=("c.fly ? 'error' : 'default'",),
-                                 click=(self.fly_to, "[c.index]"), id=("'correction-' + c.index",))
-                    html.Div("{{ m.time }} {{ m.text }}", v_for="(m, i) in messages.slice().reverse()", key="i",
-                             style=("m.kind === 'error' ? 'color: #c62828' : (m.kind === 'guide' ? 'color: #1565c0'"
-                                    " : 'color: #333')",), classes="message")
+        build_layout(self)
 
     def _data_action(self, name: str) -> None:
         if self.state.mode != "data":
             self.state.mode = "data"
         getattr(self, name)()
-
-
-def _model_edit_of(snapshot):
-    """The ModelEdit that made a snapshot's model from its parent's (None when refitted whole)."""
-    return snapshot.model_edit
 
 
 def _angles(network) -> list[dict]:
@@ -1689,190 +1489,6 @@ def _dumps(value) -> str:
         raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
     return json.dumps(value, default=convert)
-
-
-class _Interaction:
-    """Mouse handling on the server's VTK interactor, by edit mode.
-
-    A press on something draggable (a data sphere in data mode, a control point in model
-    mode, the image cursor in any mode) starts a drag in the view plane at that object's
-    depth; any other press goes to the camera (trackball), and a press released without
-    moving picks: a branch (topology), a vessel (model), a mesh part (mesh, with ctrl).
-    """
-
-    def __init__(self, app: VascmeshApp):
-        self.app = app
-        self.press = None
-        style = app.scene.style
-        style.AddObserver("LeftButtonPressEvent", self.on_press)
-        style.AddObserver("MouseMoveEvent", self.on_move)
-        style.AddObserver("LeftButtonReleaseEvent", self.on_release)
-        style.AddObserver("StartInteractionEvent", self.on_start)
-        style.AddObserver("EndInteractionEvent", self.on_end)
-        self.style = style
-
-    def _position(self):
-        return self.app.scene.interactor.GetEventPosition()
-
-    def on_press(self, _obj, _event):
-        app = self.app
-        if app.session is None:
-            self.style.OnLeftButtonDown()
-            return
-        x, y = self._position()
-        iren = app.scene.interactor
-        scene = app.scene
-        mode = app.state.mode
-        with app.state:
-            if app.image is not None and app.state.show_image and scene.pick_cursor(x, y):
-                depth = scene.world_to_display(app._cursor_xyz())[0, 2]
-                app.drag = {"kind": "cursor", "depth": depth}
-                scene.set_interacting(True)
-                return
-            if mode == "data":
-                point = scene.pick_data_point(x, y)
-                if point is not None:
-                    depth = scene.world_to_display(scene.data_position(point))[0, 2]
-                    app.drag = {"kind": "point", "point": point, "depth": depth, "moved": False, "at": (x, y)}
-                    scene.set_interacting(True)
-                    app.select_point(point)
-                    app._update_info()
-                    app._push()
-                    return
-            if mode == "model" and app.session.model is not None and app.state.model_controls:
-                hit = scene.pick_control_point(x, y)
-                if hit is not None:
-                    vessel, index = hit
-                    if index < app.session.model.vessels[vessel].fixed_start:
-                        app.say(f"control point {index} of vessel {vessel} is pinned to its parent's end", "guide")
-                        return
-                    depth = scene.world_to_display(scene.control_point_xyz(vessel, index))[0, 2]
-                    app.drag = {"kind": "control", "vessel": vessel, "index": index, "depth": depth,
-                                "work": app.session.model, "xyz": None}
-                    scene.set_interacting(True)
-                    app.selection["control"] = (vessel, index)
-                    app.select_vessel(vessel)
-                    scene.update_vessels(app.session.model, [vessel], (vessel, index))
-                    app._update_info()
-                    app._push()
-                    return
-        self.press = (x, y, bool(iren.GetControlKey()), bool(iren.GetShiftKey()))
-        self.style.OnLeftButtonDown()
-
-    def on_move(self, _obj, _event):
-        app = self.app
-        drag = app.drag
-        if drag is None:
-            self.style.OnMouseMove()
-            return
-        start = time.perf_counter()
-        x, y = self._position()
-        scene = app.scene
-        if not drag.get("moved", True) and math.hypot(x - drag["at"][0], y - drag["at"][1]) < 1.0:
-            return  # the pointer has not left the pixel it pressed: a click, not a drag (yet)
-        xyz = scene.display_to_world(x, y, drag["depth"])
-        if drag["kind"] == "point":
-            p = drag["point"]
-            current = app.pending.get(p, [None, None])
-            app.pending[p] = [xyz, current[1]]
-            drag["moved"] = True
-            scene.move_data_point(p, xyz=xyz, colour="selected")
-        elif drag["kind"] == "control":
-            try:
-                edit = engine.move_control_point(app.session.model, drag["vessel"], drag["index"], xyz=xyz)
-            except VascmeshError as exc:
-                app.say(str(exc), "error")
-                return
-            drag["xyz"], drag["work"] = xyz, edit.model
-            scene.update_vessels(edit.model, edit.vessels, (drag["vessel"], drag["index"]))
-        elif drag["kind"] == "cursor":
-            app._cursor = xyz
-            app._draw_cursor()
-        app.timings["drag_step"] = time.perf_counter() - start
-        # one frame once the queued events are handled: moves that arrive faster than
-        # frames render merge into one frame instead of piling up behind each other
-        app._push()
-        app.timings["drag_frame"] = time.perf_counter() - start
-        if TRACE:
-            print(f"trace move {time.time():.3f} step {1000 * app.timings['drag_step']:.1f} ms "
-                  f"frame {1000 * app.timings['drag_frame']:.1f} ms", flush=True)
-
-    def on_release(self, _obj, _event):
-        app = self.app
-        drag = app.drag
-        if drag is None:
-            self.style.OnLeftButtonUp()
-            press, self.press = self.press, None
-            if press is not None:
-                x, y = self._position()
-                if math.hypot(x - press[0], y - press[1]) <= CLICK_PX:
-                    self.click(x, y, press[2] or press[3])
-            return
-        app.drag = None
-        if TRACE:
-            print(f"trace release {drag['kind']} {time.time():.3f}", flush=True)
-        with app.state:
-            if drag["kind"] == "point":
-                if drag["moved"]:
-                    app.say(f"point {drag['point']} moved ({len(app.pending)} pending change(s)): Update keeps, "
-                            "Reset discards", "guide")
-                app._update_info()
-            elif drag["kind"] == "control" and drag["xyz"] is not None:
-                app.apply({"op": "control_point", "vessel": drag["vessel"], "index": drag["index"],
-                           "xyz": [float(c) for c in drag["xyz"]]}, model=drag["work"])
-                if app.mesh_result is not None and app.state.auto_remesh:
-                    app.run_mesh()
-            elif drag["kind"] == "cursor":
-                app.say(f"cursor at {np.round(app._cursor, 2).tolist()} mm", "output")
-                if app.image is not None:
-                    app.cut_slice()
-                app._autosave_soon()
-        if not app._full_frame_pending and not app._camera_moving:  # else the remesh's full frame follows
-            app.scene.set_interacting(False)
-        app._push()
-
-    def click(self, x, y, modifier: bool):
-        app = self.app
-        mode = app.state.mode
-        scene = app.scene
-        with app.state:
-            if mode == "topology":
-                app.select_branch(scene.pick_branch(x, y))
-            elif mode == "model":
-                vessel = scene.pick_vessel(x, y)
-                app.selection["control"] = None
-                app.select_vessel(vessel)
-            elif mode == "data":
-                app.select_point(None)
-            elif mode == "mesh" and modifier and app.mesh_result is not None:
-                region = scene.pick_mesh_region(x, y)
-                if region is not None:
-                    kind, rid = ("vessel", region[1]) if region[0] == 0 else ("furcation", region[1])
-                    vessel = rid if kind == "vessel" else app.mesh_result.model.furcations[rid].parent
-                    parts = app.selection["parts"]
-                    parts.symmetric_difference_update({int(vessel)})
-                    app.say(f"{kind} {rid} picked; parts shown: {sorted(parts)}", "output")
-                    if app.state.mesh_parts_only:
-                        app._draw_mesh()
-            app._update_info()
-        app._push()
-
-    def on_start(self, _obj, _event):
-        self.app._camera_moving = True
-        self.app.scene.set_interacting(True)
-
-    def on_end(self, _obj, _event):
-        app = self.app
-        app._camera_moving = False
-        if app.drag is None:
-            app.scene.set_interacting(False)
-        if app.image is not None and app.state.image_follow:
-            with app.state:
-                app.cut_slice()
-        if app.mesh_result is not None and app.state.mesh_display == "section":
-            app._draw_mesh()
-        app._autosave_soon()
-        app._push()
 
 
 def serve(source=None, port: int = 8080, host: str = "127.0.0.1", workdir=None, units: str = "mm",

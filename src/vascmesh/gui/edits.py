@@ -35,7 +35,8 @@ def _result(old: Network, new: Network, old_to_new, changed, removed, descriptio
     ends = old_to_new[topo.branch_end]
     ok = ends >= 0
     mapping[ok] = new.topology().branch_of_point[ends[ok]]
-    fields = dict(changed_points=np.asarray(changed, dtype=np.int64), removed_points=np.asarray(removed, dtype=np.int64),
+    fields = dict(changed_points=np.asarray(changed, dtype=np.int64),
+                  removed_points=np.asarray(removed, dtype=np.int64),
                   old_to_new=old_to_new, topology_changed=True, description=description)
     if "branch_map" in EditResult.__dataclass_fields__:
         fields["branch_map"] = mapping

@@ -604,7 +604,7 @@ def _export(kind, target, network, model, mesh_result) -> list[Path]:
 
 __all__ = [
     "REMESH_IS_INCREMENTAL", "MeshParams", "ModelEdit", "MeshResult", "EXPORTS", "can_remesh", "remesh_parts",
-    "is_surface_file", "load", "extract", "load_any", "fit", "check", "refit_vessel",
-    "move_control_point", "touched_vessels", "model_after_edit", "model_for", "remap_lambdas", "branch_map", "mesh", "invalid_regions", "remesh",
-    "export",
+    "is_surface_file", "load", "extract", "load_any", "fit", "check", "refit_vessel", "move_control_point",
+    "touched_vessels", "model_after_edit", "model_for", "remap_lambdas", "branch_map", "mesh", "invalid_regions",
+    "remesh", "export",
 ]

@@ -373,7 +373,8 @@ class Session:
                 session.apply_replay(op)
             except VascmeshError as exc:
                 raise VascmeshError(f"{folder}: operation {k + 1} ({op.get('op')}) no longer applies: {exc}") from None
-        session.index = max(0, min(int(data.get("applied", len(ops))) - len(session._base_ops), len(session.history) - 1))
+        applied = int(data.get("applied", len(ops))) - len(session._base_ops)
+        session.index = max(0, min(applied, len(session.history) - 1))
         return session
 
     def apply_replay(self, op: dict) -> Snapshot:
