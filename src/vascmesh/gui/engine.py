@@ -97,8 +97,12 @@ class MeshResult:
     mesh : the assembled HexMesh (assembled from the parts when first asked for).
     """
 
-    def __init__(self, model, corrections, params, seconds=0.0, parts=None, mesh=None, quality_cache=None):
+    def __init__(self, model, corrections, params, seconds=0.0, parts=None, mesh=None, quality_cache=None,
+                 model_corrected: bool = False):
         self.model = model
+        #: whether the pipeline corrected the model before meshing it (then its parts are not
+        #: those of the model the user edits: a remesh would mix the two)
+        self.model_corrected = bool(model_corrected)
         #: per-part quality figures, shared with the results remeshed from this one
         self.quality_cache = {} if quality_cache is None else quality_cache
         self.corrections = corrections
@@ -170,10 +174,11 @@ def is_surface_file(path) -> bool:
 
 
 def load(path, units: str = "mm", inlet=None):
-    """Read a centerline file as a Network (mm, flow direction); see :func:`vascmesh.read`."""
-    import vascmesh
+    """Read and condition a centerline file (:func:`vascmesh.pipeline.load`): a Network in mm,
+    in the flow direction, with the conditioning's ``corrections``."""
+    from vascmesh import pipeline
 
-    return vascmesh.read(path, units=units, inlet=inlet)
+    return pipeline.load(path, units=units, inlet=inlet)
 
 
 def extract(path, units: str = "mm", seed: int = 0):
@@ -196,11 +201,12 @@ def load_any(path, units: str = "mm"):
 
 
 # ------------------------------------------------------------------ modelling
-def fit(network, lambda_s=None, lambda_r=None):
-    """Fit the model of a network (AIC smoothing where a lambda is None)."""
-    from vascmesh.model import fit as fit_model
+def fit(network, lambda_s=None, lambda_r=None, vessel_lambdas=None):
+    """Fit the model of a network (:func:`vascmesh.pipeline.fit`; AIC where a lambda is None),
+    with per-vessel ``{vessel: (lambda_s, lambda_r)}`` overrides."""
+    from vascmesh import pipeline
 
-    return fit_model(network, lambda_s=lambda_s, lambda_r=lambda_r)
+    return pipeline.fit(network, lambda_s=lambda_s, lambda_r=lambda_r, vessel_lambdas=vessel_lambdas)
 
 
 def check(model) -> list[str]:
@@ -334,10 +340,9 @@ def model_for(network, lambdas: dict | None = None, control_edits=(), lambda_s=N
     ------
     ModelError : the network cannot be modelled.  EditError : an edit does not apply.
     """
-    model = fit(network, lambda_s=lambda_s, lambda_r=lambda_r)
-    for vessel, (ls, lr) in sorted((lambdas or {}).items()):
-        if 0 <= int(vessel) < len(model.vessels):
-            model = refit_vessel(model, int(vessel), lambda_s=ls, lambda_r=lr).model
+    n_branches = network.topology().n_branches
+    overrides = {int(v): tuple(value) for v, value in sorted((lambdas or {}).items()) if 0 <= int(v) < n_branches}
+    model = fit(network, lambda_s=lambda_s, lambda_r=lambda_r, vessel_lambdas=overrides)
     for vessel, index, xyz, r in control_edits:
         model = move_control_point(model, int(vessel), int(index), xyz=xyz, r=r).model
     return model
@@ -397,26 +402,36 @@ def mesh(model, params: MeshParams, progress=None) -> MeshResult:
     """
     import time
 
-    from vascmesh.mesh import MeshOptions, build_with
+    from vascmesh import pipeline
 
     start = time.perf_counter()
-    meshed = _with_extensions(model, params)
     report = progress or (lambda stage, fraction: None)
-    options = MeshOptions(params.nodes, params.density, tuple(params.layers), tuple(params.counts), params.grading)
-    hexmesh = build_with(meshed, options, allow_invalid=True, progress=report, keep_parts=True)
+    result = pipeline.mesh(model, nodes=params.nodes, density=params.density, layers=tuple(params.layers),
+                           counts=tuple(params.counts), grading=params.grading,
+                           extensions=params.extensions_radii or None, allow_invalid=True, keep_parts=True,
+                           progress=report, workers=1)
+    corrections = [_correction_entry(c) for c in result.corrections] + _corrections(result.mesh.parts)
+    # a remesh reuses parts built from the corrected model: only when the model meshed is the
+    # one edited (no model-stage correction; flow extensions are re-added by remesh)
+    corrected = any(getattr(c, "stage", "") != "input" for c in result.corrections)
     if params.deform_surface:
         from vascmesh.mesh.deform import deform_to_surface
 
         report("deforming onto the surface", 0.0)
-        deformed, deformation = deform_to_surface(hexmesh, params.deform_surface, params.deform_max_mm)
-        corrections = _corrections(hexmesh.parts) + [
-            {"kind": "deformed", "message": f"wall deformed onto {Path(params.deform_surface).name}: "
-             f"{_deform_summary(deformation)}", "vessel": None, "furcation": None, "location": None}]
+        deformed, deformation = deform_to_surface(result.mesh, params.deform_surface, params.deform_max_mm)
+        corrections.append({"kind": "deformed", "message": f"wall deformed onto {Path(params.deform_surface).name}: "
+                            f"{_deform_summary(deformation)}", "vessel": None, "furcation": None, "location": None})
         corrections += invalid_regions(deformed)
-        return MeshResult(meshed, corrections, params, time.perf_counter() - start, parts=None, mesh=deformed)
-    cache: dict = {}
-    return MeshResult(meshed, _corrections(hexmesh.parts, cache), params, time.perf_counter() - start,
-                      parts=hexmesh.parts, mesh=hexmesh, quality_cache=cache)
+        return MeshResult(result.model, corrections, params, time.perf_counter() - start, parts=None, mesh=deformed)
+    return MeshResult(result.model, corrections, params, time.perf_counter() - start, parts=result.mesh.parts,
+                      mesh=result.mesh, model_corrected=corrected)
+
+
+def _correction_entry(correction) -> dict:
+    """A :class:`vascmesh.corrections.Correction` as a message-bar entry."""
+    location = getattr(correction, "location", None)
+    return {"kind": correction.kind, "message": correction.message, "vessel": correction.vessel,
+            "furcation": correction.furcation, "location": list(location) if location is not None else None}
 
 
 def _with_extensions(model, params: MeshParams):
@@ -471,51 +486,25 @@ def invalid_regions(hexmesh) -> list[dict]:
 
 
 def can_remesh(previous: MeshResult | None, params: MeshParams) -> bool:
-    """Whether :func:`remesh` can reuse ``previous`` (its parts, the same parameters, no deformation)."""
+    """Whether :func:`remesh` can reuse ``previous``: it has its parts, the same parameters, no
+    deformation, and it meshed the model as fitted (no model-stage correction made its
+    parts from another model than the one edited)."""
     return (previous is not None and previous.parts is not None and previous.params == params
-            and not params.deform_surface)
+            and not params.deform_surface and not previous.model_corrected)
 
 
 def remesh_parts(previous_parts, edit):
-    """The parts of ``edit.model``'s mesh, rebuilding only those the edit touched.
-
-    The rule of :func:`vascmesh.mesh.remesh` (the furcations in ``edit.furcations``
-    rebuilt, the vessels in ``edit.vessels`` and those joining a rebuilt furcation swept
-    again, every other part reused) without its assembly of the whole mesh, which a
-    viewer drawing the parts does not need (0.86 of BraVa P1's 0.96 s remesh).
+    """The parts of ``edit.model``'s mesh, rebuilding only those the edit touched
+    (:func:`vascmesh.mesh.remesh_parts`: no whole-mesh assembly, which a viewer drawing the
+    parts does not need).
 
     Raises
     ------
     MeshError : the edit changed the number of furcations (mesh again).
     """
-    from vascmesh.errors import MeshError
-    from vascmesh.mesh.parts import MeshParts, build_furcation, is_swept, sweep_vessel
+    from vascmesh.mesh import remesh_parts as rebuild
 
-    model = edit.model
-    if len(model.furcations) != len(previous_parts.furcations):
-        raise MeshError(f"the edit changed the furcations ({len(previous_parts.furcations)} -> "
-                        f"{len(model.furcations)}): mesh again")
-    parts = MeshParts(options=previous_parts.options, template=previous_parts.template,
-                      furcations=list(previous_parts.furcations))
-    rebuilt = sorted(set(int(f) for f in edit.furcations))
-    for fid in rebuilt:
-        parts.furcations[fid] = build_furcation(fid, model.furcations[fid], parts.template, parts.options.density)
-    touched = set(int(v) for v in edit.vessels)
-    for fid in rebuilt:
-        f = model.furcations[fid]
-        touched |= {f.parent, *f.daughters}
-    for vid, part in previous_parts.vessels.items():
-        if vid not in touched:
-            parts.vessels[vid] = part
-    outlet_of = parts.outlet_of()
-    for v in model.vessels:
-        if v.id in touched and is_swept(v):
-            up = outlet_of.get(v.id)
-            upstream = None if up is None else (parts.furcations[up[0]], up[1])
-            downstream = parts.furcations[v.downstream_furcation] if v.downstream_furcation >= 0 else None
-            parts.vessels[v.id] = sweep_vessel(v, parts.template, parts.options.density, upstream, downstream)
-    parts.vessels = {v.id: parts.vessels[v.id] for v in model.vessels if v.id in parts.vessels}
-    return parts
+    return rebuild(previous_parts, edit)
 
 
 def remesh(previous: MeshResult, edit: ModelEdit, params: MeshParams | None = None, progress=None) -> MeshResult:
