@@ -205,8 +205,16 @@ def build_furcations(furcations, template, density: float, workers: int | None =
     cost = [len(f.tubes) * sum(float(getattr(t, "length_mm", 1.0)) for t in f.tubes)
             / max(float(f.inlet.radius), 1e-9) for f in furcations]
     order = sorted(range(len(furcations)), key=lambda i: -cost[i])
-    return map_parts(lambda job: build_furcation(job[0], job[1], template, density), list(zip(ids, furcations)),
-                     workers, order=order, on_result=progress)
+
+    def build(job):
+        part = build_furcation(job[0], job[1], template, density)
+        # the part's lazily computed checks (its rank: the solver's checks on its faces)
+        # are computed here, in the worker, and come back with it, instead of one by one
+        # in the calling process when the corrections first look at the part
+        part.rank()
+        return part
+
+    return map_parts(build, list(zip(ids, furcations)), workers, order=order, on_result=progress)
 
 
 def sweep_vessels(jobs, template, density: float, workers: int | None = 1, progress=None) -> list:
