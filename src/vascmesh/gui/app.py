@@ -527,6 +527,12 @@ class VascmeshApp:
         result = payload["result"]
         self.mesh_result = result
         self.mesh_snapshot = snapshot
+        if result.edit_model is not None and result.edit_model is not snapshot.model and self.session is not None:
+            # the pipeline corrected the model to mesh it (outlets recut, junctions
+            # regularised...): the model pane shows, and edits act on, what was meshed
+            self.session.set_model(snapshot, result.edit_model)
+            if snapshot is self.session.current:
+                self._draw_model()
         self.mesh_lod = None
         if result.parts is not None:
             self.mesh_surface = views.parts_surface(result.parts, self._surface_cache)

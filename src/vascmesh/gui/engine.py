@@ -98,11 +98,11 @@ class MeshResult:
     """
 
     def __init__(self, model, corrections, params, seconds=0.0, parts=None, mesh=None, quality_cache=None,
-                 model_corrected: bool = False):
+                 edit_model=None):
         self.model = model
-        #: whether the pipeline corrected the model before meshing it (then its parts are not
-        #: those of the model the user edits: a remesh would mix the two)
-        self.model_corrected = bool(model_corrected)
+        #: the model the parts were built from, before flow extensions: what later edits
+        #: must act on for a remesh to reuse the parts (None: no remesh from this mesh)
+        self.edit_model = edit_model
         #: per-part quality figures, shared with the results remeshed from this one
         self.quality_cache = {} if quality_cache is None else quality_cache
         self.corrections = corrections
@@ -411,9 +411,9 @@ def mesh(model, params: MeshParams, progress=None) -> MeshResult:
                            extensions=params.extensions_radii or None, allow_invalid=True, keep_parts=True,
                            progress=report, workers=1)
     corrections = [_correction_entry(c) for c in result.corrections] + _corrections(result.mesh.parts)
-    # a remesh reuses parts built from the corrected model: only when the model meshed is the
-    # one edited (no model-stage correction; flow extensions are re-added by remesh)
-    corrected = any(getattr(c, "stage", "") != "input" for c in result.corrections)
+    # the parts are those of the corrected model: edits act on it for a remesh to reuse them
+    # (with flow extensions the corrected model before them is not returned: no remesh)
+    edit_model = result.model if not params.extensions_radii else None
     if params.deform_surface:
         from vascmesh.mesh.deform import deform_to_surface
 
@@ -424,7 +424,7 @@ def mesh(model, params: MeshParams, progress=None) -> MeshResult:
         corrections += invalid_regions(deformed)
         return MeshResult(result.model, corrections, params, time.perf_counter() - start, parts=None, mesh=deformed)
     return MeshResult(result.model, corrections, params, time.perf_counter() - start, parts=result.mesh.parts,
-                      mesh=result.mesh, model_corrected=corrected)
+                      mesh=result.mesh, edit_model=edit_model)
 
 
 def _correction_entry(correction) -> dict:
@@ -487,10 +487,10 @@ def invalid_regions(hexmesh) -> list[dict]:
 
 def can_remesh(previous: MeshResult | None, params: MeshParams) -> bool:
     """Whether :func:`remesh` can reuse ``previous``: it has its parts, the same parameters, no
-    deformation, and it meshed the model as fitted (no model-stage correction made its
-    parts from another model than the one edited)."""
+    deformation, and the model its parts came from is the one edits act on
+    (:attr:`MeshResult.edit_model`)."""
     return (previous is not None and previous.parts is not None and previous.params == params
-            and not params.deform_surface and not previous.model_corrected)
+            and not params.deform_surface and previous.edit_model is not None)
 
 
 def remesh_parts(previous_parts, edit):
@@ -527,8 +527,9 @@ def remesh(previous: MeshResult, edit: ModelEdit, params: MeshParams | None = No
     except MeshError:
         return mesh(edit.model, params, progress)
     cache = dict(previous.quality_cache)
-    return MeshResult(meshed, _corrections(parts, cache), params, time.perf_counter() - start, parts=parts,
-                      quality_cache=cache)
+    kept = [c for c in previous.corrections if c["kind"] not in ("mesh_repair", "invalid_cells")]
+    return MeshResult(meshed, kept + _corrections(parts, cache), params, time.perf_counter() - start, parts=parts,
+                      quality_cache=cache, edit_model=edit.model if not params.extensions_radii else None)
 
 
 # ----------------------------------------------------------------- exporting
