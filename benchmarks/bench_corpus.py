@@ -43,6 +43,14 @@ def corpus() -> list[Path]:
     return files
 
 
+def _poor_regions(mesh, below: float = 0.3):
+    import numpy as np
+
+    mins = np.full(len(mesh.regions), np.inf)
+    np.minimum.at(mins, mesh.cell_region, mesh.cell_quality)
+    return [mesh.regions[i] for i in np.flatnonzero(mins < below)]
+
+
 def run_one(path: str, nodes: int, density: float, extensions, checkmesh: bool) -> dict:
     """The pipeline on one file, in this process; returns the figures."""
     from threadpoolctl import threadpool_limits
@@ -67,6 +75,7 @@ def run_one(path: str, nodes: int, density: float, extensions, checkmesh: bool) 
         "inverted": report["scaled_jacobian"]["n_nonpositive"],
         "corrections": len(result.corrections),
         "kinds": sorted({c.kind for c in result.corrections}),
+        "poor_regions": [f"{k} {i}" for k, i in _poor_regions(result.mesh)],
         "largest_correction_radii": report["largest_correction_radii"],
         "corrected_length_fraction": within["fraction"],
         "fit_p95_radii": pipeline.fit_accuracy(result)["p95"] if extensions is None else None,
@@ -81,12 +90,16 @@ def run_one(path: str, nodes: int, density: float, extensions, checkmesh: bool) 
 
         case = Path(tempfile.mkdtemp(prefix="vascmesh-corpus-")) / "case"
         try:
+            if record["inverted"]:
+                raise RuntimeError("not written: inverted cells")
             write_case(result.mesh, case)
             env = dict(os.environ, WM_PROJECT_DIR="/usr/share/openfoam")
             out = subprocess.run(["checkMesh", "-allGeometry", "-allTopology", "-case", str(case)],
                                  capture_output=True, text=True, env=env).stdout
             failed = [line.strip() for line in out.splitlines() if "***" in line]
             record["checkmesh"] = "OK" if ("Mesh OK" in out and not failed) else "; ".join(failed)[:300] or "no verdict"
+        except Exception as exc:  # the case writer's refusal is a result of this network
+            record["checkmesh"] = f"case not written: {exc}"[:200]
         finally:
             shutil.rmtree(case.parent, ignore_errors=True)
     return record
@@ -137,7 +150,8 @@ def main() -> None:
                   f"  fit p95 {row['fit_p95_radii'] if row['fit_p95_radii'] is None else round(row['fit_p95_radii'], 3)} r"
                   f"  {row['cpu_s']:.0f} s CPU {row['peak_mb']:.0f} MB"
                   + (f"  checkMesh {row['checkmesh']}" if "checkmesh" in row else "")
-                  + f"  [{', '.join(row['kinds'])}]", flush=True)
+                  + f"  [{', '.join(row['kinds'])}]"
+                  + (f"  under 0.3: {', '.join(row['poor_regions'][:8])}" if row.get("poor_regions") else ""), flush=True)
     ok = [r for r in rows if "error" not in r and r["inverted"] == 0]
     good = [r for r in ok if r["sj_min"] >= 0.3 and r.get("checkmesh", "OK") == "OK"]
     print(f"\n{len(ok)}/{len(rows)} meshed without an inverted cell; {len(good)}/{len(rows)} also with min scaled "

@@ -22,7 +22,7 @@ import numpy as np
 
 from vascmesh.errors import EditError
 from vascmesh.model.base import ModelEdit, NetworkModel
-from vascmesh.model.fit import _find_hairpins, _own_vessels, _rebuild_furcations
+from vascmesh.model.fit import find_hairpins, own_vessels, rebuild_furcations
 from vascmesh.model.geometry import arc_at_t, curvature, vessel_arc
 
 #: samples per knot span where curvature is measured for the radius bound
@@ -93,8 +93,8 @@ def bound_vessel_radius(model: NetworkModel, vessel: int, max_curvature_radius: 
     worst = int(np.argmax(drop))
     ks = np.flatnonzero(changed)
     t_lo, t_hi = float(knots[ks.min()]), float(knots[ks.max() + p + 1])
-    rebuilt = _rebuild_furcations(new, [vessel]) if (t_lo <= v.t_start or t_hi >= v.t_end) else []
-    _find_hairpins(new)
+    rebuilt = rebuild_furcations(new, [vessel]) if (t_lo <= v.t_start or t_hi >= v.t_end) else []
+    find_hairpins(new)
     edit = ModelEdit(new, (vessel,), tuple(rebuilt),
                      f"vessel {vessel}: radius lowered to keep curvature x radius <= {max_curvature_radius:g}")
     return edit, (t_lo, t_hi), float(drop[worst]), float(drop[worst] / max(radius[worst], 1e-300))
@@ -126,7 +126,7 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
     group = model.groups[furcation]
     new = model.copy()
     members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
-    _own_vessels(new, members)
+    own_vessels(new, members)
     worst = 0.0
     for vid in members:
         v = new.vessels[vid]
@@ -152,8 +152,8 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
     fresh = copy.copy(new.groups[furcation])
     fresh.cuts = None
     new.groups[furcation] = fresh
-    rebuilt = _rebuild_furcations(new, members)
-    _find_hairpins(new)
+    rebuilt = rebuild_furcations(new, members)
+    find_hairpins(new)
     return ModelEdit(new, tuple(sorted(set(members))), tuple(rebuilt),
                      f"furcation {furcation}: radius x {factor:g} near the junction"), worst
 
@@ -180,7 +180,7 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
     """
     from vascmesh.geometry import unit
     from vascmesh.model import spline
-    from vascmesh.model.fit import _fit_vessel, _vessel_problem
+    from vascmesh.model.fit import fit_vessel, vessel_problem
     from vascmesh.model.geometry import sample_polyline, t_at_arc
 
     if not 0 <= furcation < len(model.furcations):
@@ -223,12 +223,12 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
     a = np.radians(spread_deg)
     canonical = [unit(np.cos(a) * bis + sign * np.sin(a) * side), unit(np.cos(a) * bis - sign * np.sin(a) * side)]
     new = model.copy()
-    _own_vessels(new, list(f.daughters))
+    own_vessels(new, list(f.daughters))
     worst_mm, worst_r = 0.0, 0.0
     for k, d in enumerate(f.daughters):
         dv = new.vessels[d]
         pts = topo.branch(dv.branch)
-        problem, pinned = _vessel_problem(network, pts, pv, model.options)
+        problem, pinned = vessel_problem(network, pts, pv, model.options)
         data = problem.data
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(data[:, :3], axis=0), axis=1))])
         reach = reach_radii * radii[k]
@@ -248,7 +248,7 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
         old = model.vessels[d]
         dv.problem = problem
         dv.fixed_start = pinned
-        _fit_vessel(dv, problem, None, None, model.options)
+        fit_vessel(dv, problem, None, None, model.options)
         # how far the junction moved: the old centerline (and the replaced data) from the new
         t_old = np.linspace(0.0, float(t_at_arc(old, 1.5 * reach)), 64)
         probes = old.evaluate(t_old)[:, :3]
@@ -260,7 +260,7 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
     fresh = copy.copy(new.groups[furcation])
     fresh.cuts = None
     new.groups[furcation] = fresh
-    rebuilt = _rebuild_furcations(new, list(f.daughters))
-    _find_hairpins(new)
+    rebuilt = rebuild_furcations(new, list(f.daughters))
+    find_hairpins(new)
     return ModelEdit(new, tuple(sorted(f.daughters)), tuple(rebuilt),
                      f"furcation {furcation}: junction regularised"), worst_mm, worst_r

@@ -64,7 +64,7 @@ def _branch_data(network, points: np.ndarray) -> np.ndarray:
     return data
 
 
-def _fit_vessel(vessel: VesselModel, problem, lambda_s, lambda_r, options):
+def fit_vessel(vessel: VesselModel, problem, lambda_s, lambda_r, options):
     P, ls, lr = spline.fit_pspline(problem, lambda_s, lambda_r,
                                    max_curvature_radius=options.get("max_curvature_radius"),
                                    tolerance_radii=options.get("curvature_tolerance_radii", 0.25))
@@ -119,8 +119,8 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
         vessel = VesselModel(id=b, branch=b, start_point=int(pts[0]), end_point=int(pts[-1]))
         parent = int(topo.branch_parent[b])
         pv = vessels[parent] if parent >= 0 else None
-        vessel.problem, vessel.fixed_start = _vessel_problem(network, pts, pv, opts)
-        _fit_vessel(vessel, vessel.problem, lambda_s, lambda_r, opts)
+        vessel.problem, vessel.fixed_start = vessel_problem(network, pts, pv, opts)
+        fit_vessel(vessel, vessel.problem, lambda_s, lambda_r, opts)
         vessels[b] = vessel
     for f in topo.furcations:
         for b in np.flatnonzero(topo.branch_end == f):
@@ -128,13 +128,13 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
     model = NetworkModel(network=network, vessels=vessels, furcations=[], options=opts, warnings=[])
     model.groups = _initial_groups(model, topo)
     _build_all_furcations(model)
-    _find_hairpins(model)
+    find_hairpins(model)
     _report_lambda_edges(model)
     model.seconds = time.process_time() - start
     return model
 
 
-def _vessel_problem(network, points: np.ndarray, parent_vessel, opts):
+def vessel_problem(network, points: np.ndarray, parent_vessel, opts):
     """The P-spline problem of the branch with ``points`` (network indices), its start pinned
     to ``parent_vessel``'s end when it has one; returns (problem, number of pinned control
     points)."""
@@ -172,7 +172,7 @@ def _report_lambda_edges(model: NetworkModel) -> None:
                               "the vessel; the model radius is linear there (lambda_r at the top of its grid)")
 
 
-def _find_hairpins(model: NetworkModel) -> None:
+def find_hairpins(model: NetworkModel) -> None:
     """Data points of a swept vessel part that the curvature-bounded fit had to leave further
     than the tolerance (the data turn tighter than the lumen can): a hairpin."""
     model.hairpins = []
@@ -294,14 +294,14 @@ def _build_all_furcations(model: NetworkModel) -> None:
     model.warnings.extend(warnings)
 
 
-def _own_vessels(model: NetworkModel, vessel_ids) -> None:
+def own_vessels(model: NetworkModel, vessel_ids) -> None:
     """Replace the model's entries for ``vessel_ids`` by copies (the model must itself be a
     copy): cut parameters set on them then leave the edited model's vessels untouched."""
     for v in set(int(i) for i in vessel_ids):
         model.vessels[v] = copy.copy(model.vessels[v])
 
 
-def _rebuild_furcations(model: NetworkModel, vessel_ids) -> list[int]:
+def rebuild_furcations(model: NetworkModel, vessel_ids) -> list[int]:
     """Rebuild, in ``model`` (a copy), the furcations touching ``vessel_ids`` (no merging
     during edits); returns their ids.  Their groups and member vessels are copied first."""
     touched = []
@@ -310,7 +310,7 @@ def _rebuild_furcations(model: NetworkModel, vessel_ids) -> list[int]:
         members = {g.parent, *g.internal, *(d for d, _ in g.daughters)}
         if members & wanted:
             touched.append(fid)
-    _rebuild_furcation_ids(model, touched)
+    rebuild_furcation_ids(model, touched)
     return touched
 
 
@@ -377,7 +377,7 @@ def adjust_cuts(model: NetworkModel, furcation: int, outlet_cut_radii: float | N
             if blend_radii is not None:
                 group.blend_radii = tuple(float(b) for b in blend_radii)
         members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
-        _own_vessels(new, members)
+        own_vessels(new, members)
         try:
             new.furcations[fid] = build_group(new.vessels, group, fid, model.options, warnings)
         except CutConflict as exc:
@@ -487,7 +487,7 @@ def refit_vessel(model: NetworkModel, vessel: int, network=None, lambda_s: float
             raise EditError(f"the network has {topo.n_branches} branches, the model {len(model.vessels)}: "
                             "fit the edited network again (vascmesh.model.fit)")
         parent = new.vessels[int(topo.branch_parent[v.branch])] if topo.branch_parent[v.branch] >= 0 else None
-        problem, _ = _vessel_problem(network, topo.branch(v.branch), parent, model.options)
+        problem, _ = vessel_problem(network, topo.branch(v.branch), parent, model.options)
         new.network = network
     else:
         problem = copy.copy(v.problem)
@@ -498,8 +498,8 @@ def refit_vessel(model: NetworkModel, vessel: int, network=None, lambda_s: float
     problem.fixed = fixed
     w = _refitted(v, problem, lambda_s, lambda_r, model.options, fixed_end=2 if has_daughters else 0)
     new.vessels[vessel] = w
-    _rebuild_furcations(new, [vessel])
-    _find_hairpins(new)
+    rebuild_furcations(new, [vessel])
+    find_hairpins(new)
     return _edit_record(model, new, f"refit vessel {vessel} (lambda_s {w.lambda_s:.3g}, lambda_r {w.lambda_r:.3g})")
 
 
@@ -524,7 +524,7 @@ def _refitted(vessel: VesselModel, problem, lambda_s, lambda_r, options, fixed_e
     values = {f.name: getattr(vessel, f.name) for f in dataclasses.fields(VesselModel) if f.init}
     values.update(problem=problem, fixed_end=fixed_end)
     w = VesselModel(**values)
-    _fit_vessel(w, problem, lambda_s, lambda_r, options)
+    fit_vessel(w, problem, lambda_s, lambda_r, options)
     if isinstance(vessel, ExtendedVesselModel):
         w.t_start = 0.0 if vessel.extension_mm[0] > 0 else w.t_start
         w.t_end = 1.0 if vessel.extension_mm[1] > 0 else w.t_end
@@ -595,17 +595,17 @@ def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r
         for d in _daughters_of(new, vessel):
             if new.vessels[d].upstream_furcation >= 0:
                 furcations.add(new.vessels[d].upstream_furcation)
-    _rebuild_furcation_ids(new, sorted(furcations))
+    rebuild_furcation_ids(new, sorted(furcations))
     return _edit_record(model, new, f"move control point {index} of vessel {vessel}")
 
 
-def _rebuild_furcation_ids(model: NetworkModel, furcation_ids) -> None:
+def rebuild_furcation_ids(model: NetworkModel, furcation_ids) -> None:
     """Rebuild, in ``model`` (a copy), the furcations ``furcation_ids`` (warm start, no
     merging), their groups and member vessels copied first."""
     for fid in furcation_ids:
         group = copy.copy(model.groups[fid])
         model.groups[fid] = group
-        _own_vessels(model, [group.parent, *group.internal, *(d for d, _ in group.daughters)])
+        own_vessels(model, [group.parent, *group.internal, *(d for d, _ in group.daughters)])
         try:
             model.furcations[fid] = build_group(model.vessels, group, fid, model.options, model.warnings,
                                                 warm_start=True)

@@ -37,7 +37,7 @@ import numpy as np
 from vascmesh.errors import ModelError
 from vascmesh.geometry import any_perpendicular, unit
 from vascmesh.model.base import ModelEdit, NetworkModel
-from vascmesh.model.fit import _find_hairpins, _rebuild_furcations
+from vascmesh.model.fit import find_hairpins, rebuild_furcations
 from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline, t_at_arc, vessel_arc
 from vascmesh.model.spline import DEGREE, design_matrix
 from vascmesh.pathology import (PROFILES, FusiformAneurysm, SaccularAneurysm, Stenosis, locate,
@@ -174,8 +174,8 @@ def _edit(model: NetworkModel, vessel: int, center_mm: float, reach_mm: float, f
     ta, tb = t_at_arc(v, np.array([center_mm - reach_mm, center_mm + reach_mm]))
     rebuilt = []
     if ta < v.t_start or tb > v.t_end:  # the template reaches into a furcation block
-        rebuilt = _rebuild_furcations(new, [vessel])
-    _find_hairpins(new)
+        rebuilt = rebuild_furcations(new, [vessel])
+    find_hairpins(new)
     lo, hi = max(float(ta), w.t_start), min(float(tb), w.t_end)
     if hi > lo:
         t = np.linspace(lo, hi, 400)
