@@ -344,14 +344,11 @@ def test_sharp_bend_is_repaired_by_smoothing_the_section_normals():
 
 
 @pytest.fixture(scope="module")
-def brava_mesh(shared_data):
-    import vascmesh.io as vio
-    from conftest import data_file
-    from vascmesh import model as vmodel
-    net = vio.read(data_file(shared_data, "centerlines/vascularmd/P1_whole_brain_BraVa.swc"))
-    assert net.topology().furcation_degrees().get("2") == 78
-    model = vmodel.fit(net)
-    return model, build(model, nodes=48, density=0.25, counts=(4, 4), allow_invalid=True)
+def brava_mesh(brava_p1):
+    """BraVa P1 through the pipeline (conditioning, fit, corrections) at 48 nodes, density 0.25."""
+    network, model, result = brava_p1
+    assert network.topology().furcation_degrees().get("2") == 78
+    return result.model, result.mesh
 
 
 @pytest.mark.slow

@@ -189,18 +189,22 @@ def test_ica_defaults_pass_checkmesh(ica, tmp_path):
 
 
 @pytest.mark.slow
-def test_brava_all_bifurcations_meshed(shared_data):
-    import vascmesh.io as vio
-    from vascmesh import model as vmodel
-    net = vio.read(data_file(shared_data, "centerlines/vascularmd/P1_whole_brain_BraVa.swc"))
-    model = vmodel.fit(net)
-    assert net.topology().furcation_degrees().get("2") == 78
-    mesh = build(model, nodes=48, density=0.25, counts=(4, 4))
-    assert sum(1 for k, _ in mesh.regions if k == "furcation") == len(model.furcations)
+def test_brava_all_bifurcations_meshed(brava_p1):
+    """P1 at 48 nodes, density 0.25 through the pipeline: every one of its 78 bifurcations
+    has its block, no inverted cell, nothing under 0.25, and the blocks the plain build
+    inverts (furcations 13, 23, 30 and 40) are corrected, each correction located."""
+    network, model, result = brava_p1
+    mesh = result.mesh
+    assert network.topology().furcation_degrees().get("2") == 78
+    assert sum(1 for k, _ in mesh.regions if k == "furcation") == len(model.furcations) == 78
     assert int((mesh.cell_quality <= 0).sum()) == 0
-    # the blocks under 0.25 are rebuilt from longer outlet cuts (BraVa: 8 of them)
     assert mesh.cell_quality.min() >= 0.25
-    assert sum("outlets cut" in r for r in mesh.repaired) >= 1
+    corrected = {c.furcation for c in result.corrections if c.stage == "mesh"}
+    assert {13, 23, 30, 40} <= corrected
+    assert all(c.location is not None and c.point_ids for c in result.corrections)
+    report = result.report()
+    assert report["largest_correction_radii"] < 3.0
+    assert report["corrected_length_mm"] < 0.02 * report["network_length_mm"]
 
 
 @pytest.mark.parametrize("out_of_plane", [0.0, 25.0])

@@ -125,3 +125,40 @@ def test_o_grid_tube_is_valid_and_report_groups_invalid_cells_by_region_and_sect
     assert bad.invalid_regions == [{"kind": "furcation", "id": 7, "cells": 3, "sections": [5, 6]}]
     assert bad.histogram[0][:10].sum() == 3  # the three cells fall in the negative bins
     assert "furcation 7: 3 cells" in bad.describe_invalid()
+
+
+@pytest.mark.openfoam
+@pytest.mark.parametrize("seed, amplitude", [(0, 0.02), (2, 0.06), (4, 0.05), (7, 0.09)])
+def test_solver_quality_counts_what_checkmesh_counts(tmp_path, seed, amplitude):
+    """The mesher's own checkMesh checks (solver_quality) on a tube whose inner nodes are
+    shaken until faces warp and cells fold: max skewness and non-orthogonality to 1e-6
+    relative, face pyramid and face tet errors exactly as checkMesh -allGeometry counts them
+    (seed 2 has 67 face tet errors and no pyramid error, seed 7 212 and 12)."""
+    import re
+
+    from _openfoam import require_openfoam
+    from vascmesh.export.openfoam import write_case
+    from vascmesh.mesh.solver_quality import solver_quality
+
+    run = require_openfoam()
+    mesh = tube_mesh(n_axial=10)
+    pts = mesh.points.copy()
+    inner = (np.hypot(pts[:, 0], pts[:, 1]) < 1.0) & (pts[:, 2] > 0.5) & (pts[:, 2] < 19.5)
+    pts[inner] += amplitude * np.random.default_rng(seed).standard_normal((int(inner.sum()), 3))
+    mesh.points = pts
+    ours = solver_quality(pts, mesh.hexahedra)
+    write_case(mesh, tmp_path / "case")
+    log = run("checkMesh", tmp_path / "case", "-allGeometry", "-allTopology", timeout=300).stdout
+
+    def count(pattern):
+        m = re.search(pattern, log)
+        return int(m.group(1)) if m else 0
+
+    assert ours.tet_errors == count(r"Error in face tets: (\d+)")
+    assert ours.pyramid_errors == count(r"Error in face pyramids: (\d+) faces")
+    skew = float(re.search(r"Max skewness = ([\d.e+-]+)", log).group(1))
+    non_orth = float(re.search(r"Mesh non-orthogonality Max: ([\d.e+-]+)", log).group(1))
+    assert ours.max_skewness == pytest.approx(skew, rel=1e-6)
+    assert ours.max_non_orthogonality_deg == pytest.approx(non_orth, rel=1e-6)
+    if seed == 2:
+        assert ours.tet_errors == 67 and ours.pyramid_errors == 0

@@ -13,7 +13,9 @@ over the faces of any set of hexahedra (a furcation block, a vessel sweep, a who
   crosses the face, over the face's extent in that direction (boundary faces: the line
   along the normal from the owner centre); checkMesh fails at 4;
 - face pyramids: the pyramid from the owner centre on each face must have a positive
-  volume, and from the neighbour centre a negative one.
+  volume, and from the neighbour centre a negative one;
+- face tets: the tets of each face's triangles with the cell centres must have the right
+  sign (checkMesh's "face tets", counted as checkMesh counts them).
 
 :func:`solver_quality` returns them with the cell each worst value belongs to.
 """
@@ -41,6 +43,8 @@ class SolverQuality:
     max_skewness, max_non_orthogonality_deg : the worst values (internal and boundary
         faces for skewness, internal faces for non-orthogonality).
     pyramid_errors : faces whose owner or neighbour pyramid has the wrong sign.
+    tet_errors : checkMesh's "face tets" errors: failed checks (up to three a face) of
+        the tets of the face's triangles with the owner and neighbour centres.
     worst_skew_cell, worst_non_orthogonal_cell : local cell index of the worst faces' owner.
     """
 
@@ -49,11 +53,12 @@ class SolverQuality:
     pyramid_errors: int
     worst_skew_cell: int
     worst_non_orthogonal_cell: int
+    tet_errors: int = 0
 
     def passes(self, max_skewness: float = MAX_SKEWNESS,
                max_non_orthogonality: float = MAX_NON_ORTHOGONALITY) -> bool:
         return (self.max_skewness < max_skewness and self.max_non_orthogonality_deg < max_non_orthogonality
-                and self.pyramid_errors == 0)
+                and self.pyramid_errors == 0 and self.tet_errors == 0)
 
 
 def _face_geometry(points, quads):
@@ -69,6 +74,42 @@ def _face_geometry(points, quads):
     wsum = w.sum(axis=1, keepdims=True)
     centre = np.where(wsum > 1e-250, (w[..., None] * tri_c).sum(axis=1) / np.maximum(wsum, 1e-300), mid)
     return centre, 0.5 * sum_n
+
+
+def _face_tet_errors(points, quads, fc, cc, first, own, nei, b_ids, b_own) -> int:
+    """checkMesh's "face tets" count: one error for each failed check of a face.
+
+    The checks (OpenFOAM's ``polyMeshTetDecomposition::checkFaceTets``): the tets
+    (face edge, face centre, cell centre) must be negative towards the owner centre
+    (every face) and positive towards the neighbour's (internal faces); and the face must
+    have a base point whose fan of triangles makes positive tets with the owner centre
+    and, for an internal face, with the neighbour centre as well. A quad has two fans
+    (its two diagonals).
+    """
+    p = points[quads]  # (F, 4, 3), outward for the cell the face is listed with
+    centre_tri = np.cross(p - fc[:, None], np.roll(p, -1, axis=1) - fc[:, None])  # (F, 4, 3)
+    # fan triangles of the two diagonals: (0, 1, 2), (0, 2, 3) and (1, 2, 3), (1, 3, 0)
+    fan_tri = np.stack([np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]),
+                        np.cross(p[:, 2] - p[:, 1], p[:, 3] - p[:, 1]), np.cross(p[:, 3] - p[:, 1], p[:, 0] - p[:, 1])],
+                       axis=1)  # (F, 4, 3)
+    fan_base = p[:, [0, 0, 1, 1]]
+    tol = 1e-13 * np.linalg.norm(p - fc[:, None], axis=2).max(axis=1) ** 3  # OpenFOAM: quality > 1e-30
+
+    def centre_side(ids, centres):  # 6 x tet volume per face edge, + in front of the face
+        return np.einsum("fti,fi->ft", centre_tri[ids], centres - fc[ids])
+
+    def fan_side(ids, centres):  # (F, 2 fans, 2 triangles), + in front
+        h = np.einsum("fti,fti->ft", fan_tri[ids], centres[:, None] - fan_base[ids])
+        return h.reshape(-1, 2, 2)
+
+    t_in, t_b = tol[first], tol[b_ids]
+    errors = np.count_nonzero((centre_side(first, cc[own]) >= -t_in[:, None]).any(axis=1))
+    errors += np.count_nonzero((centre_side(b_ids, cc[b_own]) >= -t_b[:, None]).any(axis=1))
+    errors += np.count_nonzero((centre_side(first, cc[nei]) <= t_in[:, None]).any(axis=1))
+    shared_ok = ((-fan_side(first, cc[own]) > t_in[:, None, None]).all(axis=2)
+                 & (fan_side(first, cc[nei]) > t_in[:, None, None]).all(axis=2)).any(axis=1)
+    base_ok = (-fan_side(b_ids, cc[b_own]) > t_b[:, None, None]).all(axis=2).any(axis=1)
+    return int(errors + np.count_nonzero(~shared_ok) + np.count_nonzero(~base_ok))
 
 
 def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndarray | None = None) -> SolverQuality:
@@ -146,6 +187,7 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndar
     nei_pyr = np.einsum("fi,fi->f", f_a, f_c - cc[nei])
     b_pyr = np.einsum("fi,fi->f", b_a, b_c - cc[b_own])
     errors = int(np.count_nonzero(own_pyr <= 0) + np.count_nonzero(nei_pyr >= 0) + np.count_nonzero(b_pyr <= 0))
+    tet_errors = _face_tet_errors(points, quads, fc, cc, first, own, nei, b_ids, b_own)
     all_skew = np.concatenate([internal_skew, boundary_skew])
     skew_cells = np.concatenate([own, b_own])
     k_s = int(np.argmax(all_skew)) if all_skew.size else 0
@@ -155,4 +197,5 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndar
         max_non_orthogonality_deg=float(non_orth.max()) if non_orth.size else 0.0,
         pyramid_errors=errors,
         worst_skew_cell=int(skew_cells[k_s]) if all_skew.size else -1,
-        worst_non_orthogonal_cell=int(own[k_n]) if non_orth.size else -1)
+        worst_non_orthogonal_cell=int(own[k_n]) if non_orth.size else -1,
+        tet_errors=tet_errors)
