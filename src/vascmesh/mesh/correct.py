@@ -256,12 +256,21 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
         full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[len(rough_trials) - 1]))
         if outcome[fid].passes(target):
             break
-    if not full and rough_trials:  # nothing looked close: build the most promising in full
-        i = min(range(len(rough_trials)), key=lambda j: rough_trials[j][0])
-        _, kind, options, edit = rough_trials[i]
-        outcome = _full_trial(edit, fid, template, density, parts, target)
-        if outcome is not None:
+    if not any(item[4][fid].passes(target) for item in full):
+        # nothing reached the target: build the untried rungs in full, most promising
+        # rough block first (a rough block with inverted cells says little about its
+        # optimised version: n-furcations go from hundreds of inverted cells to none)
+        tried = {id(item[3]) for item in full}
+        order = sorted((j for j in range(len(rough_trials)) if id(rough_trials[j][3]) not in tried),
+                       key=lambda j: rough_trials[j][0])
+        for i in order[:max(FULL_TRIALS - len(full), 2)]:
+            _, kind, options, edit = rough_trials[i]
+            outcome = _full_trial(edit, fid, template, density, parts, target)
+            if outcome is None:
+                continue
             full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[i]))
+            if outcome[fid].passes(target):
+                break
     reached = [item for item in full if item[4][fid].passes(target)]
     chosen = reached[0] if reached else (min(full, key=lambda item: item[0]) if full else None)
     if chosen is None or chosen[0] >= part.rank():
@@ -293,7 +302,10 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
 
 def _full_trial(edit, fid, template, density, parts, target):
     """Build the blocks of every furcation ``edit`` rebuilt; None when one of the others
-    would become invalid or fall under the target (or under what it had)."""
+    already corrected (a lower id) would fall under the target and under what it had.
+
+    A furcation the loop of :func:`correct` has not reached yet (a higher id) may come out
+    under the target: it is corrected in its turn, from the block built here."""
     trial = {}
     try:
         for k in edit.furcations:
@@ -303,7 +315,7 @@ def _full_trial(edit, fid, template, density, parts, target):
     if fid not in trial:
         return None
     for k, p in trial.items():
-        if k != fid and p.rank() > (parts[k].rank() if k in parts else (0, 0, 0.0, -target)) and not p.passes(target):
+        if k < fid and k in parts and p.rank() > parts[k].rank() and not p.passes(target):
             return None
     return trial
 
