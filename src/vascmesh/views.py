@@ -464,30 +464,6 @@ def mesh_surface(mesh, caps: bool = True, scaled_jacobian=None, face_cells=None)
     return poly
 
 
-_EDGE_QUADS: dict = {}
-
-
-def _wall_edge_quads(template) -> np.ndarray:
-    """(N,) for each wall edge of an O-grid template, the quad (cell column) it bounds."""
-    key = id(template)
-    known = _EDGE_QUADS.get(key)
-    if known is not None and known[0] is template:
-        return known[1]
-    out = _edge_quads(template)
-    _EDGE_QUADS.clear()  # one template at a time is enough (one mesh's parts share theirs)
-    _EDGE_QUADS[key] = (template, out)
-    return out
-
-
-def _edge_quads(template) -> np.ndarray:
-    quads = np.asarray(template.quads)
-    edges = np.asarray(template.wall_edges)
-    out = np.empty(edges.shape[0], dtype=np.int64)
-    for k, (a, b) in enumerate(edges.tolist()):
-        out[k] = int(np.flatnonzero(np.isin(quads, [a, b]).sum(axis=1) == 2)[0])
-    return out
-
-
 _FACE_ARRAYS = ("region_kind", "region_id", "section", "scaled_jacobian", "quality_flag", "patch")
 
 
@@ -502,7 +478,7 @@ def _part_faces(part, template, stride: int = 1) -> dict:
     wall = np.asarray(template.wall)
     quads = np.asarray(template.quads)
     n_wall = wall.size
-    edge_quads = _wall_edge_quads(template)
+    edge_quads = template.wall_quads
     n_nodes = template.n_nodes
     vessel = hasattr(part, "vessel")
     if vessel:

@@ -35,6 +35,7 @@ class SectionTemplate:
     quads : (n_quads, 4) node indices, counter-clockwise about +z.
     wall : (N,) the wall nodes, ``wall[k]`` at angle 2 pi k / N.
     wall_edges : (N, 2) wall edges ``(wall[k], wall[k+1])``, counter-clockwise.
+    wall_quads : (N,) the quad each wall edge bounds (the cell column under the wall face).
     center : index of the node at the origin.
     mirror : (n_nodes,) node index of the mirror image (x, -y) of each node.
     quarter_turn : (n_nodes,) node index of the image of each node under the
@@ -48,6 +49,7 @@ class SectionTemplate:
     quads: np.ndarray
     wall: np.ndarray
     wall_edges: np.ndarray
+    wall_quads: np.ndarray
     center: int
     mirror: np.ndarray
     quarter_turn: np.ndarray
@@ -67,6 +69,18 @@ class SectionTemplate:
         for _ in range(int(quarters) % 4):
             perm = self.quarter_turn[perm]
         return perm
+
+
+def _edge_quads(quads: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(E,) the quad holding each edge (a, b) of ``edges`` (boundary edges: exactly one)."""
+    side = np.stack([quads, np.roll(quads, -1, axis=1)], axis=2).reshape(-1, 2)  # (4Q, 2) quad edges
+    side = np.sort(side, axis=1)
+    owner = np.repeat(np.arange(quads.shape[0]), 4)
+    key = side[:, 0] * (int(quads.max()) + 1) + side[:, 1]
+    order = np.argsort(key)
+    wanted = np.sort(edges, axis=1)
+    at = np.searchsorted(key[order], wanted[:, 0] * (int(quads.max()) + 1) + wanted[:, 1])
+    return owner[order[at]]
 
 
 def _match(xy: np.ndarray, image: np.ndarray) -> np.ndarray:
@@ -230,8 +244,9 @@ def ogrid_template(nodes: int = 48, layers=(0.2, 0.4, 0.4), counts=(4, 4),
     center = int(np.argmin(np.linalg.norm(xy, axis=1)))
     mirror = _match(xy, xy * np.array([1.0, -1.0]))
     quarter = _match(xy, np.c_[-xy[:, 1], xy[:, 0]])
-    template = SectionTemplate(nodes=nodes, xy=xy, quads=quads, wall=wall,
-                               wall_edges=np.stack([wall, np.roll(wall, -1)], axis=1),
+    wall_edges = np.stack([wall, np.roll(wall, -1)], axis=1)
+    template = SectionTemplate(nodes=nodes, xy=xy, quads=quads, wall=wall, wall_edges=wall_edges,
+                               wall_quads=_edge_quads(quads, wall_edges),
                                center=center, mirror=mirror, quarter_turn=quarter, level=level)
     if quad_scaled_jacobian(xy, quads).min() <= 0:
         raise MeshError(f"O-grid template with layers={layers}, counts={counts}, grading={grading} "
