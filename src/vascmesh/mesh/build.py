@@ -44,6 +44,12 @@ def _sweep_all(model, parts: MeshParts, vessel_ids, report, timings, workers: in
     processes: :func:`vascmesh.parallel.sweep_vessels`, the same parts whatever the number)."""
     outlet_of = parts.outlet_of()
     todo = [v for v in model.vessels if v.id in vessel_ids and is_swept(v)]
+    gaps = [v for v in model.vessels if v.id in vessel_ids and not is_swept(v) and v.id in outlet_of]
+    if gaps:  # a block's outlet with no vessel behind it: the mesh would have a hole there
+        v = gaps[0]
+        raise MeshError(f"vessel {v.id}: swept range [{v.t_start:.4g}, {v.t_end:.4g}] is empty but it leaves "
+                        f"furcation {outlet_of[v.id][0]} (the cuts of its two furcations overlap)",
+                        [("vessel", v.id), ("furcation", outlet_of[v.id][0])])
     jobs = []
     for v in todo:
         up = outlet_of.get(v.id)

@@ -250,7 +250,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
         hopeless = best_full is not None and best_full[0] > 0 and rough.cell_rank() < part.cell_rank()
         if len(full) >= FULL_TRIALS or not (promising or hopeless):
             continue
-        outcome = _full_trial(edit, fid, template, density, parts, target)
+        outcome = _full_trial(edit, fid, template, density, parts, target, model)
         if outcome is None:
             continue
         full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[len(rough_trials) - 1]))
@@ -265,7 +265,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                        key=lambda j: rough_trials[j][0])
         for i in order[:max(FULL_TRIALS - len(full), 2)]:
             _, kind, options, edit = rough_trials[i]
-            outcome = _full_trial(edit, fid, template, density, parts, target)
+            outcome = _full_trial(edit, fid, template, density, parts, target, model)
             if outcome is None:
                 continue
             full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[i]))
@@ -300,12 +300,16 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     return new_model, trial[fid], correction
 
 
-def _full_trial(edit, fid, template, density, parts, target):
+def _full_trial(edit, fid, template, density, parts, target, model):
     """Build the blocks of every furcation ``edit`` rebuilt; None when one of the others
     already corrected (a lower id) would fall under the target and under what it had.
 
     A furcation the loop of :func:`correct` has not reached yet (a higher id) may come out
-    under the target: it is corrected in its turn, from the block built here."""
+    under the target: it is corrected in its turn, from the block built here.  A trial
+    whose cuts leave no swept range to a vessel that ``model`` sweeps (between two blocks)
+    is refused too: the two blocks would not be joined."""
+    if any(is_swept(model.vessels[v]) and not is_swept(edit.model.vessels[v]) for v in edit.vessels):
+        return None
     trial = {}
     try:
         for k in edit.furcations:

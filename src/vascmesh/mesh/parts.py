@@ -157,10 +157,12 @@ class FurcationPart:
         return min((float(q.min()) for q in self.quality if q.size), default=1.0)
 
     def rank(self) -> tuple:
-        """Sort key: (inverted cells, face-pyramid errors, skewness over :data:`MAX_SKEWNESS`,
-        -min scaled Jacobian): a block the solver rejects ranks below any it accepts."""
+        """Sort key: (inverted cells, face-pyramid and face-tet errors, skewness over
+        :data:`MAX_SKEWNESS`, -min scaled Jacobian): a block the solver rejects ranks below
+        any it accepts."""
         s = self.solver
-        return self.n_bad, s.pyramid_errors, round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3), -self.min_quality
+        return (self.n_bad, s.pyramid_errors + s.tet_errors, round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3),
+                -self.min_quality)
 
     def passes(self, target: float) -> bool:
         """No inverted cell, minimum scaled Jacobian >= ``target``, and the solver's checks
@@ -295,27 +297,15 @@ def _frames(centers, normals, first_e1, last_e1, last_axis):
     return e1, quarters, twist
 
 
-def sweep_vessel(vessel, template, density: float, upstream=None, downstream=None) -> VesselPart:
-    """The sweep of one vessel over its ``[t_start, t_end]``.
+#: a vessel has at least one section interval per this many degrees of twist (or of
+#: tilt between its first and last sections)
+MAX_TURN_PER_SECTION_DEG = 10.0
 
-    Parameters
-    ----------
-    vessel : VesselModel.
-    template, density : the O-grid and the longitudinal density (a section every
-        density x local radius).
-    upstream : (FurcationPart, daughter index) of the block the vessel leaves, or None.
-    downstream : the FurcationPart the vessel enters, or None.
 
-    Returns
-    -------
-    VesselPart
-
-    Raises
-    ------
-    MeshError : the swept range is empty or the radius is not positive.
-    """
-    t0 = time.process_time()
-    t = section_parameters(vessel, density)
+def _sweep_sections(vessel, template, t, upstream, downstream):
+    """Section points (n, P, 3) of a vessel at parameters ``t``, joined to its blocks;
+    with the quarter turns, the twist (deg), the normal-smoothing repair text or None,
+    and the largest of twist and end-section tilt (deg)."""
     xyzr = vessel.evaluate(t)
     d = vessel.evaluate(t, derivative=1)[:, :3]
     tan = d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -339,6 +329,39 @@ def sweep_vessel(vessel, template, density: float, upstream=None, downstream=Non
     e1, quarters, twist = _frames(c, normal, first_e1, last_e1, last_axis)
     tilted = tan if np.any(np.abs(normal - tan) > 1e-12) else None
     pts = section_points(template.xy, c, r, e1, normal, tilted)
+    tilt = float(np.degrees(np.arccos(np.clip(np.dot(normal[0], normal[-1]), -1.0, 1.0))))
+    return pts, quarters, twist, repair, max(abs(twist), tilt)
+
+
+def sweep_vessel(vessel, template, density: float, upstream=None, downstream=None) -> VesselPart:
+    """The sweep of one vessel over its ``[t_start, t_end]``.
+
+    Parameters
+    ----------
+    vessel : VesselModel.
+    template, density : the O-grid and the longitudinal density (a section every
+        density x local radius).
+    upstream : (FurcationPart, daughter index) of the block the vessel leaves, or None.
+    downstream : the FurcationPart the vessel enters, or None.
+
+    Returns
+    -------
+    VesselPart
+
+    Raises
+    ------
+    MeshError : the swept range is empty or the radius is not positive.
+    """
+    t0 = time.process_time()
+    t = section_parameters(vessel, density)
+    pts, quarters, twist, repair, turn = _sweep_sections(vessel, template, t, upstream, downstream)
+    # a short vessel between two blocks takes their frames' mismatch in few layers: its
+    # side faces warp until OpenFOAM's face tets fail, so it gets a layer every
+    # MAX_TURN_PER_SECTION_DEG of twist (and of tilt between its end sections)
+    need = int(np.ceil(turn / MAX_TURN_PER_SECTION_DEG))
+    if need > t.size - 1:
+        t = section_parameters(vessel, density, min_intervals=need)
+        pts, quarters, twist, repair, turn = _sweep_sections(vessel, template, t, upstream, downstream)
     quality = swept_scaled_jacobian(pts, template.quads)
     return VesselPart(vessel=int(vessel.id), points=pts, quality=quality,
                       upstream=None if upstream is None else (int(upstream[0].furcation), int(upstream[1])),

@@ -20,7 +20,7 @@ from vascmesh.mesh.frames import rotate_about, rotation_minimizing_frames, signe
 
 
 def section_parameters(vessel, density: float, t_start: float | None = None,
-                       t_end: float | None = None) -> np.ndarray:
+                       t_end: float | None = None, min_intervals: int = 1) -> np.ndarray:
     """Curve parameters of the sections of one vessel.
 
     Parameters
@@ -28,6 +28,7 @@ def section_parameters(vessel, density: float, t_start: float | None = None,
     vessel : a Curve4D (``evaluate(t, derivative)`` -> (n, 4) x, y, z, r in mm).
     density : one section every ``density x local radius`` of arc length (dimensionless).
     t_start, t_end : swept parameter range (default: the vessel's own).
+    min_intervals : at least this many section intervals.
 
     Returns
     -------
@@ -57,7 +58,7 @@ def section_parameters(vessel, density: float, t_start: float | None = None,
         if wanted <= n_samples:
             break
         n_samples = wanted
-    n_intervals = max(1, int(round(cum[-1])))
+    n_intervals = max(1, int(min_intervals), int(round(cum[-1])))
     targets = np.linspace(0.0, cum[-1], n_intervals + 1)
     params = np.interp(targets, cum, t)
     params[0], params[-1] = t0, t1
