@@ -157,12 +157,13 @@ class FurcationPart:
         return min((float(q.min()) for q in self.quality if q.size), default=1.0)
 
     def rank(self) -> tuple:
-        """Sort key: (inverted cells, face-pyramid and face-tet errors, skewness over
-        :data:`MAX_SKEWNESS`, -min scaled Jacobian): a block the solver rejects ranks below
-        any it accepts."""
+        """Sort key: (inverted cells, face-pyramid errors, skewness over :data:`MAX_SKEWNESS`,
+        -min scaled Jacobian): a block the solver rejects ranks below any it accepts.
+
+        Face-tet errors fail :meth:`passes` (a rung is tried) but do not rank: ranked first
+        they traded a few warped faces for blocks near 0 (BraVa BG0002.CNG: 0.26 -> 0.05)."""
         s = self.solver
-        return (self.n_bad, s.pyramid_errors + s.tet_errors, round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3),
-                -self.min_quality)
+        return self.n_bad, s.pyramid_errors, round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3), -self.min_quality
 
     def passes(self, target: float) -> bool:
         """No inverted cell, minimum scaled Jacobian >= ``target``, and the solver's checks
