@@ -378,3 +378,22 @@ def test_brava_written_mesh_valid(brava_mesh, tmp_path):
     write_mesh(mesh, tmp_path / "brava.vtu", scaled_jacobian=mesh.cell_quality)  # refuses invalid cells
     assert int((mesh.cell_quality <= 0).sum()) == 0
     assert mesh.cell_quality.min() >= 0.25
+
+
+def test_a_block_outlet_with_no_vessel_behind_it_is_refused(examples):
+    """A daughter whose swept range is empty (its cuts overlap) would leave its block's
+    outlet section unjoined, a hole in the wall the case writer finds later: build
+    refuses, naming the vessel and the furcation it leaves."""
+    import dataclasses
+
+    import vascmesh.io as vio
+    from vascmesh import model as vmodel
+
+    fitted = vmodel.fit(vio.read(examples / "ideal_bifurcation.txt"))
+    daughter = fitted.furcations[0].daughters[0]
+    broken = fitted.copy()
+    v = broken.vessels[daughter]
+    broken.vessels = list(broken.vessels)
+    broken.vessels[daughter] = dataclasses.replace(v, t_start=v.t_end)
+    with pytest.raises(MeshError, match=rf"vessel {daughter}: swept range .* is empty but it leaves furcation 0"):
+        build(broken, nodes=16)
