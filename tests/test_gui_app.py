@@ -250,7 +250,9 @@ def test_mesh_displays_and_quality_check(gui):
 def test_point_edits_by_key_and_resampling(gui):
     server, page = gui["server"], gui["page"]
     _set_mode(gui, "data")
-    n0 = server.state()["n_points"]
+    first = server.wait(lambda s: not s["jobs"], timeout=60, what="no job running")
+    n0, hexahedra0 = first["n_points"], first["mesh_hexahedra"]
+    assert first["mesh_current"] and hexahedra0 > 0
     G.click(page, _point_on_page(gui, 12))
     server.wait(lambda s: s["selected_point"] is not None, what="a point selected")
     page.focus("#view-wrap")
@@ -272,11 +274,18 @@ def test_point_edits_by_key_and_resampling(gui):
     page.focus("#view-wrap")
     page.keyboard.press("Control+z")
     server.wait(lambda s: s["n_points"] == n0, what="undo the resampling")
+    # each edit remeshed (auto remesh); after the undos the mesh is the first one again,
+    # whether the edits' mesh jobs finished before the undos or not
+    last = server.wait(lambda s: not s["jobs"], timeout=60, what="no job running")
+    assert last["mesh_current"] and last["mesh_hexahedra"] == hexahedra0
 
 
 def test_reload_finds_the_session(gui):
     server, page = gui["server"], gui["page"]
-    state = server.state()
+    # the undo that ended the last test left the state meshed before: no job may run on
+    # (a mesh job of the undone state, finishing late, once replaced the mesh shown)
+    state = server.wait(lambda s: not s["jobs"], timeout=60, what="no job running")
+    assert state["mesh_current"]
     page.reload()
     page.wait_for_function("window.__frames.length > 0", timeout=60_000)
     G.settle(page)

@@ -55,6 +55,8 @@ FULL_FRAME_DELAY_S = 0.15
 INTERACTIVE_RATIO = 0.5
 #: VASCMESH_GUI_TRACE=1 prints the time of each drag step (for benchmarks)
 TRACE = bool(os.environ.get("VASCMESH_GUI_TRACE"))
+#: meshes kept with their states for an undo / redo (each a whole mesh's parts)
+RECENT_MESHES = 2
 
 CENTERLINE_SUFFIXES = (".swc", ".vtp", ".vtk", ".txt", ".csv", ".gxl.xml", ".stl", ".ply", ".obj")
 IMAGE_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd", ".nrrd", ".nhdr")
@@ -123,6 +125,8 @@ class VascmeshApp:
         self.mesh_surface = None
         self.mesh_lod = None
         self.mesh_snapshot = None
+        #: the last meshes built, with their states: an undo / redo to one of them shows it at once
+        self._recent_meshes: list[tuple] = []
         self._surface_cache: dict = {}
         self._jobs: dict[int, dict] = {}
         self._autosave_handle = None
@@ -395,6 +399,7 @@ class VascmeshApp:
                     self._sections_stale = True
                 return
             self._draw_model()
+            self._follow_with_mesh()
             return
         snapshot = session.current
         if any(job.get("snapshot") is snapshot and job["kind"] == "fit" for job in self._jobs.values()):
@@ -447,8 +452,7 @@ class VascmeshApp:
         self._draw_model()
         self._update_info()
         self._push()
-        if self.mesh_result is not None and self.state.auto_remesh and self.mesh_snapshot is not snapshot:
-            self.run_mesh()
+        self._follow_with_mesh()
 
     # ============================================================== meshing
     def _mesh_params(self) -> engine.MeshParams:
@@ -523,10 +527,49 @@ class VascmeshApp:
             self.say("meshing cancelled", "output")
             self._ensure_model()
 
+    def _follow_with_mesh(self) -> None:
+        """Keep the mesh shown that of the current state once its model is known (after an
+        undo / redo, a lambda change): a mesh job started for another state is stopped, a mesh
+        built earlier for this state is shown again, else it is remeshed (auto remesh)."""
+        session = self.session
+        if session is None or self.mesh_result is None or session.model is None:
+            return
+        current = session.current
+        if self.mesh_snapshot is current:
+            self._cancel_mesh_jobs(keep=current)
+            return
+        known = next((result for snapshot, result in self._recent_meshes if snapshot is current), None)
+        if known is not None and known.params == self._mesh_params_or_none():
+            self._cancel_mesh_jobs(keep=current)
+            self._mesh_done(current, {"result": known}, time.perf_counter())
+        elif self.state.auto_remesh and not any(job["kind"] == "mesh" and job["snapshot"] is current
+                                                for job in self._jobs.values()):
+            self.run_mesh()
+
+    def _mesh_params_or_none(self):
+        try:
+            return self._mesh_params()
+        except VascmeshError:
+            return None
+
+    def _cancel_mesh_jobs(self, keep=None) -> None:
+        """Stop the mesh jobs of states other than ``keep`` (the worker restarts: its fit
+        jobs go too, and the current state's model is fitted again if it was among them)."""
+        if not any(job["kind"] == "mesh" and job["snapshot"] is not keep for job in self._jobs.values()):
+            return
+        self.worker.cancel()
+        self._jobs = {}
+        self.state.mesh_busy = False
+        self.state.model_busy = False
+        if self.session is not None and self.session.model is None:
+            self._ensure_model()
+
     def _mesh_done(self, snapshot, payload, start) -> None:
         result = payload["result"]
         self.mesh_result = result
         self.mesh_snapshot = snapshot
+        self._recent_meshes = [(snapshot, result)] + [
+            (s, r) for s, r in self._recent_meshes if s is not snapshot][:RECENT_MESHES - 1]
         if result.edit_model is not None and result.edit_model is not snapshot.model and self.session is not None:
             # the pipeline corrected the model to mesh it (outlets recut, junctions
             # regularised...): the model pane shows, and edits act on, what was meshed
@@ -598,6 +641,7 @@ class VascmeshApp:
         self.mesh_surface = None
         self.mesh_lod = None
         self.mesh_snapshot = None
+        self._recent_meshes = []
         self._surface_cache = {}
         self.scene.clear_mesh()
         self.state.corrections = []
@@ -649,6 +693,11 @@ class VascmeshApp:
             self.timings["fit"] = time.perf_counter() - job["start"]
             self.say(f"model fitted ({self.timings['fit']:.1f} s)", "output")
             self._model_ready(job["snapshot"])
+        elif self.session is not None and job["snapshot"] is not self.session.current:
+            # meshed for a state the user left (an undo while it ran): kept for a redo, not shown
+            self.state.mesh_busy = False
+            self._recent_meshes = ([(job["snapshot"], event.result["result"])] + self._recent_meshes)[:RECENT_MESHES]
+            self._follow_with_mesh()
         else:
             self._mesh_done(job["snapshot"], event.result, job["start"])
 
@@ -1172,6 +1221,8 @@ class VascmeshApp:
             "n_branches": topo.n_branches, "n_furcations": int(topo.furcations.size),
             "history_length": session.index, "can_undo": session.can_undo, "can_redo": session.can_redo,
             "pending": len(self.pending), "dragging": self.drag is not None, "mode": self.state.mode,
+            "jobs": sorted(job["kind"] for job in self._jobs.values()),
+            "mesh_current": self.mesh_result is not None and self.mesh_snapshot is session.current,
             "selected_point": self.selection["point"], "selected_branch": self.selection["branch"],
             "selected_vessel": self.selection["vessel"],
             "selected_control": list(self.selection["control"]) if self.selection["control"] else None,
