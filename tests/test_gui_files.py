@@ -10,6 +10,7 @@ in the slice's region.
 from __future__ import annotations
 
 import shutil
+import time
 
 from pathlib import Path
 
@@ -191,6 +192,8 @@ def test_session_survives_a_crash(gui):
     page.click("#btn-update")
     state = server.wait(lambda s: s["history_length"] == 1, what="update")
     page.wait_for_timeout(1600)  # the autosave follows a change by a second
+    pid = gui["server"].process.pid
+    children = [int(d.name) for d in Path("/proc").iterdir() if d.name.isdigit() and _parent_of(d) == pid]
     gui["server"].kill()
     restarted = G.GuiServer(gui["work"], gui["source"])
     gui["server"] = restarted
@@ -204,3 +207,22 @@ def test_session_survives_a_crash(gui):
     G.settle(fresh)
     assert G.non_background_fraction(G.view_pixels(fresh)) > 0.01
     fresh.close()
+    # the killed server's job worker does not outlive it (it watches its parent)
+    deadline = time.monotonic() + 10.0
+    while any(Path(f"/proc/{c}").exists() and _state_of(c) != "Z" for c in children) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert children and not any(Path(f"/proc/{c}").exists() and _state_of(c) != "Z" for c in children)
+
+
+def _parent_of(proc_dir: Path) -> int:
+    try:
+        return int((proc_dir / "stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return -1
+
+
+def _state_of(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return "X"

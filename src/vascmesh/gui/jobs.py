@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing
+import os
 import queue
 import time
 from dataclasses import dataclass
@@ -57,15 +58,26 @@ def _run(kind: str, payload: dict, progress):
     raise ValueError(f"unknown job kind {kind!r}")
 
 
-def _serve(tasks, events) -> None:
-    """The worker's loop: run each (job, kind, payload) task, report progress, result or error."""
+def _serve(tasks, events, parent: int | None = None) -> None:
+    """The worker's loop: run each (job, kind, payload) task, report progress, result or error.
+
+    It ends when told (a None task) or when its server process ``parent`` is gone (killed:
+    nobody would read its results, and a worker left behind holds its memory)."""
+    import os
+    import queue
+
     from threadpoolctl import threadpool_limits
 
     from vascmesh.errors import VascmeshError
 
     threadpool_limits(1)
     while True:
-        task = tasks.get()
+        try:
+            task = tasks.get(timeout=1.0)
+        except queue.Empty:
+            if parent is not None and os.getppid() != parent:
+                return
+            continue
         if task is None:
             return
         job, kind, payload = task
@@ -104,7 +116,7 @@ class Worker:
     def _start(self) -> None:
         self._tasks = self._context.Queue()
         self._events = self._context.Queue()
-        self._process = self._context.Process(target=_serve, args=(self._tasks, self._events), daemon=True,
+        self._process = self._context.Process(target=_serve, args=(self._tasks, self._events, os.getpid()), daemon=True,
                                               name="vascmesh-gui-worker")
         self._process.start()
 
