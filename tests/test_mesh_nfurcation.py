@@ -159,3 +159,46 @@ def test_stress_trifurcation_passes_checkmesh(name, tmp_path):
     require_openfoam()
     mesh = build(vmodel.fit(vio.read(EXAMPLES / f"{name}.txt")))
     assert_case_passes_checkmesh(mesh, tmp_path / "tri")
+
+
+# A chain of three bifurcations 2 mm apart (too close to be cut apart): the model merges them
+# into one 4-furcation whose daughters nest as the network's furcations do.
+CHAIN = """\
+0 10 1 21 0 -1
+1 8 0.8 17 50 0 0
+2 2 1 5 0 0 0
+3 8 0.8 17 50 2 90
+5 2 1 5 0 2 0
+6 8 0.8 17 45 5 0
+7 8 0.8 17 -45 5 0
+"""
+
+
+def test_merged_furcations_decompose_as_they_nest(tmp_path):
+    import copy
+
+    import vascmesh
+    from vascmesh.mesh.nfurcation import daughter_groups, nested_groups
+    from vascmesh.mesh.parts import MeshOptions, build_furcation
+    from vascmesh.model import fit
+
+    (tmp_path / "chain.txt").write_text(CHAIN)
+    model = fit(vascmesh.read(tmp_path / "chain.txt"))
+    (f,) = model.furcations
+    assert f.degree == 4 and len(f.internal) == 2
+    first_trunk, second_trunk = sorted(f.internal)  # the 2 mm trunk pieces, upstream first
+    leaves_first = [k for k, p in enumerate(f.paths) if p == ()]
+    leaves_second = [k for k, p in enumerate(f.paths) if p == (first_trunk,)]
+    leaves_last = [k for k, p in enumerate(f.paths) if p == (first_trunk, second_trunk)]
+    assert (len(leaves_first), len(leaves_second), len(leaves_last)) == (1, 1, 2)
+    # the nesting splits off the first side branch; the widest angular gap splits otherwise
+    assert sorted(nested_groups(f.paths)[1]) == sorted(leaves_second + leaves_last)
+    assert sorted(daughter_groups(f.inlet, f.tubes)[1]) != sorted(leaves_second + leaves_last)
+    options = MeshOptions(nodes=24, density=0.5)
+    nested = build_furcation(f.id, f, options.template, options.density)
+    by_angle = copy.copy(f)
+    by_angle.paths = []
+    angular = build_furcation(f.id, by_angle, options.template, options.density)
+    # measured: 38 inverted cells against 715 (of 6,000-odd), min -0.11 against -1.00
+    assert nested.n_bad * 10 < angular.n_bad
+    assert nested.min_quality > -0.3 > angular.min_quality

@@ -250,7 +250,7 @@ def build_furcation(fid: int, furcation, template, density: float) -> FurcationP
 
     def construct(params):
         return furcation_block(furcation.inlet, furcation.outlets, furcation.tubes, furcation.daughters,
-                               template, density, apex=apex, optimise=False, **params)
+                               template, density, apex=apex, optimise=False, paths=furcation.paths, **params)
 
     variants = [(FurcationPart.of(fid, construct({}), template), None, {})]
     if variants[0][0].n_bad:

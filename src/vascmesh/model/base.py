@@ -166,6 +166,10 @@ class FurcationModel:
     apex : (degree - 1, 3) or (degree, 3) apex points, where neighbouring
         daughters separate (apex k between daughters k and k+1 in ``daughters`` order).
     apical_sections : one Section per apex, the cross sections there.
+    internal : the vessels inside a merged furcation (their tubes run through them).
+    paths : per daughter, the internal vessels from the inlet to it, upstream first
+        (empty for a daughter leaving at the furcation point itself): how the merged
+        furcations nest, which the mesher's decomposition follows.
     """
 
     id: int
@@ -178,6 +182,7 @@ class FurcationModel:
     apex: np.ndarray
     apical_sections: list[Section] = field(default_factory=list)
     internal: list[int] = field(default_factory=list)
+    paths: list[tuple] = field(default_factory=list)
 
     @property
     def degree(self) -> int:

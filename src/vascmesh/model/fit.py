@@ -257,18 +257,32 @@ def _initial_groups(model: NetworkModel, topo) -> list[Group]:
     return groups
 
 
+def _forget_group(vessels, group) -> None:
+    """Undo what building ``group`` set on the vessels (their cuts at its end)."""
+    vessels[group.parent].t_end, vessels[group.parent].downstream_furcation = 1.0, -1
+    for d, _ in group.daughters:
+        vessels[d].t_start, vessels[d].upstream_furcation = 0.0, -1
+    for v in group.internal:
+        vessels[v].t_start, vessels[v].t_end = 0.0, 1.0
+        vessels[v].upstream_furcation = vessels[v].downstream_furcation = -1
+
+
 def _build_all_furcations(model: NetworkModel) -> None:
     """Build every group upstream first; merge a group into the one upstream when its parent
-    cannot hold the cuts, and start again."""
+    cannot hold the cuts, and go on from the merged group (the groups before it, upstream or
+    in other subtrees, only set cuts that the merged one reads: they stand)."""
     vessels = model.vessels
+    for v in vessels:
+        v.t_start, v.t_end = 0.0, 1.0
+        v.upstream_furcation = v.downstream_furcation = -1
+    warnings: list[str] = []
+    furcations = []
+    marks = []  # len(warnings) before each group was built
     while True:
-        for v in vessels:
-            v.t_start, v.t_end = 0.0, 1.0
-            v.upstream_furcation = v.downstream_furcation = -1
-        warnings: list[str] = []
-        furcations = []
         conflict = None
-        for fid, group in enumerate(model.groups):
+        for fid in range(len(furcations), len(model.groups)):
+            group = model.groups[fid]
+            marks.append(len(warnings))
             try:
                 furcations.append(build_group(vessels, group, fid, model.options, warnings))
             except CutConflict:
@@ -277,6 +291,13 @@ def _build_all_furcations(model: NetworkModel) -> None:
         if conflict is None:
             break
         upstream = next(g for g in model.groups if any(d == conflict.parent for d, _ in g.daughters))
+        again = model.groups.index(upstream)
+        for group in model.groups[again:len(furcations)]:
+            _forget_group(vessels, group)
+        _forget_group(vessels, conflict)  # what it set before its conflict was found
+        del furcations[again:]
+        del warnings[marks[again]:]
+        del marks[again:]
         new_daughters = []
         for d, path in upstream.daughters:
             if d == conflict.parent:
