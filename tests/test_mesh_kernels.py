@@ -144,3 +144,16 @@ def test_tube_cross_equals_numpy_cross():
         assert np.array_equal(cross(a, b), np.cross(a, b))
     axis, vectors = rng.normal(size=3), rng.normal(size=(20, 3))  # broadcast
     assert np.array_equal(cross(axis, vectors), np.cross(axis, vectors))
+
+
+def test_a_collapsed_corner_scores_zero_not_nan():
+    # a unit cube whose node 0 has all three of its edges collapsed (nodes 1, 3, 4 on it)
+    cube = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1.0]])
+    cube[[1, 3, 4]] = cube[0]
+    hexes = np.arange(8)[None]
+    with np.errstate(divide="raise", invalid="raise"):  # no 1 / 0 nor 0 x inf on the way either
+        values = smoothing.corner_scaled_jacobian(cube, hexes)
+        rows = np.stack([hexes[:, k] for k in CORNERS], axis=2).reshape(-1, 4)
+        soa = smoothing._soa_corner_values(np.ascontiguousarray(cube.T), np.ascontiguousarray(rows.T))
+    assert np.all(np.isfinite(values)) and values[0, 0] == 0.0
+    assert np.array_equal(soa, values.ravel())

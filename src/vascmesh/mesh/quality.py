@@ -352,17 +352,17 @@ def swept_scaled_jacobian(sections: np.ndarray, quads: np.ndarray, chunk_cells: 
         flat = np.minimum(la, lb) <= VERDICT_DBL_MIN
         la = la * lb
         np.sqrt(la, out=la)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # collapsed corners: masked by ``flat``
             np.divide(1.0, la, out=la)
-        nx = az * py
-        nx -= ay * pz
-        nx *= la
-        ny = ax * pz
-        ny -= az * px
-        ny *= la
-        nz = ay * px
-        nz -= ax * py
-        nz *= la
+            nx = az * py
+            nx -= ay * pz
+            nx *= la
+            ny = ax * pz
+            ny -= az * px
+            ny *= la
+            nz = ay * px
+            nz -= ax * py
+            nz *= la
         # Longitudinal edges, per node, between sections k and k+1.
         u = [c[1:] - c[:-1] for c in xyz]  # (K, n)
         lu = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
@@ -370,12 +370,12 @@ def swept_scaled_jacobian(sections: np.ndarray, quads: np.ndarray, chunk_cells: 
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / np.sqrt(lu)
             gx, gy, gz = ((c * inv)[:, q_corner] for c in u)  # (K, 4, Q)
-        bottom = nx[:-1] * gx
-        bottom += ny[:-1] * gy
-        bottom += nz[:-1] * gz
-        top = nx[1:] * gx
-        top += ny[1:] * gy
-        top += nz[1:] * gz
+            bottom = nx[:-1] * gx
+            bottom += ny[:-1] * gy
+            bottom += nz[:-1] * gz
+            top = nx[1:] * gx
+            top += ny[1:] * gy
+            top += nz[1:] * gz
         result = np.minimum(bottom.min(axis=1), top.min(axis=1))  # (K, Q)
         # Centre frame: Verdict's principal axes of the cell.
         p1, p2 = [], []

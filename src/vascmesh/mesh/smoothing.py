@@ -33,6 +33,9 @@ _CORNER = np.array([0, 1, 2, 3, 4, 5, 6, 7])
 _XI = np.array([1, 2, 3, 0, 7, 4, 5, 6])
 _ETA = np.array([3, 0, 1, 2, 5, 6, 7, 4])
 _ZETA = np.array([4, 5, 6, 7, 0, 1, 2, 3])
+#: the smallest normal double: the floor of the product of three squared edge lengths (three
+#: collapsed edges would underflow it to 0, and a corner of 0 / 0 to NaN)
+_TINY = float(np.finfo(float).tiny)
 
 
 def corner_scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, gradient: bool = False):
@@ -78,7 +81,7 @@ def corner_scaled_jacobian(points: np.ndarray, hexahedra: np.ndarray, gradient: 
     la2 = np.maximum(ax * ax + ay * ay + az * az, 1e-300)
     lb2 = np.maximum(bx * bx + by * by + bz * bz, 1e-300)
     lc2 = np.maximum(cx * cx + cy * cy + cz * cz, 1e-300)
-    inv_length = 1.0 / np.sqrt(la2 * lb2 * lc2)
+    inv_length = 1.0 / np.sqrt(np.maximum(la2 * lb2 * lc2, _TINY))
     s = (ax * bcx + ay * bcy + az * bcz) * inv_length
     cax, cay, caz = cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax
     abx, aby, abz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
@@ -104,7 +107,7 @@ def _corner_values(px: np.ndarray, py: np.ndarray, pz: np.ndarray) -> np.ndarray
     la2 = np.maximum(ax * ax + ay * ay + az * az, 1e-300)
     lb2 = np.maximum(bx * bx + by * by + bz * bz, 1e-300)
     lc2 = np.maximum(cx * cx + cy * cy + cz * cz, 1e-300)
-    return det * (1.0 / np.sqrt(la2 * lb2 * lc2))
+    return det * (1.0 / np.sqrt(np.maximum(la2 * lb2 * lc2, _TINY)))
 
 
 def _soa_corner_values(p: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -120,7 +123,7 @@ def _soa_corner_values(p: np.ndarray, rows: np.ndarray) -> np.ndarray:
     la2 = np.maximum(ax * ax + ay * ay + az * az, 1e-300)
     lb2 = np.maximum(bx * bx + by * by + bz * bz, 1e-300)
     lc2 = np.maximum(cx * cx + cy * cy + cz * cz, 1e-300)
-    return det * (1.0 / np.sqrt(la2 * lb2 * lc2))
+    return det * (1.0 / np.sqrt(np.maximum(la2 * lb2 * lc2, _TINY)))
 
 
 def _soa_corner_gradient(p: np.ndarray, rows: np.ndarray):
@@ -143,7 +146,7 @@ def _soa_corner_gradient(p: np.ndarray, rows: np.ndarray):
     la2 = np.maximum((a[0] * a[0] + a[2] * a[2]) + a[1] * a[1], 1e-300)
     lb2 = np.maximum((b[0] * b[0] + b[2] * b[2]) + b[1] * b[1], 1e-300)
     lc2 = np.maximum((c[0] * c[0] + c[2] * c[2]) + c[1] * c[1], 1e-300)
-    inv_length = 1.0 / np.sqrt(la2 * lb2 * lc2)
+    inv_length = 1.0 / np.sqrt(np.maximum(la2 * lb2 * lc2, _TINY))
     s = ((a[0] * bxc[0] + a[2] * bxc[2]) + a[1] * bxc[1]) * inv_length
     ga = bxc * inv_length - (s / la2) * a
     gb = cxa * inv_length - (s / lb2) * b
