@@ -27,14 +27,14 @@ import numpy as np
 
 from vascmesh.corrections import Correction, point_ids_of
 from vascmesh.errors import EditError, MeshError, ModelError
-from vascmesh.mesh.parts import MeshOptions, build_furcation, is_swept
+from vascmesh.mesh.parts import TARGET_QUALITY, MeshOptions, build_furcation, is_swept
 from vascmesh.model.adjust import bound_vessel_radius, regularize_furcation, scale_furcation_radius
 from vascmesh.model.fit import adjust_cuts
 from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline
 from vascmesh.parallel import build_furcations, resolve_workers
 
 #: the minimum scaled Jacobian every block should reach (the solver's checks pass there)
-TARGET = 0.3
+TARGET = TARGET_QUALITY
 #: swept vessels are kept under this curvature x radius (a swept tube folds at 1)
 VESSEL_MAX_KR = 0.8
 #: the furcation corrections, least first: (kind, options)

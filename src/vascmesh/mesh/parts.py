@@ -49,6 +49,9 @@ FURCATION_REPAIRS = (
 #: a block shares with its vessels)
 MAX_SKEWNESS = 3.9
 MAX_NON_ORTHOGONALITY = 80.0
+#: the minimum scaled Jacobian a block should reach (the correction stage's target); up
+#: to it a block ranks by its quality, above it face-tet errors rank first
+TARGET_QUALITY = 0.3
 
 #: the skewness relaxation keeps the minimum scaled Jacobian at or above this (or what it was)
 OPTIMISE_TARGET_FLOOR = 0.3
@@ -157,13 +160,15 @@ class FurcationPart:
         return min((float(q.min()) for q in self.quality if q.size), default=1.0)
 
     def rank(self) -> tuple:
-        """Sort key: (inverted cells, face-pyramid errors, skewness over :data:`MAX_SKEWNESS`,
-        -min scaled Jacobian): a block the solver rejects ranks below any it accepts.
-
-        Face-tet errors fail :meth:`passes` (a rung is tried) but do not rank: ranked first
-        they traded a few warped faces for blocks near 0 (BraVa BG0002.CNG: 0.26 -> 0.05)."""
+        """Sort key: inverted cells, face-pyramid errors, skewness over :data:`MAX_SKEWNESS`,
+        then the scaled Jacobian up to :data:`TARGET_QUALITY`, then checkMesh's face-tet
+        errors, then the scaled Jacobian above it: a block the solver rejects ranks below
+        any it accepts, and a few warped faces are never traded for a block under the
+        target (ranked before the quality they traded 0.26 for 0.05 on BraVa BG0002.CNG)."""
         s = self.solver
-        return self.n_bad, s.pyramid_errors, round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3), -self.min_quality
+        q = self.min_quality
+        return (self.n_bad, s.pyramid_errors, round(max(s.max_skewness - MAX_SKEWNESS, 0.0), 3),
+                -min(round(q, 6), TARGET_QUALITY), s.tet_errors, -q)
 
     def passes(self, target: float) -> bool:
         """No inverted cell, minimum scaled Jacobian >= ``target``, and the solver's checks
