@@ -118,3 +118,28 @@ def test_cli_model_json(tmp_path, shared_data):
     assert set(payload["distance_over_radius"]) == {"median", "p95", "max"}
     assert payload["distance_over_radius"]["p95"] <= 0.15
     assert (tmp_path / "m.vtp").stat().st_size > 0
+
+
+def test_merging_close_furcations_goes_on_from_the_merged_one(tmp_path, monkeypatch):
+    import importlib
+
+    fit_module = importlib.import_module("vascmesh.model.fit")
+    # a trunk with 9 furcations, every other trunk piece (2 mm) too short to hold two cuts
+    lines, parent, nid = ["0 10 1 21 0 -1"], 0, 1
+    for k in range(8):
+        lines.append(f"{nid} 10 0.6 11 {50 if k % 2 else -50} {parent} 0")
+        lines.append(f"{nid + 1} {2 if k % 2 else 30} 1 5 0 {parent} 0")
+        parent, nid = nid + 1, nid + 2
+    lines += [f"{nid} 10 0.8 11 40 {parent} 0", f"{nid + 1} 10 0.8 11 -40 {parent} 0"]
+    (tmp_path / "chain.txt").write_text("\n".join(lines) + "\n")
+    calls = []
+    build = fit_module.build_group
+    monkeypatch.setattr(fit_module, "build_group", lambda *a, **k: (calls.append(1), build(*a, **k))[1])
+    model = fit(vio.read(tmp_path / "chain.txt"))
+    merges = sum("merged" in w for w in model.warnings)
+    assert merges == 4 and [f.degree for f in model.furcations] == [2, 3, 3, 3, 3]
+    # each merge builds again from the merged furcation on, not from the first one:
+    # 9 + 4 builds (a full restart per merge built 23, growing with the square of the merges)
+    assert len(calls) <= 9 + 2 * merges
+    for f in model.furcations[1:]:
+        assert len(f.internal) == 1 and f.paths.count(()) == 1  # one daughter leaves at each point
