@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from _openfoam import assert_case_passes_checkmesh, require_openfoam
-from conftest import data_file
+from conftest import EXAMPLES, data_file
 from vascmesh.errors import ModelError
 from test_mesh_build import PolyVessel, cap_components, check_conforming
 from vascmesh.mesh import build
@@ -289,3 +289,42 @@ def test_separation_surface_stays_behind_short_outlets():
         return scaled_jacobian(store.points(), hexes).min()
 
     assert quality() > quality(separation_reach=np.inf, split_fraction=1.2) + 0.3
+
+
+def test_untangle_frees_the_wall_for_a_slightly_folded_cell():
+    import vascmesh
+    from vascmesh.mesh.blocks import block_cells, untangle_block
+    from vascmesh.mesh.parts import MeshOptions, build_furcation
+    from vascmesh.mesh.smoothing import corner_scaled_jacobian
+    from vascmesh.model import fit
+
+    model = fit(vascmesh.read(EXAMPLES / "stress_close_bifurcations.txt"))
+    options = MeshOptions(nodes=16, density=0.5)
+    part = build_furcation(0, model.furcations[0], options.template, options.density)
+    store, hexes, fixed, wall = block_cells(part.block, options.template)
+    points = store.points()
+    quality = corner_scaled_jacobian(points, hexes).min(axis=1)
+    assert quality.min() > 0
+    # a free wall node of a good cell, pushed toward the cell centre until the cell folds to -0.02
+    cell = next(c for c in np.argsort(-quality) if any(wall[n] and not fixed[n] for n in hexes[c]))
+    node = next(n for n in hexes[cell] if wall[n] and not fixed[n])
+    toward = points[hexes[cell]].mean(axis=0) - points[node]
+    lo, hi = 0.0, 3.0
+    for _ in range(40):
+        folded = points.copy()
+        folded[node] += 0.5 * (lo + hi) * toward
+        lo, hi = (lo, 0.5 * (lo + hi)) if corner_scaled_jacobian(folded, hexes).min() <= -0.02 else (0.5 * (lo + hi), hi)
+    folded = points.copy()
+    folded[node] += hi * toward
+    store.write_back(folded)
+
+    def worst():
+        s, h, _, _ = block_cells(part.block, options.template)
+        return corner_scaled_jacobian(s.points(), h).min(axis=1)
+
+    assert (worst() <= 0).sum() == 1
+    assert untangle_block(part.block, options.template, max_move_mm=1e-6) is None  # too far: unchanged
+    assert worst().min() == pytest.approx(-0.02, abs=1e-6)
+    cells, move = untangle_block(part.block, options.template, max_move_mm=0.5)
+    assert cells == 1 and 0 < move <= 0.5
+    assert worst().min() > 0.1

@@ -118,6 +118,31 @@ def optimise_furcation_block(block, tubes, template) -> None:
     optimise_block(block, template, centers, radii)
 
 
+def untangle_block(block, template, max_move_mm: float) -> tuple[int, float] | None:
+    """Optimise an optimised block once more with its wall nodes free (not held on the
+    tubes), to untangle the few cells the wall held inverted; applied in place when fewer
+    cells are inverted and no node moved more than ``max_move_mm``.
+
+    Returns (cells untangled, the largest move in mm), or None (the block is unchanged).
+    A wall node the optimisation held on the surface can leave a corner folded by a few
+    hundredths (BraVa BG13records furcation 97: min -0.016); freed, it moves 0.004 mm.
+    """
+    from vascmesh.mesh.smoothing import corner_scaled_jacobian, optimise_hexahedra
+
+    store, hexes, fixed, _ = block_cells(block, template)
+    pts = store.points()
+    before = int((corner_scaled_jacobian(pts, hexes).min(axis=1) <= 0).sum())
+    if before == 0:
+        return None
+    new = optimise_hexahedra(pts, hexes, fixed, wall=None)
+    after = int((corner_scaled_jacobian(new, hexes).min(axis=1) <= 0).sum())
+    move = float(np.linalg.norm(new - pts, axis=1).max())
+    if after >= before or move > max_move_mm:
+        return None
+    store.write_back(new)
+    return before - after, move
+
+
 def all_tubes(block, tubes) -> list:
     """The real tubes and those of every sub-block (virtual group tubes, group tubes)."""
     return list(tubes) + block.all_tubes()

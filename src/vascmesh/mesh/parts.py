@@ -24,7 +24,7 @@ import numpy as np
 from vascmesh.errors import MeshError
 from vascmesh.geometry import any_perpendicular
 from vascmesh.limits import check_mesh_parameters
-from vascmesh.mesh.blocks import NodeStore, optimise_furcation_block, relax_skewness
+from vascmesh.mesh.blocks import NodeStore, optimise_furcation_block, relax_skewness, untangle_block
 from vascmesh.mesh.frames import rotate_about, rotation_minimizing_frames, signed_angle
 from vascmesh.mesh.furcation import furcation_block
 from vascmesh.mesh.quality import swept_scaled_jacobian
@@ -52,6 +52,10 @@ MAX_NON_ORTHOGONALITY = 80.0
 #: the minimum scaled Jacobian a block should reach (the correction stage's target); up
 #: to it a block ranks by its quality, above it face-tet errors rank first
 TARGET_QUALITY = 0.3
+
+#: a block left with inverted cells after its optimisation gets its wall nodes freed when
+#: they move at most this fraction of the inlet radius (:func:`vascmesh.mesh.blocks.untangle_block`)
+UNTANGLE_MAX_MOVE = 0.05
 
 #: the skewness relaxation keeps the minimum scaled Jacobian at or above this (or what it was)
 OPTIMISE_TARGET_FLOOR = 0.3
@@ -276,6 +280,12 @@ def build_furcation(fid: int, furcation, template, density: float) -> FurcationP
                 best, kept = candidate, name
             if best.n_bad == 0:
                 break
+    if best.n_bad:
+        untangled = untangle_block(best.block, template, UNTANGLE_MAX_MOVE * float(furcation.inlet.radius))
+        if untangled is not None:
+            kept = (f"{kept}; " if kept else "") + (f"wall nodes freed to untangle {untangled[0]} cell(s) "
+                                                    f"(moved {untangled[1]:.3f} mm at most)")
+            best = FurcationPart.of(fid, best.block, template, kept)
     if best.solver.max_skewness >= MAX_SKEWNESS:
         if relax_skewness(best.block, template, MAX_SKEWNESS, OPTIMISE_TARGET_FLOOR):
             best = FurcationPart.of(fid, best.block, template, kept)
