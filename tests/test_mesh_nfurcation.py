@@ -199,6 +199,6 @@ def test_merged_furcations_decompose_as_they_nest(tmp_path):
     by_angle = copy.copy(f)
     by_angle.paths = []
     angular = build_furcation(f.id, by_angle, options.template, options.density)
-    # measured: 24 inverted cells against 694 (of 6,000-odd), min -0.03 against -1.00
+    # measured: 38 inverted cells against 715 (of 6,000-odd), min -0.11 against -1.00
     assert nested.n_bad * 10 < angular.n_bad
     assert nested.min_quality > -0.3 > angular.min_quality
