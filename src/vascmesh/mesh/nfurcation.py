@@ -275,31 +275,23 @@ def _decomposed_block(inlet, outlets, tubes, vessels, template, density, depth: 
     of :data:`GROUP_CLEARANCES` (where the group's virtual tube ends decides how much room
     both blocks get; no single value suits every shape).
 
-    The daughters split at the widest angular gap (:func:`daughter_groups`).  A furcation
-    merged from several of the network's (``paths``) is also decomposed as they nest
-    (:func:`nested_groups`: the daughters behind the vessel they share together, at every
-    level), and the better of the two whole decompositions is kept: the nesting took
-    BG0002.CNG's 4-furcation from 151 inverted cells to 0, the widest gaps did better on
-    one_loop's 8-furcation.  (Both splits at every level would cost 2^depth builds.)
+    The daughters split at the widest angular gap (:func:`daughter_groups`); a furcation
+    merged from several of the network's (``paths``) is also tried split as they nest
+    (:func:`nested_groups`), the daughters behind the vessel they share together.
 
     A group of three or more daughters is itself decomposed, with fewer clearances the deeper
     it is nested (all at the top, half one level down, the first below): trying all of them at
     every level cost 4^depth builds, minutes for the 8-furcation of a looped graph."""
-    widest = daughter_groups(inlet, tubes)
+    splits = [daughter_groups(inlet, tubes)]
     nested = nested_groups(paths)
-    if nested is None:
-        splits = [(widest, None)]
-    elif sorted(nested[0]) in (sorted(widest[0]), sorted(widest[1])):
-        splits = [(widest, paths)]  # the same split: the nesting goes on below
-    else:
-        # the whole decomposition as the furcations nest, and (at the top) the whole one at the widest gaps
-        splits = [(nested, paths)] + ([(widest, None)] if depth == 0 else [])
+    if nested is not None and sorted(nested[0]) != sorted(splits[0][0]) and sorted(nested[0]) != sorted(splits[0][1]):
+        splits.insert(0, nested)
     candidates = []
-    for groups, below in splits:
+    for groups in splits:
         for clearance in GROUP_CLEARANCES[: max(1, len(GROUP_CLEARANCES) >> depth)]:
             try:
                 candidates.append(_decomposition(inlet, outlets, tubes, vessels, template, density,
-                                                 group_clearance=clearance, depth=depth, groups=groups, paths=below,
+                                                 group_clearance=clearance, depth=depth, groups=groups, paths=paths,
                                                  **options))
             except MeshError:
                 continue
