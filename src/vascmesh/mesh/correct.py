@@ -220,7 +220,7 @@ def _rough_part(fid, furcation, template, density):
 
     apex = furcation.apex[0] if furcation.apex is not None and len(furcation.apex) else None
     block = geometric_block(furcation.inlet, furcation.outlets, furcation.tubes, furcation.daughters, template,
-                            density, apex=apex if len(furcation.tubes) == 2 else None, paths=furcation.paths)
+                            density, apex=apex if len(furcation.tubes) == 2 else None)
     return FurcationPart.of(fid, block, template)
 
 

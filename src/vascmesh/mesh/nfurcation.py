@@ -122,27 +122,6 @@ def daughter_groups(inlet, tubes) -> tuple[list[int], list[int]]:
     return first, [k for k in range(n) if k not in group]
 
 
-def nested_groups(paths) -> tuple[list[int], list[int]] | None:
-    """The split of a merged furcation's daughters that follows how its furcations nest:
-    the daughters reached through the internal vessel most of them share against the rest
-    (None when no two daughters share one: a furcation of the network as it is).
-
-    ``paths`` : per daughter, the internal vessels from the inlet to it
-    (:attr:`vascmesh.model.base.FurcationModel.paths`)."""
-    if not paths:
-        return None
-    firsts = [path[0] if path else None for path in paths]
-    shared = [v for v in set(firsts) if v is not None and firsts.count(v) >= 2]
-    if not shared:
-        return None
-    vessel = max(shared, key=lambda v: (firsts.count(v), -v))
-    group = [k for k, v in enumerate(firsts) if v == vessel]
-    rest = [k for k in range(len(paths)) if k not in group]
-    if not rest:
-        return None
-    return (rest, group) if 0 in rest else (group, rest)
-
-
 def _group_end(member_tubes, other_tubes, clearance: float = GROUP_END_CLEARANCE) -> float:
     """Tube parameter where a group's virtual tube ends (the next bifurcation block begins):
     the first of GROUP_END_CANDIDATES where the virtual outlet's wall circle lies outside
@@ -235,13 +214,12 @@ class NFurcationBlock:
         return perm
 
 
-def nfurcation_block(inlet, outlets, tubes, vessels, template, density, depth: int = 0, paths=None, **options):
+def nfurcation_block(inlet, outlets, tubes, vessels, template, density, depth: int = 0, **options):
     """An n-furcation (degree >= 3) decomposed into successive bifurcation blocks (a group of
     two daughters gets a bifurcation block).
 
     Parameters are those of :func:`vascmesh.mesh.furcation.bifurcation_block`; ``depth`` is
-    how deep this block is nested in a decomposition, ``paths`` how a merged furcation's
-    daughters nest (see :func:`_decomposed_block`).
+    how deep this block is nested in a decomposition (see :func:`_decomposed_block`).
 
     Returns
     -------
@@ -252,7 +230,7 @@ def nfurcation_block(inlet, outlets, tubes, vessels, template, density, depth: i
         # Both constructions, kept by their unoptimised cells: (inverted cells, -min scaled
         # Jacobian). The sector block fails (MeshError) on planar trifurcations.
         candidates = []
-        for make in (sector_block, partial(_decomposed_block, depth=depth, paths=paths)):
+        for make in (sector_block, partial(_decomposed_block, depth=depth)):
             try:
                 candidates.append(make(inlet, outlets, tubes, vessels, template, density, **options))
             except MeshError:
@@ -260,7 +238,7 @@ def nfurcation_block(inlet, outlets, tubes, vessels, template, density, depth: i
         if not candidates:
             raise MeshError("trifurcation: neither the sector block nor the decomposition could be built")
         return min(candidates, key=lambda b: _rank(b, template))
-    return _decomposed_block(inlet, outlets, tubes, vessels, template, density, depth=depth, paths=paths, **options)
+    return _decomposed_block(inlet, outlets, tubes, vessels, template, density, depth=depth, **options)
 
 
 def _rank(block, template) -> tuple[int, float]:
@@ -269,35 +247,22 @@ def _rank(block, template) -> tuple[int, float]:
     return n_bad, -worst
 
 
-def _decomposed_block(inlet, outlets, tubes, vessels, template, density, depth: int = 0, paths=None,
-                      **options):
+def _decomposed_block(inlet, outlets, tubes, vessels, template, density, depth: int = 0, **options):
     """An n-furcation as successive bifurcation blocks (see the module docstring), the best
     of :data:`GROUP_CLEARANCES` (where the group's virtual tube ends decides how much room
     both blocks get; no single value suits every shape).
 
-    The daughters split at the widest angular gap (:func:`daughter_groups`); a furcation
-    merged from several of the network's (``paths``) is also tried split as they nest
-    (:func:`nested_groups`), the daughters behind the vessel they share together.
-
     A group of three or more daughters is itself decomposed, with fewer clearances the deeper
     it is nested (all at the top, half one level down, the first below): trying all of them at
     every level cost 4^depth builds, minutes for the 8-furcation of a looped graph."""
-    splits = [daughter_groups(inlet, tubes)]
-    nested = nested_groups(paths)
-    if nested is not None and sorted(nested[0]) != sorted(splits[0][0]) and sorted(nested[0]) != sorted(splits[0][1]):
-        splits.insert(0, nested)
     candidates = []
-    for groups in splits:
-        for clearance in GROUP_CLEARANCES[: max(1, len(GROUP_CLEARANCES) >> depth)]:
-            try:
-                candidates.append(_decomposition(inlet, outlets, tubes, vessels, template, density,
-                                                 group_clearance=clearance, depth=depth, groups=groups, paths=paths,
-                                                 **options))
-            except MeshError:
-                continue
-            if _rank(candidates[-1], template)[0] == 0:
-                break
-        if candidates and _rank(min(candidates, key=lambda b: _rank(b, template)), template)[0] == 0:
+    for clearance in GROUP_CLEARANCES[: max(1, len(GROUP_CLEARANCES) >> depth)]:
+        try:
+            candidates.append(_decomposition(inlet, outlets, tubes, vessels, template, density,
+                                             group_clearance=clearance, depth=depth, **options))
+        except MeshError:
+            continue
+        if _rank(candidates[-1], template)[0] == 0:
             break
     if not candidates:
         raise MeshError(f"{len(tubes)}-furcation: no decomposition into bifurcation blocks could be built")
@@ -309,11 +274,11 @@ GROUP_CLEARANCES = (0.1, 0.3, 0.2, 0.45)
 
 
 def _decomposition(inlet, outlets, tubes, vessels, template, density, group_clearance=GROUP_END_CLEARANCE,
-                   depth: int = 0, groups=None, paths=None, **options):
+                   depth: int = 0, **options):
     from vascmesh.model.base import Section
 
     degree = len(tubes)
-    groups = groups if groups is not None else daughter_groups(inlet, tubes)
+    groups = daughter_groups(inlet, tubes)
     first_tubes, first_outlets, first_vessels, children_specs = [], [], [], []
     for members in groups:
         if len(members) == 1:
@@ -336,14 +301,8 @@ def _decomposition(inlet, outlets, tubes, vessels, template, density, group_clea
             chord = float(np.linalg.norm(c1 - section.center))
             sub_tubes.append(HermiteTube(np.r_[section.center, section.radius], np.r_[chord * normal, r1 - section.radius],
                                           np.r_[c1, r1], np.r_[chord * n1, r1 - section.radius]))
-        child_paths = None
-        if paths:
-            child_paths = [tuple(paths[k]) for k in members]
-            shared = child_paths[0][:1]
-            if shared and all(p[:1] == shared for p in child_paths):
-                child_paths = [p[1:] for p in child_paths]  # the group's own nesting, past the vessel it shares
         child = geometric_block(section, [outlets[k] for k in members], sub_tubes, [vessels[k] for k in members],
-                                template, density, depth=depth + 1, paths=child_paths, **options)
+                                template, density, depth=depth + 1, **options)
         first_tubes.append(virtual); first_outlets.append(section); first_vessels.append(-1)
         children_specs.append(child)
     outlet_e1 = [None if c is None else c.inlet_e1 for c in children_specs]
@@ -694,16 +653,13 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     return block
 
 
-def geometric_block(inlet, outlets, tubes, vessels, template, density, apex=None, depth: int = 0, paths=None,
-                    **options):
+def geometric_block(inlet, outlets, tubes, vessels, template, density, apex=None, depth: int = 0, **options):
     """The unoptimised block of a furcation: a bifurcation block (of the construction named
     in ``options``, else the best of :data:`vascmesh.mesh.bifurcation.CONSTRUCTIONS`) or an
     n-furcation block (degree >= 3).
 
     Parameters are those of :func:`vascmesh.mesh.bifurcation.bifurcation_block`; ``depth``:
-    the nesting in an n-furcation's decomposition (0 for a furcation of the network);
-    ``paths``: how a merged furcation's daughters nest
-    (:attr:`vascmesh.model.base.FurcationModel.paths`).
+    the nesting in an n-furcation's decomposition (0 for a furcation of the network).
 
     Raises
     ------
@@ -714,8 +670,7 @@ def geometric_block(inlet, outlets, tubes, vessels, template, density, apex=None
         raise MeshError(f"furcation at inlet centre {np.round(np.asarray(inlet.center), 3).tolist()} has "
                         f"{degree} daughter(s): a furcation needs at least 2")
     if degree > 2:
-        return nfurcation_block(inlet, outlets, tubes, vessels, template, density, depth=depth, paths=paths,
-                                **options)
+        return nfurcation_block(inlet, outlets, tubes, vessels, template, density, depth=depth, **options)
     if {"split_fraction", "separation_reach", "separation_bisects"} & set(options):
         return bifurcation_block(inlet, outlets, tubes, vessels, template, density, apex=apex, **options)
     return best_construction(inlet, outlets, tubes, vessels, template, density, apex, options)

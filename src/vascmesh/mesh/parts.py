@@ -259,7 +259,7 @@ def build_furcation(fid: int, furcation, template, density: float) -> FurcationP
 
     def construct(params):
         return furcation_block(furcation.inlet, furcation.outlets, furcation.tubes, furcation.daughters,
-                               template, density, apex=apex, optimise=False, paths=furcation.paths, **params)
+                               template, density, apex=apex, optimise=False, **params)
 
     variants = [(FurcationPart.of(fid, construct({}), template), None, {})]
     if variants[0][0].n_bad:

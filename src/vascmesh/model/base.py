@@ -169,7 +169,7 @@ class FurcationModel:
     internal : the vessels inside a merged furcation (their tubes run through them).
     paths : per daughter, the internal vessels from the inlet to it, upstream first
         (empty for a daughter leaving at the furcation point itself): how the merged
-        furcations nest, which the mesher's decomposition follows.
+        furcations nest.
     """
 
     id: int
