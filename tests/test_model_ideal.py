@@ -141,5 +141,6 @@ def test_merging_close_furcations_goes_on_from_the_merged_one(tmp_path, monkeypa
     # each merge builds again from the merged furcation on, not from the first one:
     # 9 + 4 builds (a full restart per merge built 23, growing with the square of the merges)
     assert len(calls) <= 9 + 2 * merges
-    for f in model.furcations[1:]:
-        assert len(f.internal) == 1 and f.paths.count(()) == 1  # one daughter leaves at each point
+    for f, group in zip(model.furcations[1:], model.groups[1:]):
+        paths = [tuple(path) for _, path in group.daughters]
+        assert len(f.internal) == 1 and paths.count(()) == 1  # one daughter leaves at each point

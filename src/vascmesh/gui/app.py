@@ -486,12 +486,7 @@ class VascmeshApp:
             self.say(str(exc), "error")
             return
         snapshot = session.current
-        if any(job["kind"] == "mesh" for job in self._jobs.values()):
-            self.worker.cancel()
-            self._jobs = {}
-            self.state.model_busy = False
-            if session.model is None:
-                self._ensure_model()
+        self._cancel_mesh_jobs()
         previous = self.mesh_result
         edit = snapshot.model_edit if (self.mesh_snapshot is not None and snapshot.parent is self.mesh_snapshot) \
             else None

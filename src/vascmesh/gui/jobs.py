@@ -63,9 +63,6 @@ def _serve(tasks, events, parent: int | None = None) -> None:
 
     It ends when told (a None task) or when its server process ``parent`` is gone (killed:
     nobody would read its results, and a worker left behind holds its memory)."""
-    import os
-    import queue
-
     from threadpoolctl import threadpool_limits
 
     from vascmesh.errors import VascmeshError

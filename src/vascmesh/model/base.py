@@ -167,9 +167,6 @@ class FurcationModel:
         daughters separate (apex k between daughters k and k+1 in ``daughters`` order).
     apical_sections : one Section per apex, the cross sections there.
     internal : the vessels inside a merged furcation (their tubes run through them).
-    paths : per daughter, the internal vessels from the inlet to it, upstream first
-        (empty for a daughter leaving at the furcation point itself): how the merged
-        furcations nest.
     """
 
     id: int
@@ -182,7 +179,6 @@ class FurcationModel:
     apex: np.ndarray
     apical_sections: list[Section] = field(default_factory=list)
     internal: list[int] = field(default_factory=list)
-    paths: list[tuple] = field(default_factory=list)
 
     @property
     def degree(self) -> int:

@@ -290,8 +290,8 @@ def _build_all_furcations(model: NetworkModel) -> None:
                 break
         if conflict is None:
             break
-        upstream = next(g for g in model.groups if any(d == conflict.parent for d, _ in g.daughters))
-        again = model.groups.index(upstream)
+        again, upstream = next((i, g) for i, g in enumerate(model.groups)
+                               if any(d == conflict.parent for d, _ in g.daughters))
         for group in model.groups[again:len(furcations)]:
             _forget_group(vessels, group)
         _forget_group(vessels, conflict)  # what it set before its conflict was found

@@ -420,7 +420,7 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
     return FurcationModel(
         id=fid, point=int(group.point), parent=int(group.parent), daughters=[int(d) for d, _ in daughters],
         inlet=inlet, outlets=outlets, tubes=tubes, apex=apex, apical_sections=apical,
-        internal=[int(v) for v in group.internal], paths=[tuple(int(v) for v in path) for _, path in daughters],
+        internal=[int(v) for v in group.internal],
     )
 
 
