@@ -9,9 +9,10 @@ and changes the model there only, least first:
 2. a vessel whose centerline bends tighter than its lumen (curvature x radius over
    :data:`VESSEL_MAX_KR`): its radius lowered there (:func:`vascmesh.model.adjust.bound_vessel_radius`);
 3. a furcation whose block does not reach :data:`TARGET` (minimum scaled Jacobian): the
-   ladder :data:`FURCATION_LADDER` -- longer outlet cuts, a longer inlet cut, both, then a
-   thinner junction -- each tried on that furcation (and the ones it moves), the first
-   that reaches the target kept, else the best.
+   ladder :data:`FURCATION_LADDER` -- longer outlet cuts, a longer inlet cut, both, a
+   thinner junction, then daughters that leave backwards turned forwards -- each tried
+   on that furcation (and the ones it moves), the first that reaches the target kept,
+   else the best.
 
 Every change is a :class:`vascmesh.corrections.Correction` with the file's point ids and
 its largest departure from the data in mm and in radii.  The blocks built on the way are
@@ -28,7 +29,7 @@ import numpy as np
 from vascmesh.corrections import Correction, point_ids_of
 from vascmesh.errors import EditError, MeshError, ModelError
 from vascmesh.mesh.parts import TARGET_QUALITY, MeshOptions, build_furcation, is_swept
-from vascmesh.model.adjust import bound_vessel_radius, regularize_furcation, scale_furcation_radius
+from vascmesh.model.adjust import bound_vessel_radius, regularize_furcation, scale_furcation_radius, turn_daughters
 from vascmesh.model.fit import adjust_cuts
 from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline
 from vascmesh.parallel import build_furcations, resolve_workers
@@ -52,6 +53,8 @@ FURCATION_LADDER = (
     ("outlets_recut", {"outlet_cut_radii": 5.0}),
     ("radius_scaled", {"factor": 0.85}),
     ("radius_scaled", {"factor": 0.7, "outlet_cut_radii": 4.0}),
+    ("daughters_turned", {"max_angle_deg": 60.0, "reach_radii": 3.0}),
+    ("daughters_turned", {"max_angle_deg": 45.0, "reach_radii": 4.0}),
 )
 
 
@@ -168,9 +171,10 @@ def _merge(first, second):
 def _apply(model, fid, kind, options):
     """The trial edit of one ladder rung, and its own departure (mm, radii) when it moves
     the lumen (None: measured afterwards from the data in the block)."""
-    if kind == "junction_regularized":
-        shape = {k: v for k, v in options.items() if k in ("spread_deg", "max_turn_deg", "reach_radii")}
-        edit, dev_mm, dev_r = regularize_furcation(model, fid, **shape)
+    if kind in ("junction_regularized", "daughters_turned"):
+        shape = {k: v for k, v in options.items() if k in ("spread_deg", "max_turn_deg", "max_angle_deg", "reach_radii")}
+        reshape = regularize_furcation if kind == "junction_regularized" else turn_daughters
+        edit, dev_mm, dev_r = reshape(model, fid, **shape)
         cuts = {k: v for k, v in options.items() if k not in shape}
         if cuts:
             edit = _merge(edit, adjust_cuts(edit.model, fid, **cuts))
@@ -198,8 +202,10 @@ def _describe(kind, options, before, after):
             "tubes_reshaped": "furcation tubes made to follow the vessels past 1.5 radii of the junction",
             "junction_regularized": "junction made a regular Y (daughters {spread_deg:g} deg either side of their "
                                     "bisector, rejoining their data {reach_radii:g} radii on)",
+            "daughters_turned": "daughters leaving backwards turned to {max_angle_deg:g} deg from the vessel they "
+                                "leave (rejoining their data {reach_radii:g} radii on)",
             }[kind].format(**options)
-    if kind == "tubes_reshaped" and "outlet_cut_radii" in options:
+    if kind in ("tubes_reshaped", "daughters_turned") and "outlet_cut_radii" in options:
         what += ", outlets cut {outlet_cut_radii:g} radii past the apex".format(**options)
     if kind == "radius_scaled" and len(options) > 1:
         what += " and its cuts moved"

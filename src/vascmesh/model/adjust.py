@@ -179,17 +179,13 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
     EditError : unknown furcation, not a bifurcation, or a daughter that was not fitted.
     """
     from vascmesh.geometry import unit
-    from vascmesh.model import spline
-    from vascmesh.model.fit import fit_vessel, vessel_problem
-    from vascmesh.model.geometry import sample_polyline, t_at_arc
+    from vascmesh.model.geometry import t_at_arc
 
     if not 0 <= furcation < len(model.furcations):
         raise EditError(f"furcation {furcation} does not exist (the model has {len(model.furcations)})")
     f = model.furcations[furcation]
     if f.degree != 2 or f.internal:
         raise EditError(f"furcation {furcation}: the junction is regularised for plain bifurcations only")
-    network = model.network
-    topo = network.topology()
     pv = model.vessels[f.parent]
     origin = pv.evaluate(1.0)[0, :3]
     p_dir = unit(pv.evaluate(1.0, 1)[0, :3])
@@ -226,37 +222,8 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
     own_vessels(new, list(f.daughters))
     worst_mm, worst_r = 0.0, 0.0
     for k, d in enumerate(f.daughters):
-        dv = new.vessels[d]
-        pts = topo.branch(dv.branch)
-        problem, pinned = vessel_problem(network, pts, pv, model.options)
-        data = problem.data
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(data[:, :3], axis=0), axis=1))])
-        reach = reach_radii * radii[k]
-        near = (arc > 0) & (arc < 1.5 * reach)
-        # the junction's data replaced by a straight start along the regular direction,
-        # sampled every quarter radius (sparse files have no point there to move)
-        n_new = max(2, int(np.ceil(reach / (0.25 * radii[k]))))
-        s_new = reach * np.arange(1, n_new + 1) / n_new
-        r_new = np.interp(s_new, arc, data[:, 3])
-        straight = np.column_stack([origin + s_new[:, None] * canonical[k], r_new])
-        kept = data[~near]
-        merged = np.vstack([kept[:1], straight, kept[1:]])
-        u_new, _ = spline.chord_parameter(merged)
-        K = spline.n_control_points(merged.shape[0], model.options["control_ratio"], model.options["max_control"])
-        problem = spline.PSplineProblem(u=u_new, data=merged, knots=spline.clamped_knots(K), order=problem.order,
-                                        fixed=problem.fixed)
-        old = model.vessels[d]
-        dv.problem = problem
-        dv.fixed_start = pinned
-        fit_vessel(dv, problem, None, None, model.options)
-        # how far the junction moved: the old centerline (and the replaced data) from the new
-        t_old = np.linspace(0.0, float(t_at_arc(old, 1.5 * reach)), 64)
-        probes = old.evaluate(t_old)[:, :3]
-        if near.any():
-            probes = np.vstack([probes, merged[:0, :3], data[near, :3]])
-        dist, rr, _ = sample_polyline(dv, 400)[0].nearest(probes)
-        worst_mm = max(worst_mm, float(dist.max()))
-        worst_r = max(worst_r, float((dist / np.maximum(rr, 1e-12)).max()))
+        dist_mm, dist_r = _straight_start(new, model.vessels[d], pv, origin, canonical[k], reach_radii * radii[k])
+        worst_mm, worst_r = max(worst_mm, dist_mm), max(worst_r, dist_r)
     fresh = copy.copy(new.groups[furcation])
     fresh.cuts = None
     new.groups[furcation] = fresh
@@ -264,3 +231,106 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
     find_hairpins(new)
     return ModelEdit(new, tuple(sorted(f.daughters)), tuple(rebuilt),
                      f"furcation {furcation}: junction regularised"), worst_mm, worst_r
+
+
+def _straight_start(new: NetworkModel, old, upstream, origin, direction, reach: float) -> tuple[float, float]:
+    """Refit daughter ``old.id`` in ``new`` (its entry owned) with the data of its first
+    ``1.5 x reach`` mm replaced by a straight start from ``origin`` along ``direction``
+    (unit), ``reach`` mm long, pinned to ``upstream``'s end; returns how far the junction
+    moved (the old centerline and the replaced data from the new one), in mm and in radii."""
+    from vascmesh.model import spline
+    from vascmesh.model.fit import fit_vessel, vessel_problem
+    from vascmesh.model.geometry import sample_polyline, t_at_arc
+
+    network = new.network
+    dv = new.vessels[old.id]
+    problem, pinned = vessel_problem(network, network.topology().branch(dv.branch), upstream, new.options)
+    data = problem.data
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(data[:, :3], axis=0), axis=1))])
+    radius = float(old.evaluate(0.0)[0, 3])
+    near = (arc > 0) & (arc < 1.5 * reach)
+    # sampled every quarter radius (sparse files have no point there to move)
+    n_new = max(2, int(np.ceil(reach / (0.25 * radius))))
+    s_new = reach * np.arange(1, n_new + 1) / n_new
+    r_new = np.interp(s_new, arc, data[:, 3])
+    straight = np.column_stack([origin + s_new[:, None] * direction, r_new])
+    kept = data[~near]
+    merged = np.vstack([kept[:1], straight, kept[1:]])
+    u_new, _ = spline.chord_parameter(merged)
+    K = spline.n_control_points(merged.shape[0], new.options["control_ratio"], new.options["max_control"])
+    problem = spline.PSplineProblem(u=u_new, data=merged, knots=spline.clamped_knots(K), order=problem.order,
+                                    fixed=problem.fixed)
+    dv.problem = problem
+    dv.fixed_start = pinned
+    fit_vessel(dv, problem, None, None, new.options)
+    t_old = np.linspace(0.0, float(t_at_arc(old, 1.5 * reach)), 64)
+    probes = old.evaluate(t_old)[:, :3]
+    if near.any():
+        probes = np.vstack([probes, data[near, :3]])
+    dist, rr, _ = sample_polyline(dv, 400)[0].nearest(probes)
+    return float(dist.max()), float((dist / np.maximum(rr, 1e-12)).max())
+
+
+def turn_daughters(model: NetworkModel, furcation: int, max_angle_deg: float = 60.0, reach_radii: float = 3.0):
+    """Turn the daughters of a furcation that leave backwards: a daughter whose direction
+    (seen from ``reach_radii + 2`` radii on) makes more than ``max_angle_deg`` with the end
+    tangent of the vessel it leaves gets a straight start at ``max_angle_deg``, in the plane
+    of the two directions, and joins its data again ``reach_radii`` radii on.
+
+    Unlike :func:`regularize_furcation` it applies to any furcation, merged ones included
+    (a daughter of an internal vessel is turned against that vessel), and keeps the
+    daughters that leave forwards as they are.
+
+    Returns
+    -------
+    (ModelEdit, the largest distance (mm) from a replaced data point or the old centerline
+    to the new one, and that distance in local radii).
+
+    Raises
+    ------
+    EditError : unknown furcation, an unfitted daughter, or no daughter over the angle.
+    """
+    from vascmesh.geometry import any_perpendicular, unit
+    from vascmesh.model.geometry import t_at_arc
+
+    if not 0 <= furcation < len(model.furcations):
+        raise EditError(f"furcation {furcation} does not exist (the model has {len(model.furcations)})")
+    if not 0 < max_angle_deg < 180:
+        raise EditError(f"max_angle_deg must be in (0, 180), got {max_angle_deg}")
+    f = model.furcations[furcation]
+    ends = {model.vessels[v].end_point: model.vessels[v] for v in (f.parent, *f.internal)}
+    turns = []
+    for d in f.daughters:
+        dv = model.vessels[d]
+        up = ends.get(dv.start_point)
+        if up is None or dv.branch < 0 or dv.problem is None:
+            continue
+        origin = up.evaluate(1.0)[0, :3]
+        axis = unit(up.evaluate(1.0, 1)[0, :3])
+        r_d = float(dv.evaluate(0.0)[0, 3])
+        far = dv.evaluate(float(t_at_arc(dv, min(dv.length_mm, (reach_radii + 2.0) * r_d))))[0, :3]
+        direction = unit(far - origin)
+        angle = float(np.degrees(np.arccos(np.clip(direction @ axis, -1.0, 1.0))))
+        if angle <= max_angle_deg:
+            continue
+        side = direction - (direction @ axis) * axis
+        side = unit(side) if np.linalg.norm(side) > 1e-9 else any_perpendicular(axis)
+        a = np.radians(max_angle_deg)
+        turns.append((d, up, origin, unit(np.cos(a) * axis + np.sin(a) * side), reach_radii * r_d))
+    if not turns:
+        raise EditError(f"furcation {furcation}: no daughter leaves at more than {max_angle_deg:g} deg")
+    new = model.copy()
+    moved = [d for d, *_ in turns]
+    own_vessels(new, moved)
+    worst_mm, worst_r = 0.0, 0.0
+    for d, up, origin, direction, reach in turns:
+        dist_mm, dist_r = _straight_start(new, model.vessels[d], up, origin, direction, reach)
+        worst_mm, worst_r = max(worst_mm, dist_mm), max(worst_r, dist_r)
+    fresh = copy.copy(new.groups[furcation])
+    fresh.cuts = None
+    new.groups[furcation] = fresh
+    rebuilt = rebuild_furcations(new, moved)
+    find_hairpins(new)
+    changed = tuple(i for i, (a, b) in enumerate(zip(model.vessels, new.vessels)) if a is not b)
+    return ModelEdit(new, changed, tuple(rebuilt),
+                     f"furcation {furcation}: daughters {sorted(moved)} turned to {max_angle_deg:g} deg"), worst_mm, worst_r

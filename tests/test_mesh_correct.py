@@ -1,0 +1,80 @@
+"""The furcation correction ladder on failure classes with a known answer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vascmesh.io as vio
+from vascmesh.errors import EditError
+from vascmesh.mesh.correct import FURCATION_LADDER, correct
+from vascmesh.mesh.parts import MeshOptions, build_furcation
+from vascmesh.model import fit
+from vascmesh.model.adjust import turn_daughters
+from vascmesh.model.geometry import t_at_arc
+
+# ideal-network file: id length radius n_points angle_deg parent_id; a trifurcation whose two
+# side daughters leave backwards (110 and -105 degrees from the trunk), the middle one forwards
+BACKWARD = """\
+0 20 1.2 41 0 -1
+1 15 0.8 31 110 0
+2 15 0.9 31 15 0
+3 15 0.7 31 -105 0
+"""
+
+
+@pytest.fixture(scope="module")
+def backward_model(tmp_path_factory):
+    path = tmp_path_factory.mktemp("backward") / "backward.txt"
+    path.write_text(BACKWARD)
+    return fit(vio.read(path))
+
+
+def _angle_from_parent(model, daughter, arc_mm):
+    """Angle (deg) between the parent's end tangent and the chord from the furcation point to
+    the daughter's centerline ``arc_mm`` on."""
+    parent = model.vessels[model.furcations[0].parent]
+    origin = parent.evaluate(1.0)[0, :3]
+    axis = parent.evaluate(1.0, 1)[0, :3]
+    dv = model.vessels[daughter]
+    chord = dv.evaluate(float(t_at_arc(dv, arc_mm)))[0, :3] - origin
+    return float(np.degrees(np.arccos(chord @ axis / np.linalg.norm(chord) / np.linalg.norm(axis))))
+
+
+def test_turn_daughters_turns_only_the_backward_ones(backward_model):
+    model = backward_model
+    f = model.furcations[0]
+    assert f.degree == 3
+    before = {d: _angle_from_parent(model, d, 2.0) for d in f.daughters}
+    backward = sorted(d for d, a in before.items() if a > 90)
+    assert len(backward) == 2
+    edit, dev_mm, dev_r = turn_daughters(model, 0, max_angle_deg=60.0, reach_radii=3.0)
+    assert set(backward) <= set(edit.vessels) and edit.furcations == (0,)
+    for d in f.daughters:
+        if d in backward:
+            # straight at 60 deg over its first 3 radii, then back to its data
+            assert _angle_from_parent(edit.model, d, 2.0) == pytest.approx(60.0, abs=8.0)
+            far = float(model.vessels[d].length_mm) - 1.0
+            assert _angle_from_parent(edit.model, d, far) == pytest.approx(_angle_from_parent(model, d, far), abs=5.0)
+        else:  # the forward daughter keeps its spline (its cut moves with the new block)
+            np.testing.assert_array_equal(edit.model.vessels[d].control_points, model.vessels[d].control_points)
+    # a chord turned by ~50 deg over ~2.4 mm moves by ~2 mm: the reported departure says so
+    assert 1.0 < dev_mm < 5.0 and dev_r > 1.0
+    assert model.vessels[backward[0]] is not edit.model.vessels[backward[0]]  # the input is untouched
+    with pytest.raises(EditError, match="no daughter"):
+        turn_daughters(model, 0, max_angle_deg=150.0)
+
+
+def test_backward_trifurcation_reaches_the_target_by_turning_its_daughters(backward_model):
+    options = MeshOptions(nodes=24, density=0.5)
+    plain = build_furcation(0, backward_model.furcations[0], options.template, options.density)
+    assert plain.min_quality < 0.3
+    # no rung before daughters_turned reaches the target on this junction
+    assert FURCATION_LADDER[-1][0] == "daughters_turned"
+    result = correct(backward_model, options)
+    kinds = [c.kind for c in result.corrections if c.furcation == 0]
+    assert kinds == ["daughters_turned"]
+    block = result.furcation_parts[0]
+    assert block.n_bad == 0 and block.min_quality >= 0.3
+    c = result.corrections[-1]
+    assert c.deviation_radii > 1.0 and "turned to" in c.message and "min scaled Jacobian" in c.message
