@@ -12,9 +12,14 @@ of this process (one BLAS thread):
 - the same for the last control point of a vessel with daughters (its furcation and the
   daughters' first spans follow);
 - changing one vessel's smoothing (``refit_vessel`` with 10 x lambda_s) and remeshing;
+- rotating a branch by 10 degrees (``vascmesh.model.rotate.rotate_branch``: the parts
+  downstream moved, the pivot block built again) and remeshing, on the branches with
+  15-25 vessels downstream (any branch leaving a furcation on the ICA);
 
-and checks each remeshed mesh against a full build of the edited model (bit for bit).
-Targets (issue 11): refit + remesh <= 0.3 s CPU on BraVa P1, <= 50 ms on the ICA.
+and with ``--check`` compares each remeshed mesh against a full build of the edited model
+(bit for bit; a rotation: the largest node distance).
+Targets (issue 11): refit + remesh <= 0.3 s CPU on BraVa P1, <= 50 ms on the ICA; a
+rotation of a branch with 20 vessels downstream <= 2 s.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ def main() -> None:
     from vascmesh.mesh import build, remesh_parts
     from vascmesh.mesh.assembly import assemble
     from vascmesh.model import move_control_point, refit_vessel
+    from vascmesh.model.rotate import downstream_vessels, rotate_branch
 
     parser = argparse.ArgumentParser()
     parser.add_argument("case", nargs="?", default="ica", choices=sorted(CASES))
@@ -90,6 +96,27 @@ def main() -> None:
             med, worst = timed(make)
             print(f"  {name:24s} refit + remesh: median {1000 * med:7.1f} ms CPU, max {1000 * worst:7.1f} ms"
                   + ("  (each equal to a full build)" if args.check else ""))
+
+        model = result.model
+        below = {v.id: len(downstream_vessels(model, v.id)) for v in model.vessels
+                 if v.upstream_furcation >= 0 and v.swept}
+        wanted = [v for v, n in below.items() if 15 <= n <= 25] if args.case == "brava" else list(below)
+        times, worst_mm = [], 0.0
+        for vid in wanted[:args.samples]:
+            t0 = time.process_time()
+            edit = rotate_branch(model, vid, 10.0)
+            parts = remesh_parts(result.mesh.parts, edit)
+            times.append(time.process_time() - t0)
+            if args.check:
+                again = assemble(parts, edit.model.vessels)
+                full = build(edit.model, nodes=args.nodes, density=args.density, allow_invalid=True)
+                assert np.array_equal(full.hexahedra, again.hexahedra)
+                worst_mm = max(worst_mm, float(np.abs(full.points - again.points).max()))
+        if times:
+            counts = sorted(below[v] for v in wanted[:args.samples])
+            print(f"  {'rotation 10 deg':24s} rotate + remesh: median {1000 * np.median(times):7.1f} ms CPU, max "
+                  f"{1000 * max(times):7.1f} ms ({counts} vessels downstream)"
+                  + (f"  (a full build within {worst_mm:.2g} mm)" if args.check else ""))
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import pytest
 
 import vascmesh.io as vio
 from vascmesh.errors import EditError
-from vascmesh.mesh.correct import FURCATION_LADDER, correct
+from vascmesh.mesh.correct import LAST_RESORT, correct
 from vascmesh.mesh.parts import MeshOptions, build_furcation
 from vascmesh.model import fit
 from vascmesh.model.adjust import turn_daughters
@@ -69,8 +69,8 @@ def test_backward_trifurcation_reaches_the_target_by_turning_its_daughters(backw
     options = MeshOptions(nodes=24, density=0.5)
     plain = build_furcation(0, backward_model.furcations[0], options.template, options.density)
     assert plain.min_quality < 0.3
-    # no rung before daughters_turned reaches the target on this junction
-    assert FURCATION_LADDER[-1][0] == "daughters_turned"
+    # no rung of the ladder reaches the target on this junction: the last resort does
+    assert {kind for kind, _ in LAST_RESORT} == {"daughters_turned"}
     result = correct(backward_model, options)
     kinds = [c.kind for c in result.corrections if c.furcation == 0]
     assert kinds == ["daughters_turned"]

@@ -89,3 +89,60 @@ def test_remesh_needs_the_parts(examples):
     mesh = build(model, keep_parts=False, **OPTIONS)
     with pytest.raises(MeshError, match="keep_parts"):
         remesh(mesh, refit_vessel(model, 0, lambda_s=1.0))
+
+
+def deep_tree(tmp_path):
+    """Four bifurcations, two of them downstream of vessel 1 (and one of those of vessel 3)."""
+    path = tmp_path / "deep.txt"
+    path.write_text("0 20 1.2 21 0 -1\n1 16 1.0 17 35 0\n2 16 0.9 17 -35 0\n"
+                    "3 14 0.8 15 30 1\n4 12 0.7 13 -30 1\n5 12 0.7 13 30 2\n6 12 0.6 13 -30 2\n"
+                    "7 10 0.6 11 30 3 90\n8 10 0.5 11 -30 3 90\n")
+    return path
+
+
+def test_rotation_moves_the_downstream_parts_and_equals_a_full_build(tmp_path):
+    from vascmesh.errors import EditError
+    from vascmesh.model.rotate import downstream_vessels, rotate_branch
+
+    model = pipeline.fit(pipeline.load(deep_tree(tmp_path)))
+    assert len(model.furcations) == 4 and all(f.degree == 2 for f in model.furcations)
+    mesh = build(model, allow_invalid=True, **OPTIONS)
+    subtree = downstream_vessels(model, 1)
+    assert sorted(subtree) == [1, 3, 4, 7, 8]
+    edit = rotate_branch(model, 1, 20.0)
+    pivot = model.vessels[1].upstream_furcation
+    below = sorted(f.id for f in model.furcations if f.parent in (1, 3))
+    assert edit.rigid.furcations == tuple(below) and sorted(edit.furcations) == sorted([pivot, *below])
+    # the model downstream is the old one rotated about the vessel's start
+    for vid in (3, 4, 7, 8):
+        t = np.linspace(0, 1, 9)
+        np.testing.assert_allclose(edit.model.vessels[vid].evaluate(t)[:, :3],
+                                   edit.rigid.apply(model.vessels[vid].evaluate(t)[:, :3]), atol=1e-12)
+    for vid in (0, 2, 5, 6):  # upstream and beside: the same spline
+        np.testing.assert_array_equal(edit.model.vessels[vid].control_points, model.vessels[vid].control_points)
+    # the branch angle at the pivot opened by the rotation
+    start = model.vessels[1].evaluate(0.0)[0, :3]
+    before = model.vessels[1].evaluate(1.0)[0, :3] - start
+    after = edit.model.vessels[1].evaluate(1.0)[0, :3] - start
+    turned = np.degrees(np.arccos(before @ after / np.linalg.norm(before) / np.linalg.norm(after)))
+    assert turned == pytest.approx(20.0, abs=1e-6)
+    # only the pivot block is built again; the blocks and sweeps downstream are moved
+    new = remesh(mesh, edit)
+    for fid in below:
+        assert new.parts.furcations[fid].seconds == 0.0
+        np.testing.assert_allclose(new.parts.furcations[fid].points,
+                                   edit.rigid.apply(mesh.parts.furcations[fid].points), atol=1e-12)
+    assert new.parts.vessels[3].seconds == 0.0 and new.parts.vessels[1].seconds > 0.0
+    for vid in (5, 6):  # beside the subtree, and not joining the pivot: the same objects
+        assert new.parts.vessels[vid] is mesh.parts.vessels[vid]
+    # ... and the mesh is a full build's, up to round-off (bifurcation blocks are built in
+    # their own frame)
+    full = build(edit.model, allow_invalid=True, **OPTIONS)
+    assert np.array_equal(new.hexahedra, full.hexahedra)
+    assert np.abs(new.points - full.points).max() < 1e-9
+    assert np.abs(new.cell_quality - full.cell_quality).max() < 1e-9
+    # rotating back gives the first mesh again
+    back = remesh(new, rotate_branch(edit.model, 1, -20.0, axis=edit.rigid.axis))
+    assert np.abs(back.points - mesh.points).max() < 1e-9
+    with pytest.raises(EditError, match="no furcation"):
+        rotate_branch(model, 0, 10.0)

@@ -26,7 +26,7 @@ from vascmesh.errors import MeshError, TopologyError
 from vascmesh.limits import check_mesh_parameters
 from vascmesh.mesh.assembly import assemble
 from vascmesh.mesh.hexmesh import HexMesh
-from vascmesh.mesh.parts import MeshOptions, MeshParts, build_furcation, is_swept
+from vascmesh.mesh.parts import MeshOptions, MeshParts, build_furcation, is_swept, moved_furcation_part, moved_vessel_part
 from vascmesh.parallel import build_furcations, sweep_vessels
 
 
@@ -161,7 +161,12 @@ def remesh_parts(previous: MeshParts, edit, progress=None, timings: dict | None 
     The furcations in ``edit.furcations`` are rebuilt; the vessels in ``edit.vessels`` and
     those joining a rebuilt furcation are swept again; every other part is reused (the
     same objects).  Each part is a pure function of its inputs, so the parts equal those
-    of a full build of ``edit.model`` bit for bit.  No assembly: a viewer draws the parts,
+    of a full build of ``edit.model`` bit for bit.  An edit that moved some parts
+    rigidly (``edit.rigid``, a rotation: :func:`vascmesh.model.rotate.rotate_branch`) has
+    them rotated instead (those that join a rebuilt furcation are built again): a full
+    build of the rotated model gives the same nodes up to round-off where the blocks are
+    built in their own frame (bifurcations), and an n-furcation block turned about its
+    inlet axis (its construction starts from a world axis).  No assembly: a viewer draws the parts,
     :func:`vascmesh.mesh.assembly.assemble` joins them when a whole mesh is wanted.
 
     Raises
@@ -175,17 +180,23 @@ def remesh_parts(previous: MeshParts, edit, progress=None, timings: dict | None 
     report = progress or (lambda stage, fraction: None)
     timings = {"furcation blocks": 0.0, "vessel sweeps": 0.0} if timings is None else timings
     parts = MeshParts(options=previous.options, template=previous.template, furcations=list(previous.furcations))
-    rebuilt = sorted(set(int(f) for f in edit.furcations))
+    rigid = getattr(edit, "rigid", None)
+    moved_furcations = set(rigid.furcations) if rigid is not None else set()
+    moved_vessels = set(rigid.vessels) if rigid is not None else set()
+    rebuilt = sorted(set(int(f) for f in edit.furcations) - moved_furcations)
+    for fid in sorted(moved_furcations):
+        parts.furcations[fid] = moved_furcation_part(previous.furcations[fid], rigid)
     for fid in rebuilt:
         parts.furcations[fid] = build_furcation(fid, model.furcations[fid], parts.template, parts.options.density)
         timings["furcation blocks"] = timings.get("furcation blocks", 0.0) + parts.furcations[fid].seconds
-    touched = set(int(v) for v in edit.vessels)
+    touched = set(int(v) for v in edit.vessels) - moved_vessels
     for fid in rebuilt:
         f = model.furcations[fid]
         touched |= {f.parent, *f.daughters}
     for vid, part in previous.vessels.items():
-        if vid not in touched:
-            parts.vessels[vid] = part
+        if vid in touched:
+            continue
+        parts.vessels[vid] = moved_vessel_part(part, rigid) if vid in moved_vessels else part
     timings.setdefault("vessel sweeps", 0.0)
     _sweep_all(model, parts, touched, report, timings)
     return parts

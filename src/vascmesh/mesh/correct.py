@@ -9,10 +9,10 @@ and changes the model there only, least first:
 2. a vessel whose centerline bends tighter than its lumen (curvature x radius over
    :data:`VESSEL_MAX_KR`): its radius lowered there (:func:`vascmesh.model.adjust.bound_vessel_radius`);
 3. a furcation whose block does not reach :data:`TARGET` (minimum scaled Jacobian): the
-   ladder :data:`FURCATION_LADDER` -- longer outlet cuts, a longer inlet cut, both, a
-   thinner junction, then daughters that leave backwards turned forwards -- each tried
-   on that furcation (and the ones it moves), the first that reaches the target kept,
-   else the best.
+   ladder :data:`FURCATION_LADDER` -- longer outlet cuts, a longer inlet cut, both, then a
+   thinner junction -- each tried on that furcation (and the ones it moves), the first
+   that reaches the target kept, else the best; when none reaches it, the daughters
+   that leave backwards are turned forwards (:data:`LAST_RESORT`).
 
 Every change is a :class:`vascmesh.corrections.Correction` with the file's point ids and
 its largest departure from the data in mm and in radii.  The blocks built on the way are
@@ -53,6 +53,12 @@ FURCATION_LADDER = (
     ("outlets_recut", {"outlet_cut_radii": 5.0}),
     ("radius_scaled", {"factor": 0.85}),
     ("radius_scaled", {"factor": 0.7, "outlet_cut_radii": 4.0}),
+)
+#: tried, each built in full, on a furcation no rung of the ladder brought to the target;
+#: kept only when it ranks better than the ladder's best (apart from the ladder so that it
+#: cannot displace the ladder's own candidates: in the ladder it took a full trial from
+#: a better one on BraVa BG09records, 90 -> 120 inverted cells)
+LAST_RESORT = (
     ("daughters_turned", {"max_angle_deg": 60.0, "reach_radii": 3.0}),
     ("daughters_turned", {"max_angle_deg": 45.0, "reach_radii": 4.0}),
 )
@@ -275,6 +281,18 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             if outcome is None:
                 continue
             full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[i]))
+            if outcome[fid].passes(target):
+                break
+    if not any(item[4][fid].passes(target) for item in full):
+        for kind, options in LAST_RESORT:
+            try:
+                edit, own = _apply(model, fid, kind, options)
+            except (EditError, ModelError, MeshError):
+                continue
+            outcome = _full_trial(edit, fid, template, density, parts, target, model)
+            if outcome is None:
+                continue
+            full.append((outcome[fid].rank(), kind, options, edit, outcome, own))
             if outcome[fid].passes(target):
                 break
     reached = [item for item in full if item[4][fid].passes(target)]

@@ -238,6 +238,55 @@ class MeshParts:
         return out
 
 
+@dataclass(frozen=True, eq=False)
+class MovedOutlet:
+    """A block outlet after a rigid motion: what the daughter's sweep reads from it."""
+
+    vessel: int
+    outlet_center: np.ndarray
+    outlet_normal: np.ndarray
+    outlet_e1: np.ndarray
+    outlet_radius: float
+
+
+@dataclass(frozen=True, eq=False)
+class MovedBlock:
+    """A furcation block's interface after a rigid motion (:class:`vascmesh.model.rotate.Rigid`):
+    its inlet and outlet sections and frames, which the vessels it joins are swept to.
+
+    ``original`` is the block as built (its own coordinates, before the motion)."""
+
+    inlet_center: np.ndarray
+    inlet_normal: np.ndarray
+    inlet_e1: np.ndarray
+    top_daughters: tuple
+    original: object
+
+    @classmethod
+    def of(cls, block, rigid) -> "MovedBlock":
+        base = block.original if isinstance(block, MovedBlock) else block
+        outlets = tuple(MovedOutlet(int(d.vessel), rigid.apply(d.outlet_center), rigid.turn(d.outlet_normal),
+                                    rigid.turn(d.outlet_e1), float(d.outlet_radius)) for d in block.top_daughters)
+        return cls(rigid.apply(block.inlet_center), rigid.turn(block.inlet_normal), rigid.turn(block.inlet_e1),
+                   outlets, base)
+
+
+def moved_furcation_part(part: FurcationPart, rigid) -> FurcationPart:
+    """``part`` moved rigidly: its nodes and its interface moved, its cells' quality (the
+    scaled Jacobian and checkMesh's measures do not change under a rotation) kept."""
+    moved = FurcationPart(part.furcation, MovedBlock.of(part.block, rigid), rigid.apply(part.points), part.sweeps,
+                          part.inlet, part.outlets, part.quality, part.repair, 0.0, quads=part.quads)
+    moved._solver = part._solver
+    return moved
+
+
+def moved_vessel_part(part: "VesselPart", rigid) -> "VesselPart":
+    """``part`` moved rigidly (same sections, frames and quality)."""
+    import dataclasses
+
+    return dataclasses.replace(part, points=rigid.apply(part.points), seconds=0.0)
+
+
 def is_swept(vessel) -> bool:
     """False for a vessel inside a merged n-furcation (``t_start == t_end``: the block covers it)."""
     return bool(vessel.t_end > vessel.t_start)

@@ -255,9 +255,12 @@ class ModelEdit:
     vessels : ids of the vessels whose spline or cut parameters changed.
     furcations : ids of the furcations rebuilt.
     description : one line saying what was done.
+    rigid : a :class:`vascmesh.model.rotate.Rigid` when some of those vessels and
+        furcations only moved rigidly (their mesh parts can be moved, not rebuilt), or None.
     """
 
     model: NetworkModel
     vessels: tuple[int, ...] = ()
     furcations: tuple[int, ...] = ()
     description: str = ""
+    rigid: object = None
