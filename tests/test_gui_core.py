@@ -275,3 +275,31 @@ def test_engine_mesh_with_extensions_and_deformation(tree, tmp_path):
     assert written[0].exists()
     with pytest.raises(VascmeshError, match="no mesh"):
         engine.export("mesh_msh", tmp_path / "m.msh")
+
+
+def test_engine_rotates_the_model_as_a_refit_would_and_moves_the_parts(tree):
+    params = engine.MeshParams(nodes=16, density=0.6)
+    first = engine.mesh(engine.fit(tree), params)
+    model = first.edit_model
+    topo = tree.topology()
+    branch = int(np.flatnonzero(topo.branch_parent >= 0)[0])
+    rotated = edit.rotate_branch(tree, branch, angle_deg=12.0).network
+    fast = engine.rotate_branch(model, rotated, branch, 12.0)
+    assert fast.rigid is not None and fast.model.network is rotated
+    refit = engine.fit(rotated)
+    # the rotated model is the refit's: they differ by the rotation of the gap between the
+    # pivot data point and the parent's spline end (a small fraction of a radius)
+    for v in fast.model.vessels:
+        t = np.linspace(0.0, 1.0, 33)
+        gap = np.linalg.norm(v.evaluate(t)[:, :3] - refit.vessels[v.id].evaluate(t)[:, :3], axis=1).max()
+        assert gap < 0.02 * float(v.evaluate(t)[:, 3].min()), (v.id, gap)
+    from vascmesh import mesh
+
+    second = engine.remesh(first, fast, params)
+    core = mesh.remesh(first.mesh, fast)  # the core's rule, assembled
+    for fid in fast.rigid.furcations:  # moved, not built
+        assert second.parts.furcations[fid].seconds == 0.0
+        assert np.abs(second.parts.furcations[fid].points - fast.rigid.apply(first.parts.furcations[fid].points)).max() < 1e-12
+    assert np.array_equal(second.mesh.hexahedra, core.hexahedra) and np.array_equal(second.mesh.points, core.points)
+    pivot = model.vessels[branch].upstream_furcation
+    assert pivot not in fast.rigid.furcations and second.parts.furcations[pivot].seconds > 0.0  # built again

@@ -423,6 +423,8 @@ class VascmeshApp:
                 self.timings["refit"] = time.perf_counter() - start
                 self._model_ready(snapshot)
                 return
+        if self._rotate_model(snapshot):
+            return
         if snapshot.network.n_points <= INLINE_FIT_POINTS:
             start = time.perf_counter()
             try:
@@ -441,6 +443,27 @@ class VascmeshApp:
         job = self.worker.submit("fit", session.model_inputs(snapshot))
         self._jobs[job] = {"kind": "fit", "snapshot": snapshot, "start": time.perf_counter()}
         self._watch_jobs()
+
+    def _rotate_model(self, snapshot) -> bool:
+        """A branch rotation of a state whose model is known: the model rotated, not fitted
+        again (its parts downstream then move with it).  A fit of the rotated network gives
+        the same model up to round-off when no control point was moved by hand (they are
+        dropped by a refit), so only then; False when not done."""
+        parent, op = snapshot.parent, snapshot.op
+        if not op or op["op"] != "rotate_branch" or parent is None or parent.model is None or parent.control_edits:
+            return False
+        start = time.perf_counter()
+        try:
+            edit = engine.rotate_branch(parent.model, snapshot.network, int(op["branch"]), float(op["angle_deg"]),
+                                        axis=op.get("axis"))
+        except VascmeshError as exc:
+            self.say(f"rotating the model failed ({exc}); refitting the network", "output")
+            return False
+        self.session.set_model(snapshot, edit.model)
+        snapshot.model_edit = edit
+        self.timings["refit"] = time.perf_counter() - start
+        self._model_ready(snapshot)
+        return True
 
     def _model_ready(self, snapshot) -> None:
         if self.session is None or snapshot is not self.session.current:

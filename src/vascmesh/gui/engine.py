@@ -81,6 +81,8 @@ class ModelEdit:
     model: object
     vessels: list = field(default_factory=list)
     furcations: list = field(default_factory=list)
+    #: the parts that only moved rigidly (:class:`vascmesh.model.rotate.Rigid`), or None
+    rigid: object = None
 
 
 class MeshResult:
@@ -263,6 +265,24 @@ def move_control_point(model, vessel: int, index: int, xyz=None, r=None) -> Mode
     from vascmesh.model import move_control_point as move
 
     return _edit_of(move(model, vessel, index, xyz=xyz, r=r), model)
+
+
+def rotate_branch(model, network, branch: int, angle_deg: float, axis=None) -> ModelEdit:
+    """The model of ``network`` (``model``'s network with branch ``branch`` rotated by
+    :func:`vascmesh.edit.rotate_branch` with the same ``axis`` and ``angle_deg``) made by
+    rotating ``model`` itself: no refit, and the mesh parts downstream move with it.
+
+    Raises
+    ------
+    EditError : the branch does not leave a furcation, or lies inside a merged one.
+    """
+    from vascmesh.edit import default_rotation_axis
+    from vascmesh.model.rotate import rotate_branch as rotate
+
+    if axis is None:
+        axis = default_rotation_axis(model.network, int(branch))
+    edit = rotate(model, int(branch), float(angle_deg), axis=axis, network=network)
+    return ModelEdit(edit.model, list(edit.vessels), list(edit.furcations), edit.rigid)
 
 
 def touched_vessels(network, result):
@@ -523,7 +543,8 @@ def remesh(previous: MeshResult, edit: ModelEdit, params: MeshParams | None = No
     start = time.perf_counter()
     meshed = _with_extensions(edit.model, params)
     try:
-        parts = remesh_parts(previous.parts, ModelEdit(meshed, list(edit.vessels), list(edit.furcations)))
+        parts = remesh_parts(previous.parts, ModelEdit(meshed, list(edit.vessels), list(edit.furcations),
+                                                       getattr(edit, "rigid", None)))
     except MeshError:
         return mesh(edit.model, params, progress)
     cache = dict(previous.quality_cache)
