@@ -165,7 +165,7 @@ def relax_skewness(block, template, max_skewness: float, min_quality: float, ite
     step helps.  In place; returns whether the block changed.
     """
     from vascmesh.mesh.quality import scaled_jacobian
-    from vascmesh.mesh.solver_quality import solver_quality
+    from vascmesh.mesh.solver_quality import hex_faces, solver_quality
 
     store, hexes, fixed, wall = block_cells(block, template, crease_on_wall=True)
     pts = store.points()
@@ -174,7 +174,8 @@ def relax_skewness(block, template, max_skewness: float, min_quality: float, ite
         return False
     edges = np.unique(np.sort(hexes[:, _HEX_EDGES].reshape(-1, 2), axis=1), axis=0)
     degree = np.bincount(edges.ravel(), minlength=pts.shape[0])
-    skew = solver_quality(pts, hexes).max_skewness
+    faces = hex_faces(hexes)  # the nodes move, the faces stay paired
+    skew = solver_quality(pts, hexes, faces=faces, tets=False).max_skewness
     worst = float(scaled_jacobian(pts, hexes).min())
     floor = min(min_quality, worst)
     changed = False
@@ -189,7 +190,7 @@ def relax_skewness(block, template, max_skewness: float, min_quality: float, ite
         for w in (0.5, 0.25, 0.1):
             trial = pts.copy()
             trial[free] += w * step[free]
-            trial_skew = solver_quality(trial, hexes).max_skewness
+            trial_skew = solver_quality(trial, hexes, faces=faces, tets=False).max_skewness
             trial_worst = float(scaled_jacobian(trial, hexes).min())
             if trial_skew < skew - 1e-3 and trial_worst >= floor:
                 pts, skew, changed = trial, trial_skew, True

@@ -61,19 +61,60 @@ class SolverQuality:
                 and self.pyramid_errors == 0 and self.tet_errors == 0)
 
 
-def _face_geometry(points, quads):
-    """Centres (F, 3) and area vectors (F, 3) of quads (F, 4), as OpenFOAM computes them."""
-    p = points[quads]  # (F, 4, 3)
-    mid = p.mean(axis=1)
+def _cross(a, b):
+    """``np.cross`` of (..., 3) arrays, the same products in the same order, without its
+    generic axis handling (a third of this module's time with it)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
+
+
+def _sum4(a):
+    """``a.sum(axis=1)`` for an axis of 4 (numpy's reduction over a short axis is slow)."""
+    return a[:, 0] + a[:, 1] + a[:, 2] + a[:, 3]
+
+
+def _any4(a):
+    """``a.any(axis=1)`` for an axis of 4."""
+    return a[:, 0] | a[:, 1] | a[:, 2] | a[:, 3]
+
+
+def _norm3(a):
+    """``np.linalg.norm(a, axis=-1)`` of (..., 3) vectors."""
+    return np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1] + a[..., 2] * a[..., 2])
+
+
+def _face_geometry(p):
+    """Centres (F, 3) and area vectors (F, 3) of quads with corners ``p`` (F, 4, 3), as
+    OpenFOAM computes them."""
+    mid = _sum4(p) / 4.0
     a = p
     b = np.roll(p, -1, axis=1)
-    tri_n = np.cross(b - a, mid[:, None] - a)  # 2 x area vectors
+    tri_n = _cross(b - a, mid[:, None] - a)  # 2 x area vectors
     tri_c = (a + b + mid[:, None]) / 3.0
-    w = np.linalg.norm(tri_n, axis=2)  # OpenFOAM weighs each triangle by mag(n)
-    sum_n = tri_n.sum(axis=1)
-    wsum = w.sum(axis=1, keepdims=True)
-    centre = np.where(wsum > 1e-250, (w[..., None] * tri_c).sum(axis=1) / np.maximum(wsum, 1e-300), mid)
+    w = _norm3(tri_n)  # OpenFOAM weighs each triangle by mag(n)
+    sum_n = _sum4(tri_n)
+    wsum = _sum4(w)[:, None]
+    centre = np.where(wsum > 1e-250, _sum4(w[..., None] * tri_c) / np.maximum(wsum, 1e-300), mid)
     return centre, 0.5 * sum_n
+
+
+def _face_tets(p, fc):
+    """Per face (corners ``p`` (F, 4, 3), centre ``fc``): the triangles (edge, centre) and the
+    fan triangles of its two diagonals (area vectors x 2, (F, 4, 3)), the fans' base
+    points and checkMesh's tolerance."""
+    centre_tri = _cross(p - fc[:, None], np.roll(p, -1, axis=1) - fc[:, None])
+    # fan triangles of the two diagonals: (0, 1, 2), (0, 2, 3) and (1, 2, 3), (1, 3, 0)
+    fan_tri = np.stack([_cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), _cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]),
+                        _cross(p[:, 2] - p[:, 1], p[:, 3] - p[:, 1]), _cross(p[:, 3] - p[:, 1], p[:, 0] - p[:, 1])],
+                       axis=1)
+    reach = _norm3(p - fc[:, None])
+    tol = 1e-13 * np.maximum(np.maximum(reach[:, 0], reach[:, 1]), np.maximum(reach[:, 2], reach[:, 3])) ** 3
+    return centre_tri, fan_tri, p[:, [0, 0, 1, 1]], tol
 
 
 def _face_tet_errors(points, quads, fc, cc, first, own, nei, b_ids, b_own) -> int:
@@ -84,35 +125,67 @@ def _face_tet_errors(points, quads, fc, cc, first, own, nei, b_ids, b_own) -> in
     (every face) and positive towards the neighbour's (internal faces); and the face must
     have a base point whose fan of triangles makes positive tets with the owner centre
     and, for an internal face, with the neighbour centre as well. A quad has two fans
-    (its two diagonals).
+    (its two diagonals).  Only the faces checked are measured (each internal face once).
     """
-    p = points[quads]  # (F, 4, 3), outward for the cell the face is listed with
-    centre_tri = np.cross(p - fc[:, None], np.roll(p, -1, axis=1) - fc[:, None])  # (F, 4, 3)
-    # fan triangles of the two diagonals: (0, 1, 2), (0, 2, 3) and (1, 2, 3), (1, 3, 0)
-    fan_tri = np.stack([np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]),
-                        np.cross(p[:, 2] - p[:, 1], p[:, 3] - p[:, 1]), np.cross(p[:, 3] - p[:, 1], p[:, 0] - p[:, 1])],
-                       axis=1)  # (F, 4, 3)
-    fan_base = p[:, [0, 0, 1, 1]]
-    tol = 1e-13 * np.linalg.norm(p - fc[:, None], axis=2).max(axis=1) ** 3  # OpenFOAM: quality > 1e-30
 
-    def centre_side(ids, centres):  # 6 x tet volume per face edge, + in front of the face
-        return np.einsum("fti,fi->ft", centre_tri[ids], centres - fc[ids])
+    def centre_side(tets, centres, centre):  # 6 x tet volume per face edge, + in front of the face
+        return np.einsum("fti,fi->ft", tets[0], centres - centre)
 
-    def fan_side(ids, centres):  # (F, 2 fans, 2 triangles), + in front
-        h = np.einsum("fti,fti->ft", fan_tri[ids], centres[:, None] - fan_base[ids])
+    def fan_side(tets, centres):  # (F, 2 fans, 2 triangles), + in front
+        h = np.einsum("fti,fti->ft", tets[1], centres[:, None] - tets[2])
         return h.reshape(-1, 2, 2)
 
-    t_in, t_b = tol[first], tol[b_ids]
-    errors = np.count_nonzero((centre_side(first, cc[own]) >= -t_in[:, None]).any(axis=1))
-    errors += np.count_nonzero((centre_side(b_ids, cc[b_own]) >= -t_b[:, None]).any(axis=1))
-    errors += np.count_nonzero((centre_side(first, cc[nei]) <= t_in[:, None]).any(axis=1))
-    shared_ok = ((-fan_side(first, cc[own]) > t_in[:, None, None]).all(axis=2)
-                 & (fan_side(first, cc[nei]) > t_in[:, None, None]).all(axis=2)).any(axis=1)
-    base_ok = (-fan_side(b_ids, cc[b_own]) > t_b[:, None, None]).all(axis=2).any(axis=1)
+    fi, fb = fc[first], fc[b_ids]
+    inner = _face_tets(points[quads[first]], fi)
+    outer = _face_tets(points[quads[b_ids]], fb)
+    t_in, t_b = inner[3], outer[3]
+    errors = np.count_nonzero(_any4(centre_side(inner, cc[own], fi) >= -t_in[:, None]))
+    errors += np.count_nonzero(_any4(centre_side(outer, cc[b_own], fb) >= -t_b[:, None]))
+    errors += np.count_nonzero(_any4(centre_side(inner, cc[nei], fi) <= t_in[:, None]))
+    shared_ok = ((-fan_side(inner, cc[own]) > t_in[:, None, None]).all(axis=2)
+                 & (fan_side(inner, cc[nei]) > t_in[:, None, None]).all(axis=2)).any(axis=1)
+    base_ok = (-fan_side(outer, cc[b_own]) > t_b[:, None, None]).all(axis=2).any(axis=1)
     return int(errors + np.count_nonzero(~shared_ok) + np.count_nonzero(~base_ok))
 
 
-def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndarray | None = None) -> SolverQuality:
+@dataclass(frozen=True, eq=False)
+class HexFaces:
+    """The faces of a set of hexahedra, paired: what depends on the connectivity alone
+    (:func:`hex_faces`), reusable while only the nodes move.
+
+    Attributes
+    ----------
+    quads : (6H, 4) each cell's faces, outward for it (rows 6c .. 6c + 5 are cell c's).
+    first, second : the internal faces as their owner and as their neighbour list them.
+    boundary : (6H,) bool, the faces no other cell shares.
+    """
+
+    quads: np.ndarray
+    first: np.ndarray
+    second: np.ndarray
+    boundary: np.ndarray
+
+
+def hex_faces(hexahedra: np.ndarray) -> HexFaces:
+    """The paired faces of ``hexahedra`` (H, 8), VTK order: a face seen from its two cells
+    has the same sorted nodes."""
+    hexahedra = np.asarray(hexahedra, dtype=np.int64)
+    quads = hexahedra[:, HEX_FACES].reshape(-1, 4)
+    key = np.sort(quads, axis=1)
+    order = np.lexsort(key.T[::-1])
+    sk = key[order]
+    eq = sk[1:] == sk[:-1]
+    same = eq[:, 0] & eq[:, 1] & eq[:, 2] & eq[:, 3]
+    first = order[:-1][same]
+    second = order[1:][same]
+    boundary = np.ones(quads.shape[0], dtype=bool)
+    boundary[first] = False
+    boundary[second] = False
+    return HexFaces(quads, first, second, boundary)
+
+
+def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndarray | None = None,
+                   faces: HexFaces | None = None, tets: bool = True) -> SolverQuality:
     """checkMesh's skewness, non-orthogonality and face-pyramid checks on hexahedra.
 
     Parameters
@@ -122,18 +195,27 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndar
     interface : optional (P,) bool, nodes of the sections a part shares with its
         neighbours: an outer face made of them only is an internal face of the whole mesh
         (its skewness needs the neighbour's cell), not a wall, and is left out.
+    faces : :func:`hex_faces` of ``hexahedra`` when already known (the nodes moved since).
+    tets : count the face-tet errors (False: ``tet_errors`` is 0, a third of the time saved).
 
     Returns
     -------
     SolverQuality
     """
-    hexahedra = np.asarray(hexahedra, dtype=np.int64)
-    n_cells = hexahedra.shape[0]
+    n_cells = int(np.shape(hexahedra)[0])
     if n_cells == 0:
         return SolverQuality(0.0, 0.0, 0, -1, -1)
-    quads = hexahedra[:, HEX_FACES].reshape(-1, 4)  # (6H, 4), outward for their cell
+    faces = faces if faces is not None else hex_faces(hexahedra)
+    quads, first, second = faces.quads, faces.first, faces.second
     owner_cell = np.repeat(np.arange(n_cells), 6)
-    fc, fa = _face_geometry(points, quads)
+    # each internal face is measured once, as its owner lists it: seen from its neighbour
+    # it has the same centre and the opposite area vector
+    measured = np.concatenate([first, np.flatnonzero(faces.boundary)])
+    centres, areas = _face_geometry(points[quads[measured]])
+    fc = np.empty((quads.shape[0], 3))
+    fa = np.empty((quads.shape[0], 3))
+    fc[measured], fa[measured] = centres, areas
+    fc[second], fa[second] = centres[:first.size], -areas[:first.size]
     # cell centres: volume-weighted pyramid centroids about the mean of the face centres
     mean_pt = fc.reshape(n_cells, 6, 3).mean(axis=1)  # (H, 3)
     apex = np.repeat(mean_pt, 6, axis=0)
@@ -143,21 +225,12 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndar
     cc = np.stack([np.bincount(owner_cell, weights=pyr_vol * pyr_c[:, k], minlength=n_cells)
                    for k in range(3)], axis=1) / np.where(np.abs(vol) > 1e-300, vol, 1.0)[:, None]
     cc = np.where((np.abs(vol) > 1e-300)[:, None], cc, mean_pt)
-    # pair the faces: a face seen from its two cells has the same sorted nodes
-    key = np.sort(quads, axis=1)
-    order = np.lexsort(key.T[::-1])
-    sk = key[order]
-    same = np.all(sk[1:] == sk[:-1], axis=1)
-    first = order[:-1][same]
-    second = order[1:][same]
-    boundary = np.ones(quads.shape[0], dtype=bool)
-    boundary[first] = False
-    boundary[second] = False
+    boundary = faces.boundary.copy()
     own, nei = owner_cell[first], owner_cell[second]
     f_c, f_a = fc[first], fa[first]  # the face as its first cell (the owner here) sees it
     d = cc[nei] - cc[own]
-    mag_s = np.linalg.norm(f_a, axis=1)
-    mag_d = np.linalg.norm(d, axis=1)
+    mag_s = _norm3(f_a)
+    mag_d = _norm3(d)
     cos = np.einsum("fi,fi->f", d, f_a) / np.maximum(mag_d * mag_s, 1e-300)
     non_orth = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
@@ -165,11 +238,12 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndar
         cpf = f_centre - owner_c
         sv = cpf - (np.einsum("fi,fi->f", f_area, cpf) /
                     (np.einsum("fi,fi->f", f_area, d_vec) + 1e-300))[:, None] * d_vec
-        mag_sv = np.linalg.norm(sv, axis=1)
+        mag_sv = _norm3(sv)
         sv_hat = sv / (mag_sv[:, None] + 1e-300)
-        fd = scale * np.linalg.norm(d_vec, axis=1) + 1e-300
+        fd = scale * _norm3(d_vec) + 1e-300
         corners = points[quads[face_ids]] - f_centre[:, None]  # (F, 4, 3)
-        fd = np.maximum(fd, np.abs(np.einsum("fci,fi->fc", corners, sv_hat)).max(axis=1))
+        extent = np.abs(np.einsum("fci,fi->fc", corners, sv_hat))
+        fd = np.maximum(fd, np.maximum(np.maximum(extent[:, 0], extent[:, 1]), np.maximum(extent[:, 2], extent[:, 3])))
         return mag_sv / fd
 
     internal_skew = skew(first, f_c, f_a, d, cc[own], 0.2)
@@ -178,7 +252,7 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndar
     b_ids = np.flatnonzero(boundary)
     b_c, b_a = fc[b_ids], fa[b_ids]
     b_own = owner_cell[b_ids]
-    normal = b_a / (np.linalg.norm(b_a, axis=1, keepdims=True) + 1e-300)
+    normal = b_a / (_norm3(b_a)[:, None] + 1e-300)
     cpf = b_c - cc[b_own]
     b_d = normal * np.einsum("fi,fi->f", normal, cpf)[:, None]
     boundary_skew = skew(b_ids, b_c, b_a, b_d, cc[b_own], 0.4)
@@ -187,7 +261,7 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndar
     nei_pyr = np.einsum("fi,fi->f", f_a, f_c - cc[nei])
     b_pyr = np.einsum("fi,fi->f", b_a, b_c - cc[b_own])
     errors = int(np.count_nonzero(own_pyr <= 0) + np.count_nonzero(nei_pyr >= 0) + np.count_nonzero(b_pyr <= 0))
-    tet_errors = _face_tet_errors(points, quads, fc, cc, first, own, nei, b_ids, b_own)
+    tet_errors = _face_tet_errors(points, quads, fc, cc, first, own, nei, b_ids, b_own) if tets else 0
     all_skew = np.concatenate([internal_skew, boundary_skew])
     skew_cells = np.concatenate([own, b_own])
     k_s = int(np.argmax(all_skew)) if all_skew.size else 0
