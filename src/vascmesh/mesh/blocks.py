@@ -172,7 +172,10 @@ def relax_skewness(block, template, max_skewness: float, min_quality: float, ite
     free = ~fixed & ~wall
     if not free.any():
         return False
-    edges = np.unique(np.sort(hexes[:, _HEX_EDGES].reshape(-1, 2), axis=1), axis=0)
+    pairs = hexes[:, _HEX_EDGES].reshape(-1, 2).astype(np.int64)
+    n = np.int64(pts.shape[0])
+    keys = np.unique(np.minimum(pairs[:, 0], pairs[:, 1]) * n + np.maximum(pairs[:, 0], pairs[:, 1]))
+    edges = np.stack([keys // n, keys % n], axis=1)  # np.unique(axis=0) sorts rows: 30x slower
     degree = np.bincount(edges.ravel(), minlength=pts.shape[0])
     faces = hex_faces(hexes)  # the nodes move, the faces stay paired
     skew = solver_quality(pts, hexes, faces=faces, tets=False).max_skewness

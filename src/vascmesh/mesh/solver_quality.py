@@ -171,8 +171,15 @@ def hex_faces(hexahedra: np.ndarray) -> HexFaces:
     has the same sorted nodes."""
     hexahedra = np.asarray(hexahedra, dtype=np.int64)
     quads = hexahedra[:, HEX_FACES].reshape(-1, 4)
-    key = np.sort(quads, axis=1)
-    order = np.lexsort(key.T[::-1])
+    # the 4 nodes of each face sorted by a sorting network (np.sort of short rows is slow)
+    a, b, c, d = quads[:, 0], quads[:, 1], quads[:, 2], quads[:, 3]
+    a, b = np.minimum(a, b), np.maximum(a, b)
+    c, d = np.minimum(c, d), np.maximum(c, d)
+    a, c = np.minimum(a, c), np.maximum(a, c)
+    b, d = np.minimum(b, d), np.maximum(b, d)
+    b, c = np.minimum(b, c), np.maximum(b, c)
+    key = np.stack([a, b, c, d], axis=1)
+    order = np.lexsort((d, c, b, a))
     sk = key[order]
     eq = sk[1:] == sk[:-1]
     same = eq[:, 0] & eq[:, 1] & eq[:, 2] & eq[:, 3]
