@@ -131,7 +131,8 @@ def exceeds(name: str, value) -> str | None:
 
 
 # ---------------------------------------------------------------------- mesh parameters
-def _finite_number(name: str, value, error=MeshError) -> float:
+def finite_number(name: str, value, error=MeshError) -> float:
+    """``value`` as a finite float, or ``error`` naming ``name`` and what it got."""
     if isinstance(value, bool):
         raise error(f"{name} must be a number, got {value!r}")
     try:
@@ -144,7 +145,7 @@ def _finite_number(name: str, value, error=MeshError) -> float:
 
 
 def _integer(name: str, value, low: int, high: int, limit_name: str | None = None) -> int:
-    number = _finite_number(name, value)
+    number = finite_number(name, value)
     if number != int(number):
         raise MeshError(f"{name} must be an integer, got {value!r}")
     number = int(number)
@@ -211,13 +212,13 @@ def check_mesh_parameters(nodes=48, density=0.25, layers=(0.2, 0.4, 0.4), counts
     nodes = _integer("nodes", nodes, 8, lim.max_mesh_nodes, "max_mesh_nodes")
     if nodes % 8:
         raise MeshError(f"nodes must be a multiple of 8, got {nodes}")
-    density = _finite_number("density", density)
+    density = finite_number("density", density)
     if density <= 0:
         raise MeshError(f"density must be > 0, got {density!r}")
     layers = list(layers)
     if len(layers) != 3:
         raise MeshError(f"layers needs 3 fractions (wall ring, middle ring, core), got {len(layers)}")
-    fractions = [_finite_number("layers", v) for v in layers]
+    fractions = [finite_number("layers", v) for v in layers]
     if min(fractions) <= 0 or abs(sum(fractions) - 1.0) > 1e-6:
         raise MeshError(f"layers must be 3 positive fractions summing to 1, got {tuple(layers)}")
     counts = list(counts)
@@ -225,11 +226,11 @@ def check_mesh_parameters(nodes=48, density=0.25, layers=(0.2, 0.4, 0.4), counts
         raise MeshError(f"counts needs 2 integers (wall ring, middle ring), got {len(counts)}")
     counts = [_integer("counts", c, 1, lim.max_layer_cells, "max_layer_cells") for c in counts]
     if grading is not None:
-        g = _finite_number("grading", grading)
+        g = finite_number("grading", grading)
         if g <= 0:
             raise MeshError(f"grading must be > 0, got {grading!r}")
     if extensions is not None:
-        e = _finite_number("extensions", extensions)
+        e = finite_number("extensions", extensions)
         if not 0 <= e <= lim.max_extension_radii:
             raise MeshError(f"extensions must be 0 .. {lim.max_extension_radii:g} radii, got {extensions!r} "
                             f"(the limit max_extension_radii; {how_to_raise('max_extension_radii')})")
@@ -254,6 +255,6 @@ def check_smoothing(lambda_s=None, lambda_r=None) -> None:
     for name, value in (("lambda_s", lambda_s), ("lambda_r", lambda_r)):
         if value is None:
             continue
-        number = _finite_number(name, value, ModelError)
+        number = finite_number(name, value, ModelError)
         if number < 0:
             raise ModelError(f"{name} must be >= 0, got {value!r}")

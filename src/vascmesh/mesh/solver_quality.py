@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vascmesh.mesh.tube import cross
+
 #: the faces of a VTK hexahedron, ordered so their right-hand normals point out of the cell
 HEX_FACES = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]])
 
@@ -61,18 +63,6 @@ class SolverQuality:
                 and self.pyramid_errors == 0 and self.tet_errors == 0)
 
 
-def _cross(a, b):
-    """``np.cross`` of (..., 3) arrays, the same products in the same order, without its
-    generic axis handling (a third of this module's time with it)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
-    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
-    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
-    return out
-
-
 def _sum4(a):
     """``a.sum(axis=1)`` for an axis of 4 (numpy's reduction over a short axis is slow)."""
     return a[:, 0] + a[:, 1] + a[:, 2] + a[:, 3]
@@ -94,7 +84,7 @@ def _face_geometry(p):
     mid = _sum4(p) / 4.0
     a = p
     b = np.roll(p, -1, axis=1)
-    tri_n = _cross(b - a, mid[:, None] - a)  # 2 x area vectors
+    tri_n = cross(b - a, mid[:, None] - a)  # 2 x area vectors
     tri_c = (a + b + mid[:, None]) / 3.0
     w = _norm3(tri_n)  # OpenFOAM weighs each triangle by mag(n)
     sum_n = _sum4(tri_n)
@@ -107,10 +97,10 @@ def _face_tets(p, fc):
     """Per face (corners ``p`` (F, 4, 3), centre ``fc``): the triangles (edge, centre) and the
     fan triangles of its two diagonals (area vectors x 2, (F, 4, 3)), the fans' base
     points and checkMesh's tolerance."""
-    centre_tri = _cross(p - fc[:, None], np.roll(p, -1, axis=1) - fc[:, None])
+    centre_tri = cross(p - fc[:, None], np.roll(p, -1, axis=1) - fc[:, None])
     # fan triangles of the two diagonals: (0, 1, 2), (0, 2, 3) and (1, 2, 3), (1, 3, 0)
-    fan_tri = np.stack([_cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), _cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]),
-                        _cross(p[:, 2] - p[:, 1], p[:, 3] - p[:, 1]), _cross(p[:, 3] - p[:, 1], p[:, 0] - p[:, 1])],
+    fan_tri = np.stack([cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]),
+                        cross(p[:, 2] - p[:, 1], p[:, 3] - p[:, 1]), cross(p[:, 3] - p[:, 1], p[:, 0] - p[:, 1])],
                        axis=1)
     reach = _norm3(p - fc[:, None])
     tol = 1e-13 * np.maximum(np.maximum(reach[:, 0], reach[:, 1]), np.maximum(reach[:, 2], reach[:, 3])) ** 3

@@ -19,6 +19,7 @@ import numpy as np
 
 from vascmesh.errors import EditError
 from vascmesh.geometry import rotation_matrix
+from vascmesh.limits import finite_number
 from vascmesh.model.base import Curve4D, ModelEdit, NetworkModel, Section
 
 
@@ -150,12 +151,7 @@ def rotate_branch(model: NetworkModel, vessel: int, angle_deg: float, axis=None,
         raise EditError(f"vessel {vessel} leaves no furcation: there is no point to rotate it about")
     if not v.swept:
         raise EditError(f"vessel {vessel} lies inside merged furcation {v.upstream_furcation}: rotate a daughter of it")
-    try:
-        angle = float(angle_deg)
-    except (TypeError, ValueError):
-        raise EditError(f"angle_deg must be a number, got {angle_deg!r}") from None
-    if not np.isfinite(angle):
-        raise EditError(f"angle_deg must be finite, got {angle_deg!r}")
+    angle = finite_number("angle_deg", angle_deg, EditError)
     if axis is None:
         if model.network is None or v.branch < 0:
             raise EditError(f"vessel {vessel}: no network to find the rotation axis in; give the axis")
