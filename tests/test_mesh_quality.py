@@ -162,3 +162,25 @@ def test_solver_quality_counts_what_checkmesh_counts(tmp_path, seed, amplitude):
     assert ours.max_non_orthogonality_deg == pytest.approx(non_orth, rel=1e-6)
     if seed == 2:
         assert ours.tet_errors == 67 and ours.pyramid_errors == 0
+
+
+def test_solver_quality_reuses_paired_faces_and_can_skip_the_tets():
+    """The faces paired once (hex_faces) serve while the nodes move: the same figures as a
+    fresh call; without the face tets only their count is left out."""
+    from vascmesh.mesh.solver_quality import hex_faces, solver_quality
+
+    mesh = tube_mesh(n_axial=10)
+    faces = hex_faces(mesh.hexahedra)
+    n_cells = mesh.hexahedra.shape[0]
+    # a closed set of hexahedra: every cell's 6 faces, each internal one paired once
+    assert faces.quads.shape == (6 * n_cells, 4)
+    assert 2 * faces.first.size + int(faces.boundary.sum()) == 6 * n_cells
+    pts = mesh.points.copy()
+    inner = (np.hypot(pts[:, 0], pts[:, 1]) < 1.0) & (pts[:, 2] > 0.5) & (pts[:, 2] < 19.5)
+    pts[inner] += 0.06 * np.random.default_rng(2).standard_normal((int(inner.sum()), 3))
+    fresh = solver_quality(pts, mesh.hexahedra)
+    assert fresh.tet_errors > 0  # the shaken tube of the checkMesh comparison (67 there)
+    assert solver_quality(pts, mesh.hexahedra, faces=faces) == fresh
+    quick = solver_quality(pts, mesh.hexahedra, faces=faces, tets=False)
+    assert quick.tet_errors == 0 and quick.max_skewness == fresh.max_skewness
+    assert quick.pyramid_errors == fresh.pyramid_errors
