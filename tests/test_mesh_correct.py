@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import vascmesh.io as vio
+from conftest import data_file
 from vascmesh.errors import EditError
 from vascmesh.mesh.correct import LAST_RESORT, correct
 from vascmesh.mesh.parts import MeshOptions, build_furcation
@@ -65,16 +66,36 @@ def test_turn_daughters_turns_only_the_backward_ones(backward_model):
         turn_daughters(model, 0, max_angle_deg=150.0)
 
 
-def test_backward_trifurcation_reaches_the_target_by_turning_its_daughters(backward_model):
-    options = MeshOptions(nodes=24, density=0.5)
-    plain = build_furcation(0, backward_model.furcations[0], options.template, options.density)
-    assert plain.min_quality < 0.3
-    # no rung of the ladder reaches the target on this junction: the last resort does
-    assert {kind for kind, _ in LAST_RESORT} == {"daughters_turned"}
-    result = correct(backward_model, options)
-    kinds = [c.kind for c in result.corrections if c.furcation == 0]
-    assert kinds == ["daughters_turned"]
+def test_a_merged_trifurcation_left_inverted_by_the_ladder_is_untangled_by_turning_its_daughters(
+        shared_data, monkeypatch):
+    """BraVa BG08records furcation 48 (daughters: branches 216, 213 and 99 once conditioned): a merged
+    trifurcation whose two side daughters leave at 101-106 degrees.  Cropped to those
+    branches it is one 3-furcation; no rung of the ladder untangles it (36 inverted cells
+    at 16 nodes), turning its backward daughters does (0, min 0.37)."""
+    from vascmesh import edit, pipeline
+    from vascmesh.mesh import correct as correct_module
+
+    net = pipeline.load(data_file(shared_data, "centerlines/brava/BG08records.swc"))
+    model = pipeline.fit(edit.crop(net, [216, 213, 99]).network)
+    assert [(f.degree, len(f.internal)) for f in model.furcations] == [(3, 1)]
+    options = MeshOptions(nodes=16, density=0.5)
+    result = correct(model, options)
     block = result.furcation_parts[0]
-    assert block.n_bad == 0 and block.min_quality >= 0.3
-    c = result.corrections[-1]
-    assert c.deviation_radii > 1.0 and "turned to" in c.message and "min scaled Jacobian" in c.message
+    assert block.n_bad == 0 and block.min_quality > 0.3
+    turned = [c for c in result.corrections if c.kind == "daughters_turned"]
+    assert len(turned) == 1 and turned[0].furcation == 0 and 1.0 < turned[0].deviation_radii < 4.0
+    assert "turned to" in turned[0].message and turned[0].point_ids  # the file's ids of the furcation point
+    monkeypatch.setattr(correct_module, "LAST_RESORT", ())
+    ladder = correct(model, options).furcation_parts[0]
+    assert ladder.n_bad > 10  # the ladder alone leaves it inverted
+
+
+def test_a_valid_block_under_the_target_is_not_traded_for_turned_daughters(backward_model):
+    """The last resort is for inverted blocks only: the backward trifurcation's block is
+    valid (min 0.11 unoptimised, no inverted cell), so its daughters stay where the data put them."""
+    options = MeshOptions(nodes=16, density=0.5)
+    plain = build_furcation(0, backward_model.furcations[0], options.template, options.density)
+    assert plain.n_bad == 0
+    result = correct(backward_model, options)
+    assert "daughters_turned" not in [c.kind for c in result.corrections]
+    assert {kind for kind, _ in LAST_RESORT} == {"daughters_turned"}

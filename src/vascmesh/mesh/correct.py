@@ -11,8 +11,8 @@ and changes the model there only, least first:
 3. a furcation whose block does not reach :data:`TARGET` (minimum scaled Jacobian): the
    ladder :data:`FURCATION_LADDER` -- longer outlet cuts, a longer inlet cut, both, then a
    thinner junction -- each tried on that furcation (and the ones it moves), the first
-   that reaches the target kept, else the best; when none reaches it, the daughters
-   that leave backwards are turned forwards (:data:`LAST_RESORT`).
+   that reaches the target kept, else the best; when the best still has inverted cells,
+   the daughters that leave backwards are turned forwards (:data:`LAST_RESORT`).
 
 Every change is a :class:`vascmesh.corrections.Correction` with the file's point ids and
 its largest departure from the data in mm and in radii.  The blocks built on the way are
@@ -54,10 +54,11 @@ FURCATION_LADDER = (
     ("radius_scaled", {"factor": 0.85}),
     ("radius_scaled", {"factor": 0.7, "outlet_cut_radii": 4.0}),
 )
-#: tried, each built in full, on a furcation no rung of the ladder brought to the target;
-#: kept only when it ranks better than the ladder's best (apart from the ladder so that it
-#: cannot displace the ladder's own candidates: in the ladder it took a full trial from
-#: a better one on BraVa BG09records, 90 -> 120 inverted cells)
+#: tried, each built in full, on a furcation the ladder left with inverted cells (or face
+#: pyramids the solver refuses), kept when it ranks better than the ladder's best.  Only
+#: then: the daughters move by 1-3 radii, and on a block that is valid but under the
+#: target the trade is not worth it (on random trees it lowered the network's minimum
+#: through the vessels and furcations next to the turned daughters: 0.387 -> 0.158)
 LAST_RESORT = (
     ("daughters_turned", {"max_angle_deg": 60.0, "reach_radii": 3.0}),
     ("daughters_turned", {"max_angle_deg": 45.0, "reach_radii": 4.0}),
@@ -283,7 +284,8 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[i]))
             if outcome[fid].passes(target):
                 break
-    if not any(item[4][fid].passes(target) for item in full):
+    best_left = min([part.rank()] + [item[0] for item in full])
+    if best_left[0] > 0 or best_left[1] > 0:  # inverted cells or face pyramids left
         for kind, options in LAST_RESORT:
             try:
                 edit, own = _apply(model, fid, kind, options)
