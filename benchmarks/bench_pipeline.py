@@ -25,6 +25,9 @@ times are not a machine's own; CPU seconds are):
 - ICA CLI end to end: 4.4 s CPU before (default BLAS pool), 2.6-2.9 s after (of which
   ~1.1 s importing the command line).
 - ICA fit: 0.09 s CPU with one BLAS thread, 0.99 s with OpenBLAS's default pool of 2.
+- After the faster checkMesh measures of the blocks (issue 11's stop 21), the other core
+  free: BraVa P1 CLI 67.0 s CPU with ``--workers 1``; 68.6 s CPU, 48.2 s wall, 2.31 GB with
+  ``--workers 2``; the ICA CLI 2.06 s CPU, 1.85 s wall.
 """
 
 from __future__ import annotations

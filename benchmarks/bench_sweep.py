@@ -12,6 +12,8 @@ Measured (2-core machine shared with other sessions): serial 29.9 s wall, 19.6 s
 2-worker LocalCluster 29.2 s wall, 22.0 s CPU, the same table (the second core was
 never free; before the cluster's workers were started without Dask's
 MALLOC_TRIM_THRESHOLD_ the same 20 variants cost 50 s of worker CPU instead of 19 s).
+With both cores free (stop 21): serial 18.8 s wall, 18.9 s CPU; the LocalCluster 10.8 s
+wall, 19.9 s CPU: ratio 0.58, the same table.
 """
 
 from __future__ import annotations
