@@ -187,7 +187,10 @@ def remesh_parts(previous: MeshParts, edit, progress=None, timings: dict | None 
     for fid in sorted(moved_furcations):
         parts.furcations[fid] = moved_furcation_part(previous.furcations[fid], rigid)
     for fid in rebuilt:
-        parts.furcations[fid] = build_furcation(fid, model.furcations[fid], parts.template, parts.options.density)
+        # no face tets: nothing on this path ranks the blocks (the parts' solver measures
+        # them when asked)
+        parts.furcations[fid] = build_furcation(fid, model.furcations[fid], parts.template, parts.options.density,
+                                                measure_tets=False)
         timings["furcation blocks"] = timings.get("furcation blocks", 0.0) + parts.furcations[fid].seconds
     touched = set(int(v) for v in edit.vessels) - moved_vessels
     for fid in rebuilt:

@@ -120,6 +120,7 @@ class FurcationPart:
     seconds: float = 0.0
     quads: np.ndarray | None = field(default=None, repr=False)
     _solver: SolverQuality | None = field(default=None, init=False, repr=False)
+    _skewness: float | None = field(default=None, init=False, repr=False)
 
     @classmethod
     def of(cls, furcation: int, block, template, repair: str | None = None) -> "FurcationPart":
@@ -137,14 +138,27 @@ class FurcationPart:
         (computed on first use: ~0.1 s for a block of 50 k cells), leaving out the
         sections it shares with its vessels."""
         if self._solver is None:
-            hexes = np.concatenate([np.concatenate([rows[:-1][:, self.quads], rows[1:][:, self.quads]],
-                                                   axis=2).reshape(-1, 8) for rows in self.sweeps])
-            interface = np.zeros(self.points.shape[0], dtype=bool)
-            interface[self.inlet] = True
-            for out in self.outlets.values():
-                interface[out] = True
-            self._solver = solver_quality(self.points, hexes, interface)
+            self._solver = self._solver_quality(tets=True)
         return self._solver
+
+    @property
+    def max_skewness(self) -> float:
+        """checkMesh's largest face skewness of the block (without the face tets, a third
+        of :attr:`solver`'s cost, unless :attr:`solver` is known)."""
+        if self._solver is not None:
+            return self._solver.max_skewness
+        if self._skewness is None:
+            self._skewness = self._solver_quality(tets=False).max_skewness
+        return self._skewness
+
+    def _solver_quality(self, tets: bool) -> SolverQuality:
+        hexes = np.concatenate([np.concatenate([rows[:-1][:, self.quads], rows[1:][:, self.quads]],
+                                               axis=2).reshape(-1, 8) for rows in self.sweeps])
+        interface = np.zeros(self.points.shape[0], dtype=bool)
+        interface[self.inlet] = True
+        for out in self.outlets.values():
+            interface[out] = True
+        return solver_quality(self.points, hexes, interface, tets=tets)
 
     def cell_rank(self) -> tuple[int, float]:
         """Sort key on the cells alone: (inverted cells, -min scaled Jacobian)."""
@@ -276,7 +290,7 @@ def moved_furcation_part(part: FurcationPart, rigid) -> FurcationPart:
     scaled Jacobian and checkMesh's measures do not change under a rotation) kept."""
     moved = FurcationPart(part.furcation, MovedBlock.of(part.block, rigid), rigid.apply(part.points), part.sweeps,
                           part.inlet, part.outlets, part.quality, part.repair, 0.0, quads=part.quads)
-    moved._solver = part._solver
+    moved._solver, moved._skewness = part._solver, part._skewness
     return moved
 
 
@@ -292,9 +306,13 @@ def is_swept(vessel) -> bool:
     return bool(vessel.t_end > vessel.t_start)
 
 
-def build_furcation(fid: int, furcation, template, density: float) -> FurcationPart:
+def build_furcation(fid: int, furcation, template, density: float, measure_tets: bool = True) -> FurcationPart:
     """Furcation ``fid``'s block; if cells invert, :data:`FURCATION_REPAIRS` tried on this
     block alone and the best kept.
+
+    ``measure_tets=False`` leaves checkMesh's face tets unmeasured until the part's
+    :attr:`FurcationPart.solver` is asked for (a remesh for a viewer never asks: a third of
+    the measures' cost saved); the block is the same either way.
 
     The node optimisation costs 5-20x the construction, so the variants (the plain block,
     then the repairs when it has inverted cells) are built and ranked unoptimised --
@@ -335,7 +353,7 @@ def build_furcation(fid: int, furcation, template, density: float) -> FurcationP
             kept = (f"{kept}; " if kept else "") + (f"wall nodes freed to untangle {untangled[0]} cell(s) "
                                                     f"(moved {untangled[1]:.3f} mm at most)")
             best = FurcationPart.of(fid, best.block, template, kept)
-    if best.solver.max_skewness >= MAX_SKEWNESS:
+    if (best.solver.max_skewness if measure_tets else best.max_skewness) >= MAX_SKEWNESS:
         if relax_skewness(best.block, template, MAX_SKEWNESS, OPTIMISE_TARGET_FLOOR):
             best = FurcationPart.of(fid, best.block, template, kept)
     best.repair = kept
