@@ -21,11 +21,11 @@ and with ``--check`` compares each remeshed mesh against a full build of the edi
 Targets (issue 11): refit + remesh <= 0.3 s CPU on BraVa P1, <= 50 ms on the ICA; a
 rotation of a branch with 20 vessels downstream <= 2 s.
 
-Measured (this 2-core machine, the other core free; medians, max in brackets): BraVa P1
-at the defaults (20.6 M hexahedra, first mesh 58 s CPU): control point in the middle
-32 ms (1.19 s), at the end 186 ms (1.12 s), smoothing x 10 371 ms (1.22 s), rotation of a
-branch with 15-23 vessels downstream 367 ms (0.91 s); the ICA: 29 ms (38 ms), 27 ms
-(263 ms), 258 ms (262 ms), rotation 250 ms (284 ms).
+Measured (this 2-core machine, the other core busy with the test suite; medians, max in
+brackets): BraVa P1 at the defaults (20.6 M hexahedra, first mesh 58 s CPU): control point
+in the middle 31 ms (1.15 s), at the end 165 ms (1.15 s), smoothing x 10 336 ms (1.23 s),
+rotation of a branch with 15-23 vessels downstream 311 ms (0.86 s); the ICA: 24 ms
+(37 ms), 23 ms (214 ms), 195 ms (221 ms), rotation 178 ms (198 ms).
 """
 
 from __future__ import annotations
