@@ -247,7 +247,16 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     before = part
     rough_trials = []
     departures = {}  # rung index -> the rung's own departure, when it measures one
-    full = []  # (rank, kind, options, edit, trial parts)
+    full = []  # (rank, kind, options, edit, trial parts, own departure)
+
+    def build_in_full(kind, options, edit, own) -> bool:
+        """Build a trial's blocks in full and keep it in ``full``; whether it passes."""
+        outcome = _full_trial(edit, fid, template, density, parts, target, model)
+        if outcome is None:
+            return False
+        full.append((outcome[fid].rank(), kind, options, edit, outcome, own))
+        return outcome[fid].passes(target)
+
     for kind, options in FURCATION_LADDER:
         try:
             edit, own = _apply(model, fid, kind, options)
@@ -263,11 +272,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
         hopeless = best_full is not None and best_full[0] > 0 and rough.cell_rank() < part.cell_rank()
         if len(full) >= FULL_TRIALS or not (promising or hopeless):
             continue
-        outcome = _full_trial(edit, fid, template, density, parts, target, model)
-        if outcome is None:
-            continue
-        full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[len(rough_trials) - 1]))
-        if outcome[fid].passes(target):
+        if build_in_full(kind, options, edit, own):
             break
     if not any(item[4][fid].passes(target) for item in full):
         # nothing reached the target: build the untried rungs in full, most promising
@@ -278,11 +283,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                        key=lambda j: rough_trials[j][0])
         for i in order[:max(FULL_TRIALS - len(full), 2)]:
             _, kind, options, edit = rough_trials[i]
-            outcome = _full_trial(edit, fid, template, density, parts, target, model)
-            if outcome is None:
-                continue
-            full.append((outcome[fid].rank(), kind, options, edit, outcome, departures[i]))
-            if outcome[fid].passes(target):
+            if build_in_full(kind, options, edit, departures[i]):
                 break
     best_left = min([part.rank()] + [item[0] for item in full])
     if best_left[0] > 0 or best_left[1] > 0:  # inverted cells or face pyramids left
@@ -291,11 +292,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                 edit, own = _apply(model, fid, kind, options)
             except (EditError, ModelError, MeshError):
                 continue
-            outcome = _full_trial(edit, fid, template, density, parts, target, model)
-            if outcome is None:
-                continue
-            full.append((outcome[fid].rank(), kind, options, edit, outcome, own))
-            if outcome[fid].passes(target):
+            if build_in_full(kind, options, edit, own):
                 break
     reached = [item for item in full if item[4][fid].passes(target)]
     chosen = reached[0] if reached else (min(full, key=lambda item: item[0]) if full else None)

@@ -149,11 +149,7 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
         v.control_points = P
         v.length_mm = float(vessel_arc(v)[1][-1])
     # fresh cuts for this furcation (the warm start would keep the thick tubes' cuts)
-    fresh = copy.copy(new.groups[furcation])
-    fresh.cuts = None
-    new.groups[furcation] = fresh
-    rebuilt = rebuild_furcations(new, members)
-    find_hairpins(new)
+    rebuilt = _rebuild_afresh(new, furcation, members)
     return ModelEdit(new, tuple(sorted(set(members))), tuple(rebuilt),
                      f"furcation {furcation}: radius x {factor:g} near the junction"), worst
 
@@ -224,13 +220,21 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
     for k, d in enumerate(f.daughters):
         dist_mm, dist_r = _straight_start(new, model.vessels[d], pv, origin, canonical[k], reach_radii * radii[k])
         worst_mm, worst_r = max(worst_mm, dist_mm), max(worst_r, dist_r)
+    rebuilt = _rebuild_afresh(new, furcation, list(f.daughters))
+    return ModelEdit(new, tuple(sorted(f.daughters)), tuple(rebuilt),
+                     f"furcation {furcation}: junction regularised"), worst_mm, worst_r
+
+
+def _rebuild_afresh(new: NetworkModel, furcation: int, vessels) -> list[int]:
+    """In ``new`` (a copy), rebuild the furcations touching ``vessels``, ``furcation``'s cuts
+    found afresh (a warm start would keep the old shape's cuts), and find its hairpins
+    again; returns the rebuilt furcation ids."""
     fresh = copy.copy(new.groups[furcation])
     fresh.cuts = None
     new.groups[furcation] = fresh
-    rebuilt = rebuild_furcations(new, list(f.daughters))
+    rebuilt = rebuild_furcations(new, vessels)
     find_hairpins(new)
-    return ModelEdit(new, tuple(sorted(f.daughters)), tuple(rebuilt),
-                     f"furcation {furcation}: junction regularised"), worst_mm, worst_r
+    return rebuilt
 
 
 def _straight_start(new: NetworkModel, old, upstream, origin, direction, reach: float) -> tuple[float, float]:
@@ -326,11 +330,7 @@ def turn_daughters(model: NetworkModel, furcation: int, max_angle_deg: float = 6
     for d, up, origin, direction, reach in turns:
         dist_mm, dist_r = _straight_start(new, model.vessels[d], up, origin, direction, reach)
         worst_mm, worst_r = max(worst_mm, dist_mm), max(worst_r, dist_r)
-    fresh = copy.copy(new.groups[furcation])
-    fresh.cuts = None
-    new.groups[furcation] = fresh
-    rebuilt = rebuild_furcations(new, moved)
-    find_hairpins(new)
+    rebuilt = _rebuild_afresh(new, furcation, moved)
     changed = tuple(i for i, (a, b) in enumerate(zip(model.vessels, new.vessels)) if a is not b)
     return ModelEdit(new, changed, tuple(rebuilt),
                      f"furcation {furcation}: daughters {sorted(moved)} turned to {max_angle_deg:g} deg"), worst_mm, worst_r
