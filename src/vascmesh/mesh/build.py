@@ -165,9 +165,9 @@ def remesh_parts(previous: MeshParts, edit, progress=None, timings: dict | None 
     rigidly (``edit.rigid``, a rotation: :func:`vascmesh.model.rotate.rotate_branch`) has
     them rotated instead (those that join a rebuilt furcation are built again): a full
     build of the rotated model gives the same nodes up to round-off where the blocks are
-    built in their own frame (bifurcations), and an n-furcation block turned about its
-    inlet axis (its construction starts from a world axis).  No assembly: a viewer draws the parts,
-    :func:`vascmesh.mesh.assembly.assemble` joins them when a whole mesh is wanted.
+    built in their own frame (bifurcations); an n-furcation block picks a reference axis
+    in world coordinates, so a full build may differ there.  No assembly: a viewer draws
+    the parts, :func:`vascmesh.mesh.assembly.assemble` joins them when a whole mesh is wanted.
 
     Raises
     ------

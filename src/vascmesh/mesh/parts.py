@@ -17,7 +17,7 @@ reuses the rest: the same parts, bit for bit, as a full build of the edited mode
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -296,9 +296,7 @@ def moved_furcation_part(part: FurcationPart, rigid) -> FurcationPart:
 
 def moved_vessel_part(part: "VesselPart", rigid) -> "VesselPart":
     """``part`` moved rigidly (same sections, frames and quality)."""
-    import dataclasses
-
-    return dataclasses.replace(part, points=rigid.apply(part.points), seconds=0.0)
+    return replace(part, points=rigid.apply(part.points), seconds=0.0)
 
 
 def is_swept(vessel) -> bool:
