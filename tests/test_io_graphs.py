@@ -78,9 +78,14 @@ def test_vascusynth_tree(shared_data):
     assert "<float>0.106688</float>" in text
     assert net.radii[np.flatnonzero((net.positions == [5.98278, 52.8272, 48.7189]).all(axis=1))[0]] == \
         pytest.approx(0.106688)  # n16, the end of e16
-    scaled = vio.read(path, voxel_size_mm=0.04)
-    np.testing.assert_allclose(scaled.positions, net.positions * 0.04)
-    np.testing.assert_allclose(scaled.radii, net.radii * 0.04)
+    # VascuSynth radii are in VOXEL_WIDTH's unit (its parameter file's 0.04 for this tree):
+    # positions scale, radii stay, and the hint that named the option is gone.
+    assert any("median segment is" in w and "--voxel-size" in w for w in net.warnings)
+    scaled = vio.read(path, voxel_size=0.04, units="cm")
+    np.testing.assert_allclose(scaled.positions, net.positions * 0.4)
+    np.testing.assert_allclose(scaled.radii, net.radii * 10.0)
+    assert not any("median segment is" in w for w in scaled.warnings)
+    assert scaled.radii.max() == pytest.approx(1.12294)  # the root: 1.1 mm in a 40 mm box
 
 
 def test_gxl_written_here(tmp_path):

@@ -103,9 +103,12 @@ def test_csv_and_gxl_voxel_size_must_be_positive(tmp_path, size):
     (tmp_path / "vertices.csv").write_bytes(_fuzz.VERTICES)
     (tmp_path / "edges.csv").write_bytes(_fuzz.EDGES)
     (tmp_path / "t.gxl").write_bytes(_fuzz._gxl())
-    for name in ("vertices.csv", "t.gxl"):
-        with pytest.raises(ReadError, match="voxel_size_mm must be a finite number > 0"):
-            vascmesh.read(tmp_path / name, voxel_size_mm=size)
+    for name, option in (("vertices.csv", "voxel_size_mm"), ("t.gxl", "voxel_width")):
+        with pytest.raises(ReadError, match=f"{option} must be a finite number > 0"):
+            vascmesh.read(tmp_path / name, voxel_size=size)
+    with pytest.raises(ReadError, match="applies to VesselGraph CSV and VascuSynth GXL only"):
+        (tmp_path / "t.swc").write_text("1 1 0 0 0 1 -1\n2 3 4 0 0 1 1\n")
+        vascmesh.read(tmp_path / "t.swc", voxel_size=0.5)
     scaled = vascmesh.read(tmp_path / "vertices.csv", voxel_size_mm=0.5)
     assert scaled.positions[:, 0].max() == pytest.approx(3.0)
 

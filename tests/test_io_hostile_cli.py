@@ -162,3 +162,19 @@ def test_console_script_prints_no_traceback_for_a_hostile_file(tmp_path):
     assert proc.returncode == 1 and proc.stderr.strip().startswith("error:") and "line 7: LINES: cell 0 claims " \
         "1,000,000,000 points" in proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_refusal_for_size_names_the_density_that_fits():
+    import re
+
+    from vascmesh import limits, model
+    from vascmesh.errors import MeshError
+
+    fitted = model.fit(vascmesh.read(EXAMPLE))
+    with limits.override(max_mesh_cells=200_000):
+        with pytest.raises(MeshError, match="would fit it") as info:
+            limits.check_mesh_parameters(48, 0.01, model=fitted)
+        suggested = float(re.search(r"--density (\S+) would fit it", str(info.value)).group(1))
+        limits.check_mesh_parameters(48, suggested, model=fitted)  # the hint is right...
+        with pytest.raises(MeshError):
+            limits.check_mesh_parameters(48, 0.8 * suggested, model=fitted)  # ...and not loose

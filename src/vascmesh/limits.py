@@ -242,7 +242,22 @@ def check_mesh_parameters(nodes=48, density=0.25, layers=(0.2, 0.4, 0.4), counts
         shown = "an unbounded number of" if not math.isfinite(estimate) else f"about {estimate:,.0f}"
         raise MeshError(f"nodes={nodes}, counts={tuple(counts)}, density={density:g} would make {shown} "
                         f"hexahedra ({per_section:,} per section), more than the limit max_mesh_cells = "
-                        f"{lim.max_mesh_cells:,} ({how_to_raise('max_mesh_cells')})")
+                        f"{lim.max_mesh_cells:,} ({how_to_raise('max_mesh_cells')})"
+                        + _coarser_density(model, density, sections, per_section, lim.max_mesh_cells))
+
+
+def _coarser_density(model, density: float, sections: float, per_section: int, limit: int) -> str:
+    """The hint of a refusal for size: the --density that would fit the limit, and how long
+    the vessels are in radii (thousands of radii suggest radii in another unit)."""
+    vessels = len(getattr(model, "vessels", ())) if model is not None else 0
+    fixed = 2.0 * vessels  # sections every vessel has whatever the density
+    if model is None or not math.isfinite(sections) or limit / per_section <= fixed:
+        return ""
+    fitting = density * (sections - fixed) / (limit / per_section - fixed)
+    fitting = float(f"{fitting * 1.05:.2g}")  # two digits, rounded up past the bound
+    radii_long = (sections - fixed) * density / max(vessels, 1)
+    return (f"; --density {fitting:g} would fit it (the {vessels} vessels are on average {radii_long:.0f} radii "
+            f"long{': radii and positions in different units? see --voxel-size, --units' if radii_long > 200 else ''})")
 
 
 def check_smoothing(lambda_s=None, lambda_r=None) -> None:

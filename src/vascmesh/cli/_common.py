@@ -12,6 +12,11 @@ from pathlib import Path
 import typer
 
 
+#: ``--voxel-size`` of every command that reads a centerline file
+VOXEL_SIZE_HELP = ("VesselGraph CSV / VascuSynth GXL only: one voxel in the file's length unit (VascuSynth: "
+                   "VOXEL_WIDTH of its parameter file; positions are scaled, its radii are already in that unit).")
+
+
 def print_json(payload: dict) -> None:
     """Print ``payload`` as JSON on stdout (numpy scalars converted)."""
 

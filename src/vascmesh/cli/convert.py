@@ -7,13 +7,14 @@ from typing import Optional
 
 import typer
 
-from vascmesh.cli._common import print_json, refuse_overwriting_inputs
+from vascmesh.cli._common import VOXEL_SIZE_HELP, print_json, refuse_overwriting_inputs
 
 
 def convert(
     source: Path = typer.Argument(..., metavar="IN", help="Centerline file to read."),
     target: Path = typer.Argument(..., metavar="OUT", help="File to write; its suffix picks the format."),
     units: str = typer.Option("mm", help="Length unit of IN: mm, cm or m (OUT is always in mm)."),
+    voxel_size: Optional[float] = typer.Option(None, "--voxel-size", help=VOXEL_SIZE_HELP),
     radius_from: Optional[Path] = typer.Option(
         None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     inlet: Optional[int] = typer.Option(None, help="Inlet point index for files without a flow direction."),
@@ -24,7 +25,7 @@ def convert(
     from vascmesh.cli.info import network_info
 
     refuse_overwriting_inputs([source], [target])
-    network = io.read(source, units=units, inlet=inlet, radius_from=radius_from)
+    network = io.read(source, units=units, inlet=inlet, radius_from=radius_from, voxel_size=voxel_size)
     io.write(network, target)
     record = network_info(network)
     if json:

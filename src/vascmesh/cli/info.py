@@ -13,7 +13,7 @@ from typing import Optional
 
 import typer
 
-from vascmesh.cli._common import print_json
+from vascmesh.cli._common import VOXEL_SIZE_HELP, print_json
 
 IMAGE_SUFFIXES = (".nii.gz", ".nii", ".mha", ".mhd", ".nrrd", ".nhdr")
 
@@ -79,6 +79,7 @@ def info(
     file: Path = typer.Argument(..., help="Centerline file (.swc, .vtp, .vtk, .txt, .csv, .gxl) or image."),
     json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
     units: str = typer.Option("mm", help="Length unit of the file: mm, cm or m (converted to mm)."),
+    voxel_size: Optional[float] = typer.Option(None, "--voxel-size", help=VOXEL_SIZE_HELP),
     radius_from: Optional[Path] = typer.Option(
         None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     inlet: Optional[int] = typer.Option(None, help="Inlet point index for files without a flow direction."),
@@ -98,7 +99,7 @@ def info(
     else:
         from vascmesh import io
 
-        network = io.read(file, units=units, inlet=inlet, radius_from=radius_from)
+        network = io.read(file, units=units, inlet=inlet, radius_from=radius_from, voxel_size=voxel_size)
         record = network_info(network)
         title = file.name
         if branches:  # per-branch listing: vascmesh.morphometry on the data alone

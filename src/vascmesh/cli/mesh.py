@@ -18,7 +18,8 @@ from typing import Optional
 import typer
 
 from vascmesh.cli._case_options import case_option_declarations, case_options_from_cli
-from vascmesh.cli._common import parse_floats, parse_ints, print_json, read_model_options, refuse_overwriting_inputs
+from vascmesh.cli._common import (VOXEL_SIZE_HELP, parse_floats, parse_ints, print_json, read_model_options,
+                                  refuse_overwriting_inputs)
 
 _CASE = case_option_declarations()
 
@@ -87,6 +88,7 @@ def mesh(
     extensions: Optional[float] = typer.Option(None, "--extensions",
                                                help="Add flow extensions of R radii at inlets / outlets."),
     units: str = typer.Option("mm", help="Length unit of IN: mm, cm or m."),
+    voxel_size: Optional[float] = typer.Option(None, "--voxel-size", help=VOXEL_SIZE_HELP),
     radius_from: Optional[Path] = typer.Option(
         None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
     msh_version: str = typer.Option("2.2", "--msh-version", help="Gmsh format version for .msh: 2.2 or 4.1."),
@@ -154,7 +156,7 @@ def mesh(
     with _Progress(enabled=True) as progress:
         start = time.perf_counter()
         progress.stage("reading and modelling")
-        network = pipeline.load(source, units=units, inlet=inlet, radius_from=radius_from)
+        network = pipeline.load(source, units=units, inlet=inlet, radius_from=radius_from, voxel_size=voxel_size)
         model = pipeline.fit(network, lambda_s=lambda_s, lambda_r=lambda_r, vessel_lambdas=vessel_lambdas)
         seconds["model"] = time.perf_counter() - start
 

@@ -7,6 +7,8 @@ from typing import Optional
 
 import typer
 
+from vascmesh.cli._common import VOXEL_SIZE_HELP
+
 
 def model(
     source: Path = typer.Argument(..., help="Centerline file (any format vascmesh reads)."),
@@ -15,6 +17,7 @@ def model(
     lambda_s: float = typer.Option(None, help="Space smoothing weight for every vessel (default: AIC)."),
     lambda_r: float = typer.Option(None, help="Radius smoothing weight for every vessel (default: AIC)."),
     units: str = typer.Option("mm", help="Length unit of the file: mm, cm or m."),
+    voxel_size: Optional[float] = typer.Option(None, "--voxel-size", help=VOXEL_SIZE_HELP),
     radius_from: Optional[Path] = typer.Option(
         None, "--radius-from", help="Lumen surface (units of IN): each point's radius is its distance to the wall."),
 ) -> None:
@@ -26,7 +29,7 @@ def model(
 
     refuse_overwriting_inputs([source], [output])
     check_smoothing(lambda_s, lambda_r)
-    network = vio.read(source, units=units, radius_from=radius_from)
+    network = vio.read(source, units=units, radius_from=radius_from, voxel_size=voxel_size)
     fitted = fit(network, lambda_s=lambda_s, lambda_r=lambda_r)
     figures = summary(fitted)
     if output is not None:

@@ -57,6 +57,8 @@ def read(path, units: str = "mm", inlet: int | None = None, radius_from=None, **
         units as the centerline file): each point's radius is its distance to the surface's
         wall (VMTK's MaximumInscribedSphereRadius), replacing any radius in the file; needed
         for centerlines stored without a radius (CLI ``--radius-from SURFACE``).
+    options : passed to the format's reader, e.g. ``voxel_size`` (CLI ``--voxel-size``) for
+        the voxel graphs of :mod:`vascmesh.io.graphs`.
 
     Returns
     -------
@@ -86,6 +88,12 @@ def read(path, units: str = "mm", inlet: int | None = None, radius_from=None, **
         if module.__name__.endswith(".vmtk"):
             options["radius_from"] = from_wall  # before merging and orienting, which use the radius
             from_wall = None
+    voxel_size = options.pop("voxel_size", None)
+    if voxel_size is not None:
+        if not module.__name__.endswith(".graphs"):
+            raise ReadError(path, "a voxel size (--voxel-size) applies to VesselGraph CSV and VascuSynth GXL "
+                            "only; other formats are in world units (see --units)")
+        options["voxel_size"] = voxel_size
     try:
         network = module.read(path, inlet=inlet, **options)
     except MemoryError:

@@ -18,10 +18,14 @@ edges merged (reported); loops are kept and counted in a warning.
 VascuSynth GXL (``.gxl``, ``.gxl.xml``)
 --------------------------------------
 ``<node id=..>`` with an attribute ``position`` (a ``tup`` of three floats, in
-voxels) and ``<edge from=.. to=..>`` with attributes ``radius`` (voxels) and
-``flow``.  Edges are directed from -> to, in the flow direction, and are kept so
-(unless ``inlet`` is given: then they are re-oriented away from that point).
-Positions and radii are multiplied by ``voxel_size_mm`` (default 1; reported).
+voxels of VascuSynth's oxygenation map) and ``<edge from=.. to=..>`` with
+attributes ``radius`` and ``flow``.  Edges are directed from -> to, in the flow
+direction, and are kept so (unless ``inlet`` is given: then they are re-oriented
+away from that point).  VascuSynth tests a point against a segment as
+``distance_in_voxels x VOXEL_WIDTH <= radius`` (``TreeDrawer::inTube``): the radius
+is in the physical unit of ``VOXEL_WIDTH`` (its parameter file), not in voxels.  So
+positions are multiplied by ``voxel_width`` (that ``VOXEL_WIDTH``; default 1,
+reported) and radii are kept; ``units`` then converts both to mm.
 
 Radii per edge, mapped to points
 --------------------------------
@@ -143,16 +147,33 @@ def _as_ids(path, values: np.ndarray, numbers: np.ndarray, name: str, text=None)
     return exact_integers(path, values, rows, numbers, 0, name)
 
 
-def _check_voxel_size(path, voxel_size_mm) -> float:
+def _check_voxel_size(path, value, name: str = "voxel_size_mm") -> float:
     try:
-        size = float(voxel_size_mm)
+        size = float(value)
     except (TypeError, ValueError):
-        raise ReadError(path, f"voxel_size_mm must be a number, got {voxel_size_mm!r}", element="voxel_size_mm") \
-            from None
+        raise ReadError(path, f"{name} must be a number, got {value!r}", element=name) from None
     if not np.isfinite(size) or size <= 0 or size > limits.current().max_coordinate_mm:
-        raise ReadError(path, f"voxel_size_mm must be a finite number > 0, got {voxel_size_mm!r}",
-                        element="voxel_size_mm")
+        raise ReadError(path, f"{name} must be a finite number > 0, got {value!r}", element=name)
     return size
+
+
+#: a segment this many radii long (the median) suggests positions and radii in different units
+LONG_SEGMENT_RADII = 50.0
+
+
+def _voxel_width_note(positions, edges, edge_radius, voxel_width: float) -> str:
+    """The warning that says how VascuSynth positions were scaled, with a hint when the
+    median segment is so long for its radius that VOXEL_WIDTH was probably not given."""
+    note = (f"VascuSynth positions are in map voxels: multiplied by voxel_width = {voxel_width:g} "
+            "(VOXEL_WIDTH of its parameter file); radii kept, in VOXEL_WIDTH's unit")
+    length = np.linalg.norm(positions[edges[:, 1]] - positions[edges[:, 0]], axis=1)
+    positive = edge_radius > 0
+    if positive.any():
+        ratio = float(np.median(length[positive] / edge_radius[positive]))
+        if ratio > LONG_SEGMENT_RADII:
+            note += (f"; the median segment is {ratio:.0f} radii long: if VOXEL_WIDTH is not 1, pass it "
+                     "(--voxel-size W, with --units for its unit)")
+    return note
 
 
 def read_csv(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Network:
@@ -269,7 +290,7 @@ def _attr_value(attr):
     return child.text
 
 
-def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Network:
+def read_gxl(path, inlet: int | None = None, voxel_width: float = 1.0) -> Network:
     """Read a VascuSynth GXL tree (``.gxl`` or ``.gxl.xml``).
 
     Parameters
@@ -277,11 +298,12 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
     path : the GXL file.
     inlet : index of the inlet node in file order (0-based); default: the
         file's edge directions are kept (flow from the root).
-    voxel_size_mm : mm per voxel, applied to positions and radii (default 1).
+    voxel_width : VascuSynth's ``VOXEL_WIDTH``: one map voxel in the radius's unit;
+        positions are multiplied by it, radii kept (default 1: positions as written).
 
     Returns
     -------
-    Network, nodes in file order, edges from -> to.
+    Network, nodes in file order, edges from -> to, in the radius's unit.
 
     Raises
     ------
@@ -293,7 +315,7 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
     import xml.etree.ElementTree as ET
 
     path = Path(path)
-    voxel_size_mm = _check_voxel_size(path, voxel_size_mm)
+    voxel_width = _check_voxel_size(path, voxel_width, "voxel_width")
     data = read_bytes(path, ReadError, text=True)
     if not data.strip():
         raise ReadError(path, "empty file", line=1)
@@ -328,7 +350,7 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
             raise ReadError(path, f"position is not three numbers: {value}", element=f"node {nid}") from None
         if not np.isfinite(xyz).all():
             raise ReadError(path, f"position is not finite: {xyz}", element=f"node {nid}")
-        if np.abs(np.asarray(xyz) * voxel_size_mm).max() > limits.current().max_coordinate_mm:
+        if np.abs(np.asarray(xyz) * voxel_width).max() > limits.current().max_coordinate_mm:
             raise ReadError(path, f"position {xyz} is beyond the limit max_coordinate_mm = "
                                   f"{limits.current().max_coordinate_mm:g} ({limits.how_to_raise('max_coordinate_mm')})",
                             element=f"node {nid}")
@@ -355,7 +377,7 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
             raise ReadError(path, f"radius is not finite: {r}", element=f"edge {eid}")
         if r < 0:
             raise ReadError(path, f"negative radius {r:g}", element=f"edge {eid}")
-        if r * voxel_size_mm > limits.current().max_radius_mm:
+        if r > limits.current().max_radius_mm:
             raise ReadError(path, f"radius {r:g} is beyond the limit max_radius_mm = "
                                   f"{limits.current().max_radius_mm:g} ({limits.how_to_raise('max_radius_mm')})",
                             element=f"edge {eid}")
@@ -364,11 +386,11 @@ def read_gxl(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Netw
         edge_ids.append(f"edge {eid}")
     if not edges:
         raise ReadError(path, "no <edge> in the graph", element="<graph>")
-    positions = np.asarray(positions) * voxel_size_mm
+    positions = np.asarray(positions) * voxel_width
     edges = np.asarray(edges, dtype=np.int64)
-    edge_radius = np.asarray(edge_radius) * voxel_size_mm
+    edge_radius = np.asarray(edge_radius)
     n = positions.shape[0]
-    warnings = [f"VascuSynth positions and radii are in voxels: scaled by voxel_size_mm = {voxel_size_mm:g}"]
+    warnings = [_voxel_width_note(positions, edges, edge_radius, voxel_width)]
     if inlet is not None:
         if not 0 <= int(inlet) < n:
             raise ReadError(path, f"inlet {inlet} is not a node index (0..{n - 1})", element="inlet")
@@ -425,17 +447,24 @@ def _directed_tree(path, positions, edges, edge_radius, edge_ids, warnings) -> N
 
 
 # ------------------------------------------------------------------- dispatch
-def read(path, inlet: int | None = None, voxel_size_mm: float = 1.0) -> Network:
+def read(path, inlet: int | None = None, voxel_size: float | None = None, **options) -> Network:
     """Read a vessel graph: ``.csv`` (VesselGraph pair) or ``.gxl`` / ``.gxl.xml`` (VascuSynth).
 
-    See :func:`read_csv` and :func:`read_gxl` for the parameters and errors.
+    ``voxel_size`` (the CLI's ``--voxel-size``) is each format's voxel: VesselGraph's
+    ``voxel_size_mm`` (positions and radii in voxels) or VascuSynth's ``voxel_width``
+    (positions in voxels, radii in VOXEL_WIDTH's unit).  See :func:`read_csv` and
+    :func:`read_gxl` for the other parameters and the errors.
     """
     path = Path(path)
     low = path.name.lower()
     if low.endswith(".csv"):
-        return read_csv(path, inlet=inlet, voxel_size_mm=voxel_size_mm)
+        if voxel_size is not None:
+            options["voxel_size_mm"] = voxel_size
+        return read_csv(path, inlet=inlet, **options)
     if low.endswith(".gxl") or low.endswith(".xml"):
-        return read_gxl(path, inlet=inlet, voxel_size_mm=voxel_size_mm)
+        if voxel_size is not None:
+            options["voxel_width"] = voxel_size
+        return read_gxl(path, inlet=inlet, **options)
     raise ReadError(path, "not a vessel-graph file (.csv, .gxl, .gxl.xml)")
 
 
