@@ -330,7 +330,9 @@ def _full_trial(edit, fid, template, density, parts, target, model):
     A furcation the loop of :func:`correct` has not reached yet (a higher id) may come out
     under the target: it is corrected in its turn, from the block built here.  A trial
     whose cuts leave no swept range to a vessel that ``model`` sweeps (between two blocks)
-    is refused too: the two blocks would not be joined."""
+    is refused too: the two blocks would not be joined (``edit.vessels`` names every member
+    of a rebuilt furcation: one rebuilt downstream of the edit moves cuts on vessels the
+    edit itself never touched; BraVa BG0002.CNG at ``--nodes 16 --density 1``)."""
     if any(is_swept(model.vessels[v]) and not is_swept(edit.model.vessels[v]) for v in edit.vessels):
         return None
     trial = {}

@@ -21,8 +21,8 @@ import copy
 import numpy as np
 
 from vascmesh.errors import EditError
-from vascmesh.model.base import ModelEdit, NetworkModel
-from vascmesh.model.fit import find_hairpins, own_vessels, rebuild_furcations
+from vascmesh.model.base import NetworkModel
+from vascmesh.model.fit import edit_record, find_hairpins, own_vessels, rebuild_furcations
 from vascmesh.model.geometry import arc_at_t, curvature, vessel_arc
 
 #: samples per knot span where curvature is measured for the radius bound
@@ -93,10 +93,11 @@ def bound_vessel_radius(model: NetworkModel, vessel: int, max_curvature_radius: 
     worst = int(np.argmax(drop))
     ks = np.flatnonzero(changed)
     t_lo, t_hi = float(knots[ks.min()]), float(knots[ks.max() + p + 1])
-    rebuilt = rebuild_furcations(new, [vessel]) if (t_lo <= v.t_start or t_hi >= v.t_end) else []
+    if t_lo <= v.t_start or t_hi >= v.t_end:
+        rebuild_furcations(new, [vessel])
     find_hairpins(new)
-    edit = ModelEdit(new, (vessel,), tuple(rebuilt),
-                     f"vessel {vessel}: radius lowered to keep curvature x radius <= {max_curvature_radius:g}")
+    edit = edit_record(model, new, f"vessel {vessel}: radius lowered to keep curvature x radius <= "
+                                   f"{max_curvature_radius:g}")
     return edit, (t_lo, t_hi), float(drop[worst]), float(drop[worst] / max(radius[worst], 1e-300))
 
 
@@ -149,9 +150,8 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
         v.control_points = P
         v.length_mm = float(vessel_arc(v)[1][-1])
     # fresh cuts for this furcation (the warm start would keep the thick tubes' cuts)
-    rebuilt = _rebuild_afresh(new, furcation, members)
-    return ModelEdit(new, tuple(sorted(set(members))), tuple(rebuilt),
-                     f"furcation {furcation}: radius x {factor:g} near the junction"), worst
+    _rebuild_afresh(new, furcation, members)
+    return edit_record(model, new, f"furcation {furcation}: radius x {factor:g} near the junction"), worst
 
 
 def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float = 30.0,
@@ -220,21 +220,19 @@ def regularize_furcation(model: NetworkModel, furcation: int, spread_deg: float 
     for k, d in enumerate(f.daughters):
         dist_mm, dist_r = _straight_start(new, model.vessels[d], pv, origin, canonical[k], reach_radii * radii[k])
         worst_mm, worst_r = max(worst_mm, dist_mm), max(worst_r, dist_r)
-    rebuilt = _rebuild_afresh(new, furcation, list(f.daughters))
-    return ModelEdit(new, tuple(sorted(f.daughters)), tuple(rebuilt),
-                     f"furcation {furcation}: junction regularised"), worst_mm, worst_r
+    _rebuild_afresh(new, furcation, list(f.daughters))
+    return edit_record(model, new, f"furcation {furcation}: junction regularised"), worst_mm, worst_r
 
 
-def _rebuild_afresh(new: NetworkModel, furcation: int, vessels) -> list[int]:
+def _rebuild_afresh(new: NetworkModel, furcation: int, vessels) -> None:
     """In ``new`` (a copy), rebuild the furcations touching ``vessels``, ``furcation``'s cuts
     found afresh (a warm start would keep the old shape's cuts), and find its hairpins
-    again; returns the rebuilt furcation ids."""
+    again (:func:`edit_record` then names every vessel and furcation that changed)."""
     fresh = copy.copy(new.groups[furcation])
     fresh.cuts = None
     new.groups[furcation] = fresh
-    rebuilt = rebuild_furcations(new, vessels)
+    rebuild_furcations(new, vessels)
     find_hairpins(new)
-    return rebuilt
 
 
 def _straight_start(new: NetworkModel, old, upstream, origin, direction, reach: float) -> tuple[float, float]:
@@ -330,7 +328,6 @@ def turn_daughters(model: NetworkModel, furcation: int, max_angle_deg: float = 6
     for d, up, origin, direction, reach in turns:
         dist_mm, dist_r = _straight_start(new, model.vessels[d], up, origin, direction, reach)
         worst_mm, worst_r = max(worst_mm, dist_mm), max(worst_r, dist_r)
-    rebuilt = _rebuild_afresh(new, furcation, moved)
-    changed = tuple(i for i, (a, b) in enumerate(zip(model.vessels, new.vessels)) if a is not b)
-    return ModelEdit(new, changed, tuple(rebuilt),
-                     f"furcation {furcation}: daughters {sorted(moved)} turned to {max_angle_deg:g} deg"), worst_mm, worst_r
+    _rebuild_afresh(new, furcation, moved)
+    description = f"furcation {furcation}: daughters {sorted(moved)} turned to {max_angle_deg:g} deg"
+    return edit_record(model, new, description), worst_mm, worst_r

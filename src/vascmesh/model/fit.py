@@ -463,7 +463,7 @@ def _reconstrain_daughters(model: NetworkModel, vessel: int) -> tuple[list[int],
     return moved, downstream
 
 
-def _edit_record(model: NetworkModel, new: NetworkModel, description: str) -> ModelEdit:
+def edit_record(model: NetworkModel, new: NetworkModel, description: str) -> ModelEdit:
     """The ModelEdit from ``model`` to ``new``: the entries that are new objects changed."""
     vessels = tuple(i for i, (a, b) in enumerate(zip(model.vessels, new.vessels)) if a is not b)
     furcations = tuple(i for i, (a, b) in enumerate(zip(model.furcations, new.furcations)) if a is not b)
@@ -521,7 +521,7 @@ def refit_vessel(model: NetworkModel, vessel: int, network=None, lambda_s: float
     new.vessels[vessel] = w
     rebuild_furcations(new, [vessel])
     find_hairpins(new)
-    return _edit_record(model, new, f"refit vessel {vessel} (lambda_s {w.lambda_s:.3g}, lambda_r {w.lambda_r:.3g})")
+    return edit_record(model, new, f"refit vessel {vessel} (lambda_s {w.lambda_s:.3g}, lambda_r {w.lambda_r:.3g})")
 
 
 def _fitted_controls(vessel: VesselModel) -> np.ndarray:
@@ -617,7 +617,7 @@ def move_control_point(model: NetworkModel, vessel: int, index: int, xyz=None, r
             if new.vessels[d].upstream_furcation >= 0:
                 furcations.add(new.vessels[d].upstream_furcation)
     rebuild_furcation_ids(new, sorted(furcations))
-    return _edit_record(model, new, f"move control point {index} of vessel {vessel}")
+    return edit_record(model, new, f"move control point {index} of vessel {vessel}")
 
 
 def rebuild_furcation_ids(model: NetworkModel, furcation_ids) -> None:
