@@ -328,3 +328,21 @@ def test_untangle_frees_the_wall_for_a_slightly_folded_cell():
     cells, move = untangle_block(part.block, options.template, max_move_mm=0.5)
     assert cells == 1 and 0 < move <= 0.5
     assert worst().min() > 0.1
+
+
+@pytest.mark.parametrize("name", ["ideal_bifurcation.txt", "stress_trifurcation_planar.txt"])
+def test_coarse_blocks_pass_the_face_tet_check(name):
+    """At --nodes 16 --density 1 the trunk of a bifurcation block keeps 6 rows
+    (TRUNK_MIN_ROWS): in one row its change from the inlet circle to the split section
+    warped the faces of the inner rings past checkMesh's face-tet test (24 errors on the
+    ideal bifurcation, 26 on the planar trifurcation, 47 on the ICA)."""
+    from vascmesh import pipeline
+    from vascmesh.mesh.bifurcation import TRUNK_MIN_ROWS
+    from vascmesh.mesh.solver_quality import solver_quality
+
+    result = pipeline.mesh(pipeline.fit(pipeline.load(EXAMPLES / name)), nodes=16, density=1.0, workers=1)
+    checks = solver_quality(result.mesh.points, result.mesh.hexahedra)
+    assert checks.tet_errors == 0 and checks.max_skewness < 4.0
+    assert result.mesh.cell_quality.min() > 0.3
+    trunk = result.mesh.parts.furcations[0].sweeps[0]
+    assert trunk.shape[0] - 1 >= TRUNK_MIN_ROWS

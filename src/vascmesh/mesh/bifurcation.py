@@ -66,6 +66,17 @@ from vascmesh.mesh.tube import SubCurve, TubeFrame, radial_section, ray_exit, sp
 # furcations among 0.6, 0.9, 1.2, 1.5 (0.17, 0.44, 0.46-0.52, 0.48).
 SPLIT_FRACTION = 1.2
 
+# The trunk has at least this many rows of cells, whatever the density.  Its sections go
+# from the inlet circle to the split section, the union of two tubes 1.2 mean radii
+# apart: the same change of shape in every block, made in one row at density 1.  Over one
+# row that change warps the faces between the O-grid's inner rings, whose cells are
+# thin, beyond what checkMesh's face-tet test accepts (BraVa BG0019 at --nodes 16
+# --density 1: 2150 face-tet errors, all in furcation blocks, none in vessels).  On 12
+# of its blocks a minimum of 1, 3, 4, 5, 6, 8 rows left 219, 125, 41, 7, 5, 4 errors at
+# the same minimum scaled Jacobian; at the defaults the ICA and the ideal bifurcation
+# are meshed as before (their trunks have more rows).
+TRUNK_MIN_ROWS = 6
+
 # The separation surface stops at this fraction of the way to the outlet planes
 # (:func:`separation_limit`).
 SEPARATION_REACH = 0.6
@@ -293,7 +304,7 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
     tau_split, (la, ta), (lb, tb), split_arc = split_parameters(tubes, split_fraction)
     a_t, b_t = tubes[0].evaluate(tau_split[:1]), tubes[1].evaluate(tau_split[1:])
     trunk_len = float(np.linalg.norm(0.5 * (a_t[0, :3] + b_t[0, :3]) - c0))
-    n_trunk = max(1, int(round(trunk_len / (density * r0))))
+    n_trunk = max(TRUNK_MIN_ROWS, int(round(trunk_len / (density * r0))))
     arc_k = split_arc * np.arange(1, n_trunk + 1) / n_trunk
     tau_ka, tau_kb = np.interp(arc_k, la, ta), np.interp(arc_k, lb, tb)
     tau_ka[-1], tau_kb[-1] = tau_split
