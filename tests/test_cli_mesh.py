@@ -169,3 +169,28 @@ def test_deform_to_a_wider_surface(tmp_path):
     wall = boundary.cells_dict["quad"][boundary.cell_data["patch"][0] == 0]
     radius = np.linalg.norm(boundary.points[np.unique(wall), :2], axis=1)
     assert np.abs(radius / 1.08 - 1).max() < 0.01
+
+
+def test_checkmesh_measures_of_the_blocks_are_reported(tmp_path):
+    """The blocks' own checkMesh measures, summed, are what the whole mesh counts (the
+    close bifurcations merged into a trifurcation fail the face-tet test at 16 nodes,
+    density 1: 60 errors, all in its block), and the CLI warns with the way out."""
+    from conftest import EXAMPLES
+    from vascmesh import pipeline
+    from vascmesh.mesh.solver_quality import solver_quality
+
+    source = EXAMPLES / "stress_close_bifurcations.txt"
+    result = pipeline.mesh(pipeline.fit(pipeline.load(source)), nodes=16, density=1.0, workers=1)
+    whole = solver_quality(result.mesh.points, result.mesh.hexahedra)
+    checks = result.solver
+    assert checks["blocks"] == len(result.model.furcations)
+    assert checks["face_tet_errors"] == whole.tet_errors > 0
+    assert [f["furcation"] for f in checks["failing"]] == [0]
+    assert checks["max_skewness"] == pytest.approx(whole.max_skewness, rel=0.05)
+    run = invoke("mesh", source, "-o", tmp_path / "m.vtu", "--nodes", 16, "--density", 1)
+    assert run.exit_code == 0 and "checkMesh -allGeometry would fail on 1 furcation block" in run.output
+    assert f"{whole.tet_errors} face-tet errors" in run.output and "finer --density" in run.output
+    # finer, the same network passes: no warning, nothing failing
+    run = invoke("mesh", source, "-o", tmp_path / "f.vtu", "--json")
+    record = json.loads(run.stdout)
+    assert record["solver_checks"]["face_tet_errors"] == 0 and record["solver_checks"]["failing"] == []

@@ -41,6 +41,9 @@ class MeshResult:
     quality : the scaled-Jacobian report (:class:`vascmesh.mesh.quality.QualityReport`).
     seconds : CPU seconds per stage.
     options : the MeshOptions used; extensions : the flow extension length in radii.
+    solver : checkMesh's measures on the furcation blocks (:func:`solver_checks`), where
+        every face-tet and skewness failure of the corpus lies; the vessel sweeps are not
+        measured (a whole BraVa mesh would cost tens of seconds); None after :func:`remesh`.
     """
 
     mesh: object
@@ -51,6 +54,7 @@ class MeshResult:
     seconds: dict = field(default_factory=dict)
     options: object = None
     extensions: float | None = None
+    solver: dict | None = None
 
     def corrections_json(self) -> list[dict]:
         return [c.to_dict() for c in self.corrections]
@@ -70,9 +74,50 @@ class MeshResult:
             "network_length_mm": float(self.fitted.network.length_mm) if self.fitted.network is not None else None,
             "largest_correction_radii": float(max((c.deviation_radii for c in self.corrections), default=0.0)),
             "repaired": list(self.mesh.repaired),
+            "solver_checks": self.solver,
             "seconds": dict(self.seconds),
         }
         return out
+
+
+def solver_checks(furcation_parts: dict) -> dict:
+    """checkMesh's measures (:mod:`vascmesh.mesh.solver_quality`) summed over the furcation
+    blocks: face-tet and face-pyramid errors, the largest skewness and non-orthogonality,
+    and the blocks that fail one (``failing``: furcation id, face tets, skewness), worst
+    first.  The sections a block shares with its vessels are left out of its own measure.
+
+    A block fails as checkMesh fails a mesh (a ``***`` line): any face-tet or face-pyramid
+    error, skewness over 4, or a face over 90 degrees non-orthogonal (over 70 checkMesh
+    only counts the faces; the correction ladder aims under 70 all the same)."""
+    from vascmesh.mesh.solver_quality import MAX_SKEWNESS
+
+    measures = {fid: part.solver for fid, part in sorted(furcation_parts.items())}
+    failing = [{"furcation": int(fid), "face_tet_errors": int(s.tet_errors), "pyramid_errors": int(s.pyramid_errors),
+                "max_skewness": float(s.max_skewness)}
+               for fid, s in measures.items() if not s.passes(MAX_SKEWNESS, 90.0)]
+    failing.sort(key=lambda f: (-f["pyramid_errors"], -f["face_tet_errors"], -f["max_skewness"]))
+    values = list(measures.values())
+    return {
+        "blocks": len(values),
+        "face_tet_errors": int(sum(s.tet_errors for s in values)),
+        "pyramid_errors": int(sum(s.pyramid_errors for s in values)),
+        "max_skewness": float(max((s.max_skewness for s in values), default=0.0)),
+        "max_non_orthogonality_deg": float(max((s.max_non_orthogonality_deg for s in values), default=0.0)),
+        "failing": failing,
+    }
+
+
+def describe_solver_checks(checks: dict | None) -> str | None:
+    """One line for the user when checkMesh would fail on the blocks, else None."""
+    if not checks or not checks["failing"]:
+        return None
+    worst = ", ".join(f"furcation {f['furcation']} ({f['face_tet_errors']} face tets, skewness {f['max_skewness']:.2f})"
+                      for f in checks["failing"][:5])
+    more = len(checks["failing"]) - 5
+    return (f"checkMesh -allGeometry would fail on {len(checks['failing'])} furcation block(s): "
+            f"{checks['face_tet_errors']} face-tet errors, {checks['pyramid_errors']} face-pyramid errors, "
+            f"max skewness {checks['max_skewness']:.2f}, worst {worst}{f' and {more} more' if more > 0 else ''} "
+            "(a finer --density or more --nodes gives the blocks more rows)")
 
 
 def load(path, units: str = "mm", inlet: int | None = None, smooth: bool = True, **options):
@@ -188,7 +233,8 @@ def mesh(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4), 
     seconds["mesh"] = cpu_seconds() - t0
     quality = quality_report(hexmesh)
     seconds.update({f"mesh: {k}": v for k, v in hexmesh.timings.items()})
-    result = MeshResult(hexmesh, meshed, model, corrections, quality, seconds, options, extensions)
+    result = MeshResult(hexmesh, meshed, model, corrections, quality, seconds, options, extensions,
+                        solver=solver_checks(corrected.furcation_parts))
     if quality.n_nonpositive and not allow_invalid:
         raise MeshError(f"{quality.n_nonpositive} cells have a scaled Jacobian <= 0 (min {quality.min:.3g}) in "
                         f"{quality.describe_invalid()} after {len(corrections)} correction(s); "

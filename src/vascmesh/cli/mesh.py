@@ -230,6 +230,7 @@ def mesh(
         "boundary_faces": hexmesh.patch_face_counts(),
         "scaled_jacobian": {"min": quality.min, "mean": quality.mean, "n_nonpositive": quality.n_nonpositive},
         "repaired": list(hexmesh.repaired),
+        "solver_checks": result.solver,
         "invalid_regions": quality.invalid_regions,
         "corrections": result.corrections_json(),
         "corrected_length_mm": pipeline.corrections_within(result.corrections, network)["length_mm"],
@@ -260,6 +261,9 @@ def mesh(
         console.print(f"{len(result.corrections)} correction(s), the largest {record['largest_correction_radii']:.2f} "
                       "radii from the data (--max-correction R refuses larger ones, --strict any)",
                       highlight=False, soft_wrap=True, markup=False)
+    solver_line = pipeline.describe_solver_checks(result.solver)
+    if solver_line is not None:
+        console.print(f"[yellow]warning:[/] {escape(solver_line)}", highlight=False, soft_wrap=True)
     if quality.n_nonpositive:
         console.print(f"[yellow]warning:[/] written with {quality.n_nonpositive} invalid cells "
                       f"({quality.describe_invalid()}) because of --allow-invalid", highlight=False, soft_wrap=True)
