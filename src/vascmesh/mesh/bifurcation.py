@@ -252,7 +252,7 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
                       layer_factor: float = 1.0, separation_scale: float = 1.0,
                       apex=None, split_fraction: float = SPLIT_FRACTION,
                       outlet_e1=None, separation_reach: float = SEPARATION_REACH,
-                      separation_bisects: bool = False) -> BifurcationBlock:
+                      separation_bisects: bool = False, trunk_min_rows: int = TRUNK_MIN_ROWS) -> BifurcationBlock:
     """Build the hex block of a bifurcation.
 
     Parameters
@@ -275,6 +275,8 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
         nearest to the tube's rotation-minimizing frame (``DaughterSweep.quarters``), and
         the remaining twist (at most 45 degrees) is spread along the daughter's sweep
         (used between the successive blocks of an n-furcation).
+    trunk_min_rows : the trunk has at least this many rows (:data:`TRUNK_MIN_ROWS`; 1:
+        the density's count alone, a repair variant).
 
     Returns
     -------
@@ -304,7 +306,7 @@ def bifurcation_block(inlet, outlets, tubes, vessels, template, density: float,
     tau_split, (la, ta), (lb, tb), split_arc = split_parameters(tubes, split_fraction)
     a_t, b_t = tubes[0].evaluate(tau_split[:1]), tubes[1].evaluate(tau_split[1:])
     trunk_len = float(np.linalg.norm(0.5 * (a_t[0, :3] + b_t[0, :3]) - c0))
-    n_trunk = max(TRUNK_MIN_ROWS, int(round(trunk_len / (density * r0))))
+    n_trunk = max(int(trunk_min_rows), 1, int(round(trunk_len / (density * r0))))
     arc_k = split_arc * np.arange(1, n_trunk + 1) / n_trunk
     tau_ka, tau_kb = np.interp(arc_k, la, ta), np.interp(arc_k, lb, tb)
     tau_ka[-1], tau_kb[-1] = tau_split
