@@ -89,12 +89,12 @@ def solver_checks(furcation_parts: dict) -> dict:
     A block fails as checkMesh fails a mesh (a ``***`` line): any face-tet or face-pyramid
     error, skewness over 4, or a face over 90 degrees non-orthogonal (over 70 checkMesh
     only counts the faces; the correction ladder aims under 70 all the same)."""
-    from vascmesh.mesh.solver_quality import MAX_SKEWNESS
+    from vascmesh.mesh.solver_quality import MAX_SKEWNESS, NON_ORTHOGONALITY_ERROR
 
     measures = {fid: part.solver for fid, part in sorted(furcation_parts.items())}
     failing = [{"furcation": int(fid), "face_tet_errors": int(s.tet_errors), "pyramid_errors": int(s.pyramid_errors),
                 "max_skewness": float(s.max_skewness)}
-               for fid, s in measures.items() if not s.passes(MAX_SKEWNESS, 90.0)]
+               for fid, s in measures.items() if not s.passes(MAX_SKEWNESS, NON_ORTHOGONALITY_ERROR)]
     failing.sort(key=lambda f: (-f["pyramid_errors"], -f["face_tet_errors"], -f["max_skewness"]))
     values = list(measures.values())
     return {

@@ -35,18 +35,20 @@ from vascmesh.mesh.vessel import section_parameters, section_points, smooth_sect
 #: repairs tried, in order, on a furcation block with inverted cells. Inverted cells in a
 #: block come from the fold where the daughters leave the separation surface: moving
 #: the split section (where the trunk of the union of tubes ends) changes the fold's
-#: height and angle; more layers make each step of the fold's opening smaller.  Each keeps
-#: the trunk's rows of the density alone (the plain construction has at least
-#: :data:`vascmesh.mesh.bifurcation.TRUNK_MIN_ROWS`): on the short trunks these variants
-#: make, 6 rows left BraVa BG0002.CNG's root trifurcation with 17 inverted cells, 0 so.
+#: height and angle; more layers make each step of the fold's opening smaller.
 FURCATION_REPAIRS = (
-    ("split section moved downstream (daughters 1.2 radii apart)", {"split_fraction": 1.2, "trunk_min_rows": 1}),
-    ("split section moved upstream (daughters 0.6 radii apart)", {"split_fraction": 0.6, "trunk_min_rows": 1}),
-    ("split section 1.5 radii, twice the layers", {"split_fraction": 1.5, "layer_factor": 2.0, "trunk_min_rows": 1}),
-    ("split section 0.4 radii, twice the layers", {"split_fraction": 0.4, "layer_factor": 2.0, "trunk_min_rows": 1}),
-    ("shorter separation cut, twice the layers", {"separation_scale": 0.8, "layer_factor": 2.0, "trunk_min_rows": 1}),
-    ("the trunk's rows from the density alone", {"trunk_min_rows": 1}),
+    ("split section moved downstream (daughters 1.2 radii apart)", {"split_fraction": 1.2}),
+    ("split section moved upstream (daughters 0.6 radii apart)", {"split_fraction": 0.6}),
+    ("split section 1.5 radii, twice the layers", {"split_fraction": 1.5, "layer_factor": 2.0}),
+    ("split section 0.4 radii, twice the layers", {"split_fraction": 0.4, "layer_factor": 2.0}),
+    ("shorter separation cut, twice the layers", {"separation_scale": 0.8, "layer_factor": 2.0}),
+    ("the trunk's rows from the density alone", {}),
 )
+#: what every repair variant keeps: the trunk's rows of the density alone (the plain
+#: construction has at least :data:`vascmesh.mesh.bifurcation.TRUNK_MIN_ROWS`): on the
+#: short trunks these variants make, 6 rows left BraVa BG0002.CNG's root trifurcation with
+#: 17 inverted cells, 0 so
+REPAIR_OPTIONS = {"trunk_min_rows": 1}
 
 #: a block passes when its faces stay under these (checkMesh fails at skewness 4 and
 #: counts an error at 90 degrees of non-orthogonality (70: a warning); a margin for the faces
@@ -334,7 +336,8 @@ def build_furcation(fid: int, furcation, template, density: float, measure_tets:
     if variants[0][0].n_bad:
         for name, params in FURCATION_REPAIRS:
             try:
-                variants.append((FurcationPart.of(fid, construct(params), template, name), name, params))
+                variants.append((FurcationPart.of(fid, construct({**REPAIR_OPTIONS, **params}), template, name),
+                                 name, params))
             except MeshError:
                 continue
     order = sorted(range(len(variants)), key=lambda i: variants[i][0].cell_rank())

@@ -34,6 +34,8 @@ HEX_FACES = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2
 #: checkMesh's limits (v1912 defaults): skewness 4, non-orthogonality 70 degrees
 MAX_SKEWNESS = 4.0
 MAX_NON_ORTHOGONALITY = 70.0
+#: over this checkMesh counts a non-orthogonality error (over MAX_NON_ORTHOGONALITY, only the faces)
+NON_ORTHOGONALITY_ERROR = 90.0
 
 
 @dataclass(frozen=True)
