@@ -129,6 +129,9 @@ def test_inverted_cells_are_refused_then_written_and_reported_with_allow_invalid
     assert result.exit_code == 1 and isinstance(result.exception, MeshError)
     assert "--allow-invalid" in str(result.exception) and result.exception.regions
     assert not out.exists()
+    inspection = tmp_path / "hairpin.invalid.vtu"  # the refused mesh, for the user to look at
+    assert str(inspection) in str(result.exception)
+    refused_sj = meshio.read(inspection).cell_data["scaled_jacobian"][0]
 
     result = invoke("mesh", source, "-o", out, "--nodes", 16, "--allow-invalid", "--json")
     assert result.exit_code == 0, result.output
@@ -136,7 +139,7 @@ def test_inverted_cells_are_refused_then_written_and_reported_with_allow_invalid
     assert record["scaled_jacobian"]["n_nonpositive"] > 0 and record["scaled_jacobian"]["min"] <= 0
     assert record["invalid_regions"] and record["invalid_regions"][0]["cells"] > 0
     sj = meshio.read(out).cell_data["scaled_jacobian"][0]
-    assert (sj <= 0).sum() == record["scaled_jacobian"]["n_nonpositive"]
+    assert (sj <= 0).sum() == record["scaled_jacobian"]["n_nonpositive"] == (refused_sj <= 0).sum()
 
 
 def test_console_script_refuses_with_one_line_and_exit_1(tmp_path):

@@ -62,6 +62,21 @@ class _Progress:
         return False
 
 
+def _write_inspection(hexmesh, output: Path, quality) -> Path:
+    """Write the refused mesh as ``<output stem>.invalid.vtu`` so the user sees the bad cells.
+
+    The mesh a user asked for is not written when it has inverted cells; this file, which
+    no solver reads by its suffix, shows where they are (vascularmd shows them in red).
+    """
+    from vascmesh.export import write_mesh
+    from vascmesh.io._atomic import output_transaction
+
+    inspection = output.with_name(f"{output.stem}.invalid.vtu")
+    with output_transaction(detached=True):  # kept although the command fails
+        write_mesh(hexmesh, inspection, allow_invalid=True, scaled_jacobian=quality.scaled_jacobian, boundary=False)
+    return inspection
+
+
 def mesh(
     source: Path = typer.Argument(..., metavar="IN", help="Centerline file (any format vascmesh reads)."),
     output: Path = typer.Option(..., "-o", "--output", help="Mesh file: .vtu, .vtk, .msh (suffix picks the format)."),
@@ -83,7 +98,8 @@ def mesh(
     wall_section: str = typer.Option("free", "--wall-section",
                                      help="With --fit-wall-to: free (every ray), circle or ellipse sections."),
     allow_invalid: bool = typer.Option(False, "--allow-invalid",
-                                       help="Write the mesh even if cells have scaled Jacobian <= 0."),
+                                       help="Write the mesh even if cells have scaled Jacobian <= 0 (without it such "
+                                            "a mesh goes only to OUTPUT_STEM.invalid.vtu, for inspection)."),
     openfoam: Optional[Path] = typer.Option(None, "--openfoam", help="Also write an OpenFOAM case folder."),
     extensions: Optional[float] = typer.Option(None, "--extensions",
                                                help="Add flow extensions of R radii at inlets / outlets."),
@@ -162,16 +178,12 @@ def mesh(
 
         start = time.perf_counter()
         progress.stage("meshing", 0.0)
-        try:
-            result = pipeline.mesh(model, nodes=nodes, density=density, layers=layer_values, counts=count_values,
-                                   grading=grading, extensions=extensions, strict=strict,
-                                   max_correction=max_correction, allow_invalid=allow_invalid, keep_parts=False,
-                                   progress=lambda stage, fraction: progress.stage(f"meshing: {stage}", fraction),
-                                   workers=workers)
-        except MeshError as exc:
-            if not exc.regions:
-                raise
-            raise MeshError(f"{output}: not written: {exc}", regions=exc.regions) from None
+        # inverted cells are refused below, after the mesh went to the inspection file
+        result = pipeline.mesh(model, nodes=nodes, density=density, layers=layer_values, counts=count_values,
+                               grading=grading, extensions=extensions, strict=strict,
+                               max_correction=max_correction, allow_invalid=True, keep_parts=False,
+                               progress=lambda stage, fraction: progress.stage(f"meshing: {stage}", fraction),
+                               workers=workers)
         hexmesh = result.mesh
         deform_record = None
         if deform_to is not None:
@@ -194,8 +206,10 @@ def mesh(
         quality = report(hexmesh) if moved else result.quality
         seconds["mesh"] = time.perf_counter() - start
         if quality.n_nonpositive and not allow_invalid:
+            inspection = _write_inspection(hexmesh, output, quality)
             raise MeshError(f"{output}: not written: {quality.n_nonpositive} cells have a scaled Jacobian <= 0 "
-                            f"(min {quality.min:.3g}) in {quality.describe_invalid()}; "
+                            f"(min {quality.min:.3g}) in {quality.describe_invalid()}; they are flagged in "
+                            f"{inspection} (cell data scaled_jacobian) for inspection; "
                             "rerun with --allow-invalid to write them anyway (flagged per cell)",
                             regions=list(quality.invalid_by_region))
 

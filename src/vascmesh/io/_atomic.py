@@ -289,13 +289,16 @@ def _success(exc: BaseException | None) -> bool:
 
 
 @contextlib.contextmanager
-def output_transaction():
+def output_transaction(detached: bool = False):
     """Stage every output written inside the block; commit them together when it succeeds.
 
-    Nested blocks join the outermost one.  Exiting with ``SystemExit(0)`` (or click's
-    ``Exit(0)``) counts as success.  Yields the :class:`Transaction`.
+    Nested blocks join the outermost one, unless ``detached``: then the block's outputs
+    are committed when it succeeds, whatever becomes of the enclosing one (the inspection
+    file of a refused mesh, which a failing command leaves on purpose).  Exiting with
+    ``SystemExit(0)`` (or click's ``Exit(0)``) counts as success.  Yields the
+    :class:`Transaction`.
     """
-    if _CURRENT.get() is not None:
+    if _CURRENT.get() is not None and not detached:
         yield _CURRENT.get()
         return
     transaction = Transaction()
