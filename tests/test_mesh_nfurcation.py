@@ -101,6 +101,25 @@ def test_nonplanar_trifurcation_is_a_sector_block_planar_one_is_decomposed():
         assert [d.vessel for d in block.top_daughters] == [1, 2, 3]
 
 
+def test_coarse_sector_block_keeps_the_trunk_rows():
+    """At --nodes 16 --density 1 the sector block's trunk keeps TRUNK_MIN_ROWS rows, as a
+    bifurcation block's does: with the density's 2 rows the wall-ring cells next to the
+    split section were long and warped, and checkMesh counted 38 face-tet errors on the
+    non-planar trifurcation example (8 with 6 rows)."""
+    from vascmesh import pipeline
+    from vascmesh.mesh.bifurcation import TRUNK_MIN_ROWS
+    from vascmesh.mesh.nfurcation import SectorBlock
+    from vascmesh.mesh.solver_quality import solver_quality
+
+    result = pipeline.mesh(pipeline.fit(pipeline.load(EXAMPLES / "nonplanar_trifurcation.txt")), nodes=16,
+                           density=1.0, workers=1)
+    part = result.mesh.parts.furcations[0]
+    assert isinstance(part.block, SectorBlock)
+    assert part.sweeps[0].shape[0] - 1 >= TRUNK_MIN_ROWS
+    assert solver_quality(result.mesh.points, result.mesh.hexahedra).tet_errors <= 12
+    assert result.mesh.cell_quality.min() > 0.3
+
+
 @pytest.mark.parametrize("tilt, azimuths, radii", [
     (40.0, (0, 120, 240), (0.8, 0.8, 0.8)),
     (35.0, (10, 115, 235), (0.8, 0.7, 0.6)),  # irregular azimuths, different radii

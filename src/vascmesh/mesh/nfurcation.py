@@ -47,7 +47,8 @@ import numpy as np
 
 from vascmesh.errors import MeshError
 from vascmesh.geometry import any_perpendicular, unit
-from vascmesh.mesh.bifurcation import BifurcationBlock, DaughterSweep, best_construction, bifurcation_block
+from vascmesh.mesh.bifurcation import (TRUNK_MIN_ROWS, BifurcationBlock, DaughterSweep, best_construction,
+                                       bifurcation_block)
 from vascmesh.mesh.blocks import block_quality
 from vascmesh.mesh.tube import SubCurve, TubeFrame, ray_exit, sphere_samples, tube_path
 from vascmesh.model.geometry import HermiteTube
@@ -442,7 +443,8 @@ def _onto_surface(layers: np.ndarray, template, project, share: float = 1.0) -> 
 
 
 def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer_factor: float = 1.0,
-                 split_fraction: float = SECTOR_SPLIT_FRACTION, half: int | None = None, **_ignored) -> SectorBlock:
+                 split_fraction: float = SECTOR_SPLIT_FRACTION, half: int | None = None,
+                 trunk_min_rows: int = TRUNK_MIN_ROWS, **_ignored) -> SectorBlock:
     """Build the sector block of a trifurcation.
 
     Parameters
@@ -455,6 +457,9 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
         mean radii apart.
     half : the daughter that gets half of the split section (default: the one standing
         apart, :func:`daughter_groups`).
+    trunk_min_rows : the trunk has at least this many rows (as for a bifurcation block,
+        :data:`vascmesh.mesh.bifurcation.TRUNK_MIN_ROWS`): a short trunk with 2 rows leaves its
+        wall-ring cells long and warped next to the split section.
 
     Returns
     -------
@@ -531,7 +536,7 @@ def sector_block(inlet, outlets, tubes, vessels, template, density: float, layer
     # Trunk: sections of the union of tubes from the inlet to the split section, their
     # angles warped gradually from the template's (inlet) to the sectors' (split).
     trunk_len = float(np.linalg.norm(split_c - c0))
-    n_trunk = max(2, int(round(trunk_len / (density * r0))))
+    n_trunk = max(int(trunk_min_rows), 2, int(round(trunk_len / (density * r0))))
     tau_k = tau_split * np.arange(1, n_trunk + 1) / n_trunk
     evk = np.stack([t.evaluate(tau_k) for t in tubes])  # (3, T, 4)
     trunk_c = evk[:, :, :3].mean(axis=0)
