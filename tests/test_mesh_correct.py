@@ -99,3 +99,32 @@ def test_a_valid_block_under_the_target_is_not_traded_for_turned_daughters(backw
     result = correct(backward_model, options)
     assert "daughters_turned" not in [c.kind for c in result.corrections]
     assert {kind for kind, _ in LAST_RESORT} == {"daughters_turned"}
+
+
+class _Block:
+    """A furcation block as the correction ladder sees it: whether it passes, its rank."""
+
+    def __init__(self, furcation: int, passes: bool, rank: int):
+        self.furcation, self._passes, self._rank = furcation, passes, rank
+
+    def passes(self, target):
+        return self._passes
+
+    def rank(self):
+        return (self._rank,)
+
+
+@pytest.mark.parametrize("before, after, harm", [
+    ((True, 0), (False, 5), 1),  # a neighbour that passed would not: harm
+    ((False, 3), (False, 5), 0),  # one already under the target is corrected in its turn
+    ((True, 0), (True, 1), 0),  # one that still passes may change
+])
+def test_a_trial_that_breaks_a_passing_furcation_later_in_the_loop_is_harm(before, after, harm):
+    """On BraVa BG0019 at the defaults furcation 50's regularisation took furcation 53
+    (not corrected yet) from 0.305 to 0.086, and 53's own ladder then stopped at 0.136;
+    counted as harm, the ladder goes on, 50 is corrected otherwise and 53 keeps 0.324."""
+    from vascmesh.mesh.correct import _harm
+
+    trial = {5: _Block(5, False, 9), 7: _Block(7, *after), 3: _Block(3, False, 9)}
+    current = {7: _Block(7, *before), 3: _Block(3, True, 0)}
+    assert _harm(trial, 5, 0.3, current.__getitem__) == harm  # 3 < 5: not counted here

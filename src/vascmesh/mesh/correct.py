@@ -12,7 +12,9 @@ and changes the model there only, least first:
    ladder :data:`FURCATION_LADDER` -- longer outlet cuts, a longer inlet cut, both, then a
    thinner junction -- each tried on that furcation (and the ones it moves), the first
    that reaches the target kept, else the best; when the best still has inverted cells,
-   the daughters that leave backwards are turned forwards (:data:`LAST_RESORT`).
+   the daughters that leave backwards are turned forwards (:data:`LAST_RESORT`).  A trial
+   that takes another furcation's block under the target, where it was above, is kept
+   only when no rung passes without doing so.
 
 Every change is a :class:`vascmesh.corrections.Correction` with the file's point ids and
 its largest departure from the data in mm and in radii.  The blocks built on the way are
@@ -237,7 +239,7 @@ def _rough_part(fid, furcation, template, density):
     return FurcationPart.of(fid, block, template)
 
 
-def _correct_furcation(model, fid, part, template, density, parts, corrections, target):
+def _correct_furcation(model, fid, part, template, density, parts, corrections, target, current):
     """Try :data:`FURCATION_LADDER` on furcation ``fid``, least correction first; returns the
     model (corrected or not) and the block kept, and records the correction kept.
 
@@ -247,15 +249,17 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     before = part
     rough_trials = []
     departures = {}  # rung index -> the rung's own departure, when it measures one
-    full = []  # (rank, kind, options, edit, trial parts, own departure)
+    full = []  # (rank, kind, options, edit, trial parts, own departure, harm)
 
     def build_in_full(kind, options, edit, own) -> bool:
-        """Build a trial's blocks in full and keep it in ``full``; whether it passes."""
+        """Build a trial's blocks in full and keep it in ``full``; whether it passes
+        without harming a neighbour."""
         outcome = _full_trial(edit, fid, template, density, parts, target, model)
         if outcome is None:
             return False
-        full.append((outcome[fid].rank(), kind, options, edit, outcome, own))
-        return outcome[fid].passes(target)
+        harm = _harm(outcome, fid, target, current)
+        full.append((outcome[fid].rank(), kind, options, edit, outcome, own, harm))
+        return outcome[fid].passes(target) and not harm
 
     for kind, options in FURCATION_LADDER:
         try:
@@ -274,7 +278,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             continue
         if build_in_full(kind, options, edit, own):
             break
-    if not any(item[4][fid].passes(target) for item in full):
+    if not any(item[4][fid].passes(target) and not item[6] for item in full):
         # nothing reached the target: build the untried rungs in full, most promising
         # rough block first (a rough block with inverted cells says little about its
         # optimised version: n-furcations go from hundreds of inverted cells to none)
@@ -294,11 +298,13 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                 continue
             if build_in_full(kind, options, edit, own):
                 break
-    reached = [item for item in full if item[4][fid].passes(target)]
+    # a trial that passes without harming a neighbour, else one that passes, else the best
+    reached = ([item for item in full if item[4][fid].passes(target) and not item[6]]
+               or [item for item in full if item[4][fid].passes(target)])
     chosen = reached[0] if reached else (min(full, key=lambda item: item[0]) if full else None)
     if chosen is None or chosen[0] >= part.rank():
         return model, part, None
-    _, kind, options, edit, trial, own = chosen
+    _, kind, options, edit, trial, own, _ = chosen
     new_model = edit.model
     after = trial[fid]
     f = new_model.furcations[fid]
@@ -328,7 +334,8 @@ def _full_trial(edit, fid, template, density, parts, target, model):
     already corrected (a lower id) would fall under the target and under what it had.
 
     A furcation the loop of :func:`correct` has not reached yet (a higher id) may come out
-    under the target: it is corrected in its turn, from the block built here.  A trial
+    under the target: it is corrected in its turn, from the block built here (but see
+    :func:`_harm`).  A trial
     whose cuts leave no swept range to a vessel that ``model`` sweeps (between two blocks)
     is refused too: the two blocks would not be joined (``edit.vessels`` names every member
     of a rebuilt furcation: one rebuilt downstream of the edit moves cuts on vessels the
@@ -347,6 +354,16 @@ def _full_trial(edit, fid, template, density, parts, target, model):
         if k < fid and k in parts and p.rank() > parts[k].rank() and not p.passes(target):
             return None
     return trial
+
+
+def _harm(trial, fid, target, current) -> int:
+    """The furcations not corrected yet (higher ids) whose block passed (``current(k)``) and
+    would not in ``trial``.  The ladder goes on past a trial that harms one and keeps it only
+    when no rung passes without harm: on BraVa BG0019 at the defaults, furcation 50's
+    regularisation took furcation 53 from 0.305 to 0.086, and 53's own ladder then stopped
+    at 0.136 (refusing such trials outright left a block of BG0002records at 24/0.5 with
+    3601 inverted cells)."""
+    return sum(1 for k, p in trial.items() if k > fid and not p.passes(target) and current(k).passes(target))
 
 
 def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None,
@@ -385,19 +402,26 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
                                  progress=lambda done, total: report("furcation blocks", done / total))
         prebuilt = {fid: (furcations[fid], built[fid]) for fid in range(n)}
     # --- end workers
-    for fid in range(n):
-        report("furcation blocks", (fid + 1) / max(n, 1))
-        part = parts.get(fid)
-        if part is None or part.furcation != fid:
-            made = prebuilt.pop(fid, None)
-            if made is not None and made[0] is model.furcations[fid]:
+
+    def current(k):
+        """Furcation k's block for the model as it stands (built once, then kept in ``parts``)."""
+        part = parts.get(k)
+        if part is None or part.furcation != k:
+            made = prebuilt.pop(k, None)
+            if made is not None and made[0] is model.furcations[k]:
                 part = made[1]
             else:
-                part = build_furcation(fid, model.furcations[fid], template, options.density)
-            parts[fid] = part
+                part = build_furcation(k, model.furcations[k], template, options.density)
+            parts[k] = part
+        return part
+
+    for fid in range(n):
+        report("furcation blocks", (fid + 1) / max(n, 1))
+        part = current(fid)
         if part.passes(target):
             continue
-        model, part, _ = _correct_furcation(model, fid, part, template, options.density, parts, corrections, target)
+        model, part, _ = _correct_furcation(model, fid, part, template, options.density, parts, corrections, target,
+                                            current)
         parts[fid] = part
     # (a correction that rebuilt other furcations put their new blocks into ``parts``)
     if corrections:
