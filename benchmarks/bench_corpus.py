@@ -3,7 +3,7 @@
 Run by hand::
 
     .venv/bin/python benchmarks/bench_corpus.py [--nodes 48] [--density 0.25] [--extensions R]
-        [--checkmesh] [--only SUBSTRING] [--exclude SUBSTRING] [--timeout S] [--json OUT]
+        [--checkmesh | --parts] [--only SUBSTRING] [--exclude SUBSTRING] [--timeout S] [--json OUT]
 
 Each network runs in its own subprocess (a crash or a timeout is a result, not the end of
 the benchmark) through :mod:`vascmesh.pipeline` -- load (with input conditioning), fit,
@@ -12,7 +12,10 @@ written and ``checkMesh -allGeometry -allTopology`` run on it (OpenFOAM v1912 ne
 Printed per network: hexahedra, min / mean scaled Jacobian, inverted cells, corrections
 (count and kinds), the largest in radii, the share of the network's length they touch,
 the model's distance to the data outside the corrected places (p95, radii), CPU
-seconds, peak memory, the checkMesh verdict; then the success rate.
+seconds, peak memory, the checkMesh verdict; then the success rate.  With ``--parts`` the
+mesh is not assembled: the furcation blocks and the vessel sweeps are measured one by one
+with the project's own checkMesh measures (:func:`run_parts`), which is how a BraVa
+network is checked at the defaults (~28 M hexahedra) on a small machine.
 """
 
 from __future__ import annotations
@@ -105,6 +108,79 @@ def run_one(path: str, nodes: int, density: float, extensions, checkmesh: bool) 
     return record
 
 
+def run_parts(path: str, nodes: int, density: float) -> dict:
+    """The corrections and every part, each measured on its own with checkMesh's measures
+    (:mod:`vascmesh.mesh.solver_quality`), without assembling the mesh: a BraVa network at
+    the defaults is ~28 M hexahedra, too many to assemble and checkMesh on a small machine.
+    The faces between a block and a vessel are not measured."""
+    import numpy as np
+    from threadpoolctl import threadpool_limits
+
+    from vascmesh import pipeline
+    from vascmesh.mesh.correct import correct
+    from vascmesh.mesh.parts import MeshOptions, MeshParts, is_swept, sweep_vessel
+    from vascmesh.mesh.solver_quality import MAX_SKEWNESS, NON_ORTHOGONALITY_ERROR, solver_quality
+
+    start = time.process_time()
+    units = UNITS.get(Path(path).name, "mm")
+    with threadpool_limits(1):
+        network = pipeline.load(path, units=units)
+        model = pipeline.fit(network)
+        options = MeshOptions(nodes, density)
+        corrected = correct(model, options, workers=1)
+        blocks = corrected.furcation_parts
+        meshed = corrected.model
+        parts = MeshParts(options, options.template, furcations=[blocks[f] for f in range(len(meshed.furcations))])
+        outlet_of = parts.outlet_of()
+        quads = options.template.quads
+        measures = [block.solver for block in blocks.values()]
+        qualities = [np.concatenate(block.quality) for block in blocks.values()]
+        regions = [("furcation", fid) for fid in blocks]
+        for v in meshed.vessels:
+            if not is_swept(v):
+                continue
+            up = outlet_of.get(v.id)
+            part = sweep_vessel(v, options.template, density, None if up is None else (blocks[up[0]], up[1]),
+                                blocks[v.downstream_furcation] if v.downstream_furcation >= 0 else None)
+            sections, n, _ = part.points.shape
+            rows = np.arange(sections * n).reshape(sections, n)
+            hexes = np.concatenate([rows[:-1][:, quads], rows[1:][:, quads]], axis=2).reshape(-1, 8)
+            interface = np.zeros(sections * n, dtype=bool)
+            interface[rows[0]] = interface[rows[-1]] = True
+            measures.append(solver_quality(part.points.reshape(-1, 3), hexes, interface))
+            qualities.append(part.quality.ravel())
+            regions.append(("vessel", v.id))
+    cpu = time.process_time() - start
+    corrections = list(network.corrections) + list(corrected.corrections)
+    mins = [float(q.min()) for q in qualities]
+    tets = sum(m.tet_errors for m in measures)
+    pyramids = sum(m.pyramid_errors for m in measures)
+    skew = max(m.max_skewness for m in measures)
+    orth = max(m.max_non_orthogonality_deg for m in measures)
+    failed = [f"{tets} face tets"] if tets else []
+    failed += [f"{pyramids} face pyramids"] if pyramids else []
+    failed += [f"max skewness {skew:.2f}"] if skew >= MAX_SKEWNESS else []
+    failed += [f"non-orthogonality {orth:.1f} deg"] if orth >= NON_ORTHOGONALITY_ERROR else []
+    return {
+        "file": str(Path(path).relative_to(DATA)),
+        "hexahedra": int(sum(q.size for q in qualities)),
+        "sj_min": min(mins),
+        "sj_mean": float(sum(q.sum() for q in qualities) / sum(q.size for q in qualities)),
+        "inverted": int(sum((q <= 0).sum() for q in qualities)),
+        "corrections": len(corrections),
+        "kinds": sorted({c.kind for c in corrections}),
+        "poor_regions": [f"{k} {i}" for (k, i), m in zip(regions, mins) if m < 0.3],
+        "largest_correction_radii": float(max((c.deviation_radii for c in corrections), default=0.0)),
+        "corrected_length_fraction": pipeline.corrections_within(corrections, network)["fraction"],
+        "fit_p95_radii": None,
+        "cpu_s": cpu,
+        "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "checkmesh": "OK" if not failed else "; ".join(failed),
+        "max_skewness": skew,
+        "max_non_orthogonality_deg": orth,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--nodes", type=int, default=48)
@@ -115,10 +191,16 @@ def main() -> None:
     parser.add_argument("--exclude", default=None, help="skip the files whose path contains this")
     parser.add_argument("--timeout", type=float, default=1800.0)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--parts", action="store_true",
+                        help="measure every part on its own (checkMesh's measures), no assembly, no checkMesh")
     parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.parts and (args.checkmesh or args.extensions is not None):
+        parser.error("--parts measures the parts of the mesh without extensions; leave out --checkmesh / --extensions")
     if args.one:
-        print(json.dumps(run_one(args.one, args.nodes, args.density, args.extensions, args.checkmesh)))
+        record = (run_parts(args.one, args.nodes, args.density) if args.parts
+                  else run_one(args.one, args.nodes, args.density, args.extensions, args.checkmesh))
+        print(json.dumps(record))
         return
     if not DATA.is_dir():
         print(f"no shared data at {DATA}")
@@ -132,6 +214,8 @@ def main() -> None:
             cmd += ["--extensions", str(args.extensions)]
         if args.checkmesh:
             cmd.append("--checkmesh")
+        if args.parts:
+            cmd.append("--parts")
         t0 = time.perf_counter()
         try:
             run = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
@@ -150,13 +234,15 @@ def main() -> None:
                   f" {100 * row['corrected_length_fraction']:.1f} % of length)"
                   f"  fit p95 {row['fit_p95_radii'] if row['fit_p95_radii'] is None else round(row['fit_p95_radii'], 3)} r"
                   f"  {row['cpu_s']:.0f} s CPU {row['peak_mb']:.0f} MB"
-                  + (f"  checkMesh {row['checkmesh']}" if "checkmesh" in row else "")
+                  + (f"  checkMesh{' (measured on the parts)' if args.parts else ''} {row['checkmesh']}"
+                     if "checkmesh" in row else "")
                   + f"  [{', '.join(row['kinds'])}]"
                   + (f"  under 0.3: {', '.join(row['poor_regions'][:8])}" if row.get("poor_regions") else ""), flush=True)
     ok = [r for r in rows if "error" not in r and r["inverted"] == 0]
     good = [r for r in ok if r["sj_min"] >= 0.3 and r.get("checkmesh", "OK") == "OK"]
     print(f"\n{len(ok)}/{len(rows)} meshed without an inverted cell; {len(good)}/{len(rows)} also with min scaled "
-          f"Jacobian >= 0.3{' and checkMesh OK' if args.checkmesh else ''}")
+          f"Jacobian >= 0.3{' and checkMesh OK' if args.checkmesh else ''}"
+          f"{' and checkMesh measures OK on every part' if args.parts else ''}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 
