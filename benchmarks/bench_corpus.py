@@ -119,6 +119,7 @@ def run_parts(path: str, nodes: int, density: float) -> dict:
     from vascmesh import pipeline
     from vascmesh.mesh.correct import correct
     from vascmesh.mesh.parts import MeshOptions, MeshParts, is_swept, sweep_vessel
+    from vascmesh.mesh.section import swept_hexahedra
     from vascmesh.mesh.solver_quality import MAX_SKEWNESS, NON_ORTHOGONALITY_ERROR, solver_quality
 
     start = time.process_time()
@@ -144,7 +145,7 @@ def run_parts(path: str, nodes: int, density: float) -> dict:
                                 blocks[v.downstream_furcation] if v.downstream_furcation >= 0 else None)
             sections, n, _ = part.points.shape
             rows = np.arange(sections * n).reshape(sections, n)
-            hexes = np.concatenate([rows[:-1][:, quads], rows[1:][:, quads]], axis=2).reshape(-1, 8)
+            hexes = swept_hexahedra(rows, quads)
             interface = np.zeros(sections * n, dtype=bool)
             interface[rows[0]] = interface[rows[-1]] = True
             measures.append(solver_quality(part.points.reshape(-1, 3), hexes, interface))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vascmesh.mesh.section import swept_hexahedra
 from vascmesh.mesh.tube import sphere_samples
 
 
@@ -60,7 +61,7 @@ def block_cells(block, template, crease_on_wall: bool = False):
     for sweep in ids["sweeps"]:
         rows = np.stack(sweep)
         wall[rows[:, template.wall].ravel()] = True
-        hexes.append(np.concatenate([rows[:-1][:, quads], rows[1:][:, quads]], axis=2).reshape(-1, 8))
+        hexes.append(swept_hexahedra(rows, quads))
     # The crease (the separation surface's boundary, where the daughters' walls meet)
     # is not held on the tubes: the wedge there makes the daughters' first wall cells
     # thin, and letting the optimisation round it off is what lifts them (an apex

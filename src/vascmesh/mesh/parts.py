@@ -28,7 +28,7 @@ from vascmesh.mesh.blocks import NodeStore, optimise_furcation_block, relax_skew
 from vascmesh.mesh.frames import rotate_about, rotation_minimizing_frames, signed_angle
 from vascmesh.mesh.furcation import furcation_block
 from vascmesh.mesh.quality import swept_scaled_jacobian
-from vascmesh.mesh.section import SectionTemplate, ogrid_template
+from vascmesh.mesh.section import SectionTemplate, ogrid_template, swept_hexahedra
 from vascmesh.mesh.solver_quality import SolverQuality, solver_quality
 from vascmesh.mesh.vessel import section_parameters, section_points, smooth_section_normals
 
@@ -158,8 +158,7 @@ class FurcationPart:
         return self._skewness
 
     def _solver_quality(self, tets: bool) -> SolverQuality:
-        hexes = np.concatenate([np.concatenate([rows[:-1][:, self.quads], rows[1:][:, self.quads]],
-                                               axis=2).reshape(-1, 8) for rows in self.sweeps])
+        hexes = np.concatenate([swept_hexahedra(rows, self.quads) for rows in self.sweeps])
         interface = np.zeros(self.points.shape[0], dtype=bool)
         interface[self.inlet] = True
         for out in self.outlets.values():

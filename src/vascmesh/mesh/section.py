@@ -71,6 +71,22 @@ class SectionTemplate:
         return perm
 
 
+def swept_hexahedra(rows: np.ndarray, quads: np.ndarray) -> np.ndarray:
+    """The hexahedra between consecutive sections of a sweep.
+
+    Parameters
+    ----------
+    rows : (S, n) node ids, one row per section (the template's node order).
+    quads : (Q, 4) the template's quads.
+
+    Returns
+    -------
+    ((S - 1) * Q, 8) node ids, VTK order (right-handed: see the module docstring).
+    """
+    rows = np.asarray(rows)
+    return np.concatenate([rows[:-1][:, quads], rows[1:][:, quads]], axis=2).reshape(-1, 8)
+
+
 def _edge_quads(quads: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """(E,) the quad holding each edge (a, b) of ``edges`` (boundary edges: exactly one)."""
     side = np.stack([quads, np.roll(quads, -1, axis=1)], axis=2).reshape(-1, 2)  # (4Q, 2) quad edges
