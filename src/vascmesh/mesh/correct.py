@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -239,6 +240,24 @@ def _rough_part(fid, furcation, template, density):
     return FurcationPart.of(fid, block, template)
 
 
+class _Trial(NamedTuple):
+    """A rung of the ladder built in full: the rank of the furcation's block, the rung, its
+    model edit, the blocks of every furcation it rebuilt, its own departure from the data
+    (or None) and its :func:`_harm`."""
+
+    rank: tuple
+    kind: str
+    options: dict
+    edit: object
+    parts: dict
+    own: tuple | None
+    harm: int
+
+    def clean_pass(self, fid: int, target: float) -> bool:
+        """The furcation's block passes and no neighbour's was taken under the target."""
+        return self.parts[fid].passes(target) and not self.harm
+
+
 def _correct_furcation(model, fid, part, template, density, parts, corrections, target, current):
     """Try :data:`FURCATION_LADDER` on furcation ``fid``, least correction first; returns the
     model (corrected or not) and the block kept, and records the correction kept.
@@ -249,7 +268,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     before = part
     rough_trials = []
     departures = {}  # rung index -> the rung's own departure, when it measures one
-    full = []  # (rank, kind, options, edit, trial parts, own departure, harm)
+    full: list[_Trial] = []
 
     def build_in_full(kind, options, edit, own) -> bool:
         """Build a trial's blocks in full and keep it in ``full``; whether it passes
@@ -258,8 +277,8 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
         if outcome is None:
             return False
         harm = _harm(outcome, fid, target, current)
-        full.append((outcome[fid].rank(), kind, options, edit, outcome, own, harm))
-        return outcome[fid].passes(target) and not harm
+        full.append(_Trial(outcome[fid].rank(), kind, options, edit, outcome, own, harm))
+        return full[-1].clean_pass(fid, target)
 
     for kind, options in FURCATION_LADDER:
         try:
@@ -269,7 +288,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             continue
         departures[len(rough_trials)] = own
         rough_trials.append((rough.cell_rank(), kind, options, edit))
-        best_full = min((item[0] for item in full), default=None)
+        best_full = min((item.rank for item in full), default=None)
         promising = not (rough.n_bad and rough.min_quality < target - ROUGH_MARGIN)
         # a rung is built in full when it looks close, or when every full build so far
         # still has inverted cells and this one looks better than the original block
@@ -278,18 +297,18 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             continue
         if build_in_full(kind, options, edit, own):
             break
-    if not any(item[4][fid].passes(target) and not item[6] for item in full):
+    if not any(item.clean_pass(fid, target) for item in full):
         # nothing reached the target: build the untried rungs in full, most promising
         # rough block first (a rough block with inverted cells says little about its
         # optimised version: n-furcations go from hundreds of inverted cells to none)
-        tried = {id(item[3]) for item in full}
+        tried = {id(item.edit) for item in full}
         order = sorted((j for j in range(len(rough_trials)) if id(rough_trials[j][3]) not in tried),
                        key=lambda j: rough_trials[j][0])
         for i in order[:max(FULL_TRIALS - len(full), 2)]:
             _, kind, options, edit = rough_trials[i]
             if build_in_full(kind, options, edit, departures[i]):
                 break
-    best_left = min([part.rank()] + [item[0] for item in full])
+    best_left = min([part.rank()] + [item.rank for item in full])
     if best_left[0] > 0 or best_left[1] > 0:  # inverted cells or face pyramids left
         for kind, options in LAST_RESORT:
             try:
@@ -299,12 +318,12 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             if build_in_full(kind, options, edit, own):
                 break
     # a trial that passes without harming a neighbour, else one that passes, else the best
-    reached = ([item for item in full if item[4][fid].passes(target) and not item[6]]
-               or [item for item in full if item[4][fid].passes(target)])
-    chosen = reached[0] if reached else (min(full, key=lambda item: item[0]) if full else None)
-    if chosen is None or chosen[0] >= part.rank():
+    reached = ([item for item in full if item.clean_pass(fid, target)]
+               or [item for item in full if item.parts[fid].passes(target)])
+    chosen = reached[0] if reached else (min(full, key=lambda item: item.rank) if full else None)
+    if chosen is None or chosen.rank >= part.rank():
         return model, part, None
-    _, kind, options, edit, trial, own, _ = chosen
+    kind, options, edit, trial, own = chosen.kind, chosen.options, chosen.edit, chosen.parts, chosen.own
     new_model = edit.model
     after = trial[fid]
     f = new_model.furcations[fid]
