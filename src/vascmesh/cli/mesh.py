@@ -62,19 +62,26 @@ class _Progress:
         return False
 
 
-def _write_inspection(hexmesh, output: Path, quality) -> Path:
-    """Write the refused mesh as ``<output stem>.invalid.vtu`` so the user sees the bad cells.
+def _refuse_invalid(hexmesh, output: Path, quality):
+    """Refuse a mesh with inverted cells (MeshError), after writing it as
+    ``<output stem>.invalid.vtu`` so the user sees the bad cells.
 
-    The mesh a user asked for is not written when it has inverted cells; this file, which
-    no solver reads by its suffix, shows where they are (vascularmd shows them in red).
+    The mesh a user asked for is not written; this file, which no solver reads by its
+    suffix, shows where they are (vascularmd shows them in red).  It is written in an
+    output transaction of its own, so the failing command leaves it in place.
     """
+    from vascmesh.errors import MeshError
     from vascmesh.export import write_mesh
     from vascmesh.io._atomic import output_transaction
 
     inspection = output.with_name(f"{output.stem}.invalid.vtu")
-    with output_transaction(detached=True):  # kept although the command fails
+    with output_transaction(detached=True):
         write_mesh(hexmesh, inspection, allow_invalid=True, scaled_jacobian=quality.scaled_jacobian, boundary=False)
-    return inspection
+    raise MeshError(f"{output}: not written: {quality.n_nonpositive} cells have a scaled Jacobian <= 0 "
+                    f"(min {quality.min:.3g}) in {quality.describe_invalid()}; they are flagged in "
+                    f"{inspection} (cell data scaled_jacobian) for inspection; "
+                    "rerun with --allow-invalid to write them anyway (flagged per cell)",
+                    regions=list(quality.invalid_by_region))
 
 
 def mesh(
@@ -146,7 +153,6 @@ def mesh(
     import numpy as np
 
     from vascmesh import io
-    from vascmesh.errors import MeshError
 
     case_options = case_options_from_cli(
         openfoam, extensions, solver=solver, inflow=inflow, velocity=velocity, flow_rate=flow_rate,
@@ -178,13 +184,14 @@ def mesh(
 
         start = time.perf_counter()
         progress.stage("meshing", 0.0)
-        # inverted cells are refused below, after the mesh went to the inspection file
         result = pipeline.mesh(model, nodes=nodes, density=density, layers=layer_values, counts=count_values,
                                grading=grading, extensions=extensions, strict=strict,
                                max_correction=max_correction, allow_invalid=True, keep_parts=False,
                                progress=lambda stage, fraction: progress.stage(f"meshing: {stage}", fraction),
                                workers=workers)
         hexmesh = result.mesh
+        if result.quality.n_nonpositive and not allow_invalid:  # refused before moving its wall
+            _refuse_invalid(hexmesh, output, result.quality)
         deform_record = None
         if deform_to is not None:
             progress.stage("deforming onto the surface")
@@ -205,13 +212,8 @@ def mesh(
         moved = deform_record is not None or wall_record is not None
         quality = report(hexmesh) if moved else result.quality
         seconds["mesh"] = time.perf_counter() - start
-        if quality.n_nonpositive and not allow_invalid:
-            inspection = _write_inspection(hexmesh, output, quality)
-            raise MeshError(f"{output}: not written: {quality.n_nonpositive} cells have a scaled Jacobian <= 0 "
-                            f"(min {quality.min:.3g}) in {quality.describe_invalid()}; they are flagged in "
-                            f"{inspection} (cell data scaled_jacobian) for inspection; "
-                            "rerun with --allow-invalid to write them anyway (flagged per cell)",
-                            regions=list(quality.invalid_by_region))
+        if quality.n_nonpositive and not allow_invalid:  # the wall moves inverted cells
+            _refuse_invalid(hexmesh, output, quality)
 
         start = time.perf_counter()
         from rich.markup import escape
