@@ -16,6 +16,8 @@ def test_demo_writes_every_stage(tmp_path, examples):
     out = tmp_path / "demo"
     result = CliRunner().invoke(app, ["demo", "--output", str(out)])
     assert result.exit_code == 0, result.output
+    # it names what it wrote, on a first run too (the outputs are committed at the end)
+    assert "mesh.vtu" in result.output and "openfoam-case" in result.output
 
     original = edit.branch_angles(vascmesh.read(examples / "ideal_bifurcation.txt"))
     edited = edit.branch_angles(vascmesh.read(out / "edited.swc"))

@@ -68,8 +68,15 @@ def demo(
     from vascmesh.export.openfoam import write_case
 
     write_case(hexmesh, output / "openfoam-case")
-    console.print(f"wrote {', '.join(sorted(p.name for p in output.iterdir() if not p.name.startswith('.')))} in {output}/ "
-                  f"({time.perf_counter() - t0:.1f} s)", markup=False)
+    # the outputs are staged until the command ends (the folder does not hold them yet)
+    import os
+
+    from vascmesh.io._atomic import current_transaction
+
+    staged = current_transaction()
+    names = ({s.target.name for s in staged.steps if str(s.target.parent) == os.path.abspath(output)} if staged is not None
+             else {p.name for p in output.iterdir() if not p.name.startswith(".")})
+    console.print(f"wrote {', '.join(sorted(names))} in {output}/ ({time.perf_counter() - t0:.1f} s)", markup=False)
 
 
 def _fmt(records) -> str:
