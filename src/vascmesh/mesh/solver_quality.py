@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vascmesh.mesh.tube import cross
 
 #: the faces of a VTK hexahedron, ordered so their right-hand normals point out of the cell
 HEX_FACES = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]])
@@ -65,79 +64,96 @@ class SolverQuality:
                 and self.pyramid_errors == 0 and self.tet_errors == 0)
 
 
-def _sum4(a):
-    """``a.sum(axis=1)`` for an axis of 4 (numpy's reduction over a short axis is slow)."""
-    return a[:, 0] + a[:, 1] + a[:, 2] + a[:, 3]
+# Vectors are kept as (x, y, z) tuples of (F,) arrays (structure of arrays): numpy's
+# element-wise operations on contiguous 1-D arrays are several times faster than einsum and
+# short-axis reductions over (F, 4, 3) arrays (a block's checks: 87 -> ~20 ms for 14 k cells).
+def _sub(a, b):
+    return a[0] - b[0], a[1] - b[1], a[2] - b[2]
 
 
-def _any4(a):
-    """``a.any(axis=1)`` for an axis of 4."""
-    return a[:, 0] | a[:, 1] | a[:, 2] | a[:, 3]
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _norm3(a):
-    """``np.linalg.norm(a, axis=-1)`` of (..., 3) vectors."""
-    return np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1] + a[..., 2] * a[..., 2])
+def _cross(a, b):
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
 
 
-def _face_geometry(p):
-    """Centres (F, 3) and area vectors (F, 3) of quads with corners ``p`` (F, 4, 3), as
-    OpenFOAM computes them."""
-    mid = _sum4(p) / 4.0
-    a = p
-    b = np.roll(p, -1, axis=1)
-    tri_n = cross(b - a, mid[:, None] - a)  # 2 x area vectors
-    tri_c = (a + b + mid[:, None]) / 3.0
-    w = _norm3(tri_n)  # OpenFOAM weighs each triangle by mag(n)
-    sum_n = _sum4(tri_n)
-    wsum = _sum4(w)[:, None]
-    centre = np.where(wsum > 1e-250, _sum4(w[..., None] * tri_c) / np.maximum(wsum, 1e-300), mid)
-    return centre, 0.5 * sum_n
+def _norm(a):
+    return np.sqrt(_dot(a, a))
 
 
-def _face_tets(p, fc):
-    """Per face (corners ``p`` (F, 4, 3), centre ``fc``): the triangles (edge, centre) and the
-    fan triangles of its two diagonals (area vectors x 2, (F, 4, 3)), the fans' base
-    points and checkMesh's tolerance."""
-    centre_tri = cross(p - fc[:, None], np.roll(p, -1, axis=1) - fc[:, None])
-    # fan triangles of the two diagonals: (0, 1, 2), (0, 2, 3) and (1, 2, 3), (1, 3, 0)
-    fan_tri = np.stack([cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]),
-                        cross(p[:, 2] - p[:, 1], p[:, 3] - p[:, 1]), cross(p[:, 3] - p[:, 1], p[:, 0] - p[:, 1])],
-                       axis=1)
-    reach = _norm3(p - fc[:, None])
-    tol = 1e-13 * np.maximum(np.maximum(reach[:, 0], reach[:, 1]), np.maximum(reach[:, 2], reach[:, 3])) ** 3
-    return centre_tri, fan_tri, p[:, [0, 0, 1, 1]], tol
+def _take(v, index):
+    return v[0][index], v[1][index], v[2][index]
 
 
-def _face_tet_errors(points, quads, fc, cc, first, own, nei, b_ids, b_own) -> int:
-    """checkMesh's "face tets" count: one error for each failed check of a face.
+def _face_geometry(corners):
+    """Centres and area vectors of quads with corners ``corners`` (4 vectors of (F,)), as
+    OpenFOAM computes them: triangles (edge, mean point), weighted by their areas."""
+    mid = tuple((corners[0][i] + corners[1][i] + corners[2][i] + corners[3][i]) / 4.0 for i in range(3))
+    sum_n, weighted, wsum = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0.0
+    for k in range(4):
+        a, b = corners[k], corners[(k + 1) % 4]
+        n = _cross(_sub(b, a), _sub(mid, a))  # 2 x the triangle's area vector
+        w = _norm(n)  # OpenFOAM weighs each triangle by mag(n)
+        wsum = wsum + w
+        for i in range(3):
+            sum_n[i] = sum_n[i] + n[i]
+            weighted[i] = weighted[i] + w * ((a[i] + b[i] + mid[i]) / 3.0)
+    ok = wsum > 1e-250
+    safe = np.maximum(wsum, 1e-300)
+    centre = tuple(np.where(ok, weighted[i] / safe, mid[i]) for i in range(3))
+    return centre, tuple(0.5 * s for s in sum_n)
 
-    The checks (OpenFOAM's ``polyMeshTetDecomposition::checkFaceTets``): the tets
-    (face edge, face centre, cell centre) must be negative towards the owner centre
-    (every face) and positive towards the neighbour's (internal faces); and the face must
-    have a base point whose fan of triangles makes positive tets with the owner centre
-    and, for an internal face, with the neighbour centre as well. A quad has two fans
-    (its two diagonals).  Only the faces checked are measured (each internal face once).
-    """
 
-    def centre_side(tets, centres, centre):  # 6 x tet volume per face edge, + in front of the face
-        return np.einsum("fti,fi->ft", tets[0], centres - centre)
+def _tet_checks(corners, centre, owner_c, neighbour_c=None):
+    """checkMesh's face-tet failures of faces (corners, centre) between cells with centres
+    ``owner_c`` and ``neighbour_c`` (None: boundary faces): failed checks per face, 0 to 3.
 
-    def fan_side(tets, centres):  # (F, 2 fans, 2 triangles), + in front
-        h = np.einsum("fti,fti->ft", tets[1], centres[:, None] - tets[2])
-        return h.reshape(-1, 2, 2)
+    The checks (OpenFOAM's ``polyMeshTetDecomposition::checkFaceTets``): the tets (face
+    edge, face centre, cell centre) must be negative towards the owner centre (every
+    face) and positive towards the neighbour's (internal faces); and the face must have a
+    base point whose fan of triangles makes positive tets with the owner centre and, for an
+    internal face, with the neighbour centre as well.  A quad has two fans (its two
+    diagonals)."""
+    rel = [_sub(c, centre) for c in corners]
+    reach = [_norm(r) for r in rel]
+    tol = 1e-13 * np.maximum(np.maximum(reach[0], reach[1]), np.maximum(reach[2], reach[3])) ** 3
+    to_owner = _sub(owner_c, centre)
+    to_neighbour = _sub(neighbour_c, centre) if neighbour_c is not None else None
+    owner_bad = np.zeros(tol.shape, dtype=bool)
+    neighbour_bad = np.zeros(tol.shape, dtype=bool)
+    for k in range(4):
+        tri = _cross(rel[k], rel[(k + 1) % 4])
+        owner_bad |= _dot(tri, to_owner) >= -tol
+        if to_neighbour is not None:
+            neighbour_bad |= _dot(tri, to_neighbour) <= tol
+    p0, p1, p2, p3 = corners
+    fan_ok = np.zeros(tol.shape, dtype=bool)
+    for base, tris in ((p0, (_cross(_sub(p1, p0), _sub(p2, p0)), _cross(_sub(p2, p0), _sub(p3, p0)))),
+                       (p1, (_cross(_sub(p2, p1), _sub(p3, p1)), _cross(_sub(p3, p1), _sub(p0, p1))))):
+        ok = np.ones(tol.shape, dtype=bool)
+        for tri in tris:
+            ok &= -_dot(tri, _sub(owner_c, base)) > tol
+            if neighbour_c is not None:
+                ok &= _dot(tri, _sub(neighbour_c, base)) > tol
+        fan_ok |= ok
+    return owner_bad.astype(np.int64) + neighbour_bad + ~fan_ok
 
-    fi, fb = fc[first], fc[b_ids]
-    inner = _face_tets(points[quads[first]], fi)
-    outer = _face_tets(points[quads[b_ids]], fb)
-    t_in, t_b = inner[3], outer[3]
-    errors = np.count_nonzero(_any4(centre_side(inner, cc[own], fi) >= -t_in[:, None]))
-    errors += np.count_nonzero(_any4(centre_side(outer, cc[b_own], fb) >= -t_b[:, None]))
-    errors += np.count_nonzero(_any4(centre_side(inner, cc[nei], fi) <= t_in[:, None]))
-    shared_ok = ((-fan_side(inner, cc[own]) > t_in[:, None, None]).all(axis=2)
-                 & (fan_side(inner, cc[nei]) > t_in[:, None, None]).all(axis=2)).any(axis=1)
-    base_ok = (-fan_side(outer, cc[b_own]) > t_b[:, None, None]).all(axis=2).any(axis=1)
-    return int(errors + np.count_nonzero(~shared_ok) + np.count_nonzero(~base_ok))
+
+def _skewness(corners, centre, area, d, owner_c, scale):
+    """checkMesh's face skewness: the distance from the face centre to where the line from
+    the owner centre along ``d`` crosses the face, over the larger of ``scale |d|`` and the
+    face's extent in that direction."""
+    cpf = _sub(centre, owner_c)
+    along = _dot(area, cpf) / (_dot(area, d) + 1e-300)
+    sv = tuple(cpf[i] - along * d[i] for i in range(3))
+    mag_sv = _norm(sv)
+    sv_hat = tuple(s / (mag_sv + 1e-300) for s in sv)
+    fd = scale * _norm(d) + 1e-300
+    for c in corners:
+        fd = np.maximum(fd, np.abs(_dot(_sub(c, centre), sv_hat)))
+    return mag_sv / fd
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,61 +222,62 @@ def solver_quality(points: np.ndarray, hexahedra: np.ndarray, interface: np.ndar
         return SolverQuality(0.0, 0.0, 0, -1, -1)
     faces = faces if faces is not None else hex_faces(hexahedra)
     quads, first, second = faces.quads, faces.first, faces.second
-    owner_cell = np.repeat(np.arange(n_cells), 6)
-    # each internal face is measured once, as its owner lists it: seen from its neighbour
-    # it has the same centre and the opposite area vector
-    measured = np.concatenate([first, np.flatnonzero(faces.boundary)])
-    centres, areas = _face_geometry(points[quads[measured]])
-    fc = np.empty((quads.shape[0], 3))
-    fa = np.empty((quads.shape[0], 3))
-    fc[measured], fa[measured] = centres, areas
-    fc[second], fa[second] = centres[:first.size], -areas[:first.size]
-    # cell centres: volume-weighted pyramid centroids about the mean of the face centres
-    mean_pt = fc.reshape(n_cells, 6, 3).mean(axis=1)  # (H, 3)
-    apex = np.repeat(mean_pt, 6, axis=0)
-    pyr_vol = np.einsum("fi,fi->f", fa, fc - apex) / 3.0
-    pyr_c = 0.75 * fc + 0.25 * apex
-    vol = np.bincount(owner_cell, weights=pyr_vol, minlength=n_cells)
-    cc = np.stack([np.bincount(owner_cell, weights=pyr_vol * pyr_c[:, k], minlength=n_cells)
-                   for k in range(3)], axis=1) / np.where(np.abs(vol) > 1e-300, vol, 1.0)[:, None]
-    cc = np.where((np.abs(vol) > 1e-300)[:, None], cc, mean_pt)
-    boundary = faces.boundary.copy()
-    own, nei = owner_cell[first], owner_cell[second]
-    f_c, f_a = fc[first], fa[first]  # the face as its first cell (the owner here) sees it
-    d = cc[nei] - cc[own]
-    mag_s = _norm3(f_a)
-    mag_d = _norm3(d)
-    cos = np.einsum("fi,fi->f", d, f_a) / np.maximum(mag_d * mag_s, 1e-300)
+    points = np.asarray(points, dtype=np.float64)
+    xyz = tuple(np.ascontiguousarray(points[:, i]) for i in range(3))
+    # each internal face is measured once, as its owner lists it (``first``): seen from its
+    # neighbour it has the same centre and the opposite area vector
+    outer = np.flatnonzero(faces.boundary)
+    measured = np.concatenate([first, outer])
+    corner_ids = quads[measured].T  # (4, M)
+    corners = [_take(xyz, corner_ids[k]) for k in range(4)]
+    centres, areas = _face_geometry(corners)
+    n_in = first.size
+    # cell centres: volume-weighted centroids of the pyramids on the faces, about the mean
+    # of the face centres (rows 6c .. 6c + 5 of the face arrays are cell c's faces)
+    fc, fa = [], []
+    for i in range(3):
+        c, a = np.empty(quads.shape[0]), np.empty(quads.shape[0])
+        c[measured], a[measured] = centres[i], areas[i]
+        c[second], a[second] = centres[i][:n_in], -areas[i][:n_in]
+        fc.append(c.reshape(n_cells, 6))
+        fa.append(a.reshape(n_cells, 6))
+    mean_pt = [sum(c[:, j] for j in range(6)) / 6.0 for c in fc]
+    pyr_vol = sum(fa[i] * (fc[i] - mean_pt[i][:, None]) for i in range(3)) / 3.0
+    vol = sum(pyr_vol[:, j] for j in range(6))
+    solid = np.abs(vol) > 1e-300
+    safe = np.where(solid, vol, 1.0)
+    cc = []
+    for i in range(3):
+        weighted = pyr_vol * (0.75 * fc[i] + 0.25 * mean_pt[i][:, None])
+        cc.append(np.where(solid, sum(weighted[:, j] for j in range(6)) / safe, mean_pt[i]))
+    own, nei = first // 6, second // 6
+    own_c, nei_c = _take(cc, own), _take(cc, nei)
+    inner = [tuple(v[:n_in] for v in c) for c in corners]
+    f_c, f_a = tuple(v[:n_in] for v in centres), tuple(v[:n_in] for v in areas)
+    d = _sub(nei_c, own_c)
+    cos = _dot(d, f_a) / np.maximum(_norm(d) * _norm(f_a), 1e-300)
     non_orth = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-
-    def skew(face_ids, f_centre, f_area, d_vec, owner_c, scale):
-        cpf = f_centre - owner_c
-        sv = cpf - (np.einsum("fi,fi->f", f_area, cpf) /
-                    (np.einsum("fi,fi->f", f_area, d_vec) + 1e-300))[:, None] * d_vec
-        mag_sv = _norm3(sv)
-        sv_hat = sv / (mag_sv[:, None] + 1e-300)
-        fd = scale * _norm3(d_vec) + 1e-300
-        corners = points[quads[face_ids]] - f_centre[:, None]  # (F, 4, 3)
-        extent = np.abs(np.einsum("fci,fi->fc", corners, sv_hat))
-        fd = np.maximum(fd, np.maximum(np.maximum(extent[:, 0], extent[:, 1]), np.maximum(extent[:, 2], extent[:, 3])))
-        return mag_sv / fd
-
-    internal_skew = skew(first, f_c, f_a, d, cc[own], 0.2)
+    internal_skew = _skewness(inner, f_c, f_a, d, own_c, 0.2)
+    # boundary faces; those made of interface nodes only are internal faces of the whole mesh
+    keep = np.ones(outer.size, dtype=bool)
     if interface is not None:
-        boundary &= ~np.asarray(interface, dtype=bool)[quads].all(axis=1)
-    b_ids = np.flatnonzero(boundary)
-    b_c, b_a = fc[b_ids], fa[b_ids]
-    b_own = owner_cell[b_ids]
-    normal = b_a / (_norm3(b_a)[:, None] + 1e-300)
-    cpf = b_c - cc[b_own]
-    b_d = normal * np.einsum("fi,fi->f", normal, cpf)[:, None]
-    boundary_skew = skew(b_ids, b_c, b_a, b_d, cc[b_own], 0.4)
+        keep = ~np.asarray(interface, dtype=bool)[quads[outer]].all(axis=1)
+    rows = n_in + np.flatnonzero(keep)
+    wall = [_take(c, rows) for c in corners]
+    b_c, b_a = _take(centres, rows), _take(areas, rows)
+    b_own = outer[keep] // 6
+    b_own_c = _take(cc, b_own)
+    mag_a = _norm(b_a) + 1e-300
+    normal = tuple(v / mag_a for v in b_a)
+    along = _dot(normal, _sub(b_c, b_own_c))
+    boundary_skew = _skewness(wall, b_c, b_a, tuple(along * v for v in normal), b_own_c, 0.4)
     # face pyramids: positive from the owner, negative from the neighbour
-    own_pyr = np.einsum("fi,fi->f", f_a, f_c - cc[own])
-    nei_pyr = np.einsum("fi,fi->f", f_a, f_c - cc[nei])
-    b_pyr = np.einsum("fi,fi->f", b_a, b_c - cc[b_own])
-    errors = int(np.count_nonzero(own_pyr <= 0) + np.count_nonzero(nei_pyr >= 0) + np.count_nonzero(b_pyr <= 0))
-    tet_errors = _face_tet_errors(points, quads, fc, cc, first, own, nei, b_ids, b_own) if tets else 0
+    errors = int(np.count_nonzero(_dot(f_a, _sub(f_c, own_c)) <= 0)
+                 + np.count_nonzero(_dot(f_a, _sub(f_c, nei_c)) >= 0)
+                 + np.count_nonzero(_dot(b_a, _sub(b_c, b_own_c)) <= 0))
+    tet_errors = 0
+    if tets:
+        tet_errors = int(_tet_checks(inner, f_c, own_c, nei_c).sum() + _tet_checks(wall, b_c, b_own_c).sum())
     all_skew = np.concatenate([internal_skew, boundary_skew])
     skew_cells = np.concatenate([own, b_own])
     k_s = int(np.argmax(all_skew)) if all_skew.size else 0
