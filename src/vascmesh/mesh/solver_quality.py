@@ -174,6 +174,10 @@ class HexFaces:
     boundary: np.ndarray
 
 
+#: below this many nodes a face's 4 sorted node ids fit one int64 key (n**4 < 2**62)
+_ONE_KEY_NODES = 46340
+
+
 def hex_faces(hexahedra: np.ndarray) -> HexFaces:
     """The paired faces of ``hexahedra`` (H, 8), VTK order: a face seen from its two cells
     has the same sorted nodes."""
@@ -186,11 +190,17 @@ def hex_faces(hexahedra: np.ndarray) -> HexFaces:
     a, c = np.minimum(a, c), np.maximum(a, c)
     b, d = np.minimum(b, d), np.maximum(b, d)
     b, c = np.minimum(b, c), np.maximum(b, c)
-    key = np.stack([a, b, c, d], axis=1)
-    order = np.lexsort((d, c, b, a))
-    sk = key[order]
-    eq = sk[1:] == sk[:-1]
-    same = eq[:, 0] & eq[:, 1] & eq[:, 2] & eq[:, 3]
+    n = int(hexahedra.max()) + 1 if hexahedra.size else 1
+    if n < _ONE_KEY_NODES:  # the sorted nodes packed into one int64: one argsort, not a lexsort
+        key = ((a * n + b) * n + c) * n + d
+        order = np.argsort(key, kind="stable")
+        sk = key[order]
+        same = sk[1:] == sk[:-1]
+    else:
+        order = np.lexsort((d, c, b, a))
+        sk = np.stack([a, b, c, d], axis=1)[order]
+        eq = sk[1:] == sk[:-1]
+        same = eq[:, 0] & eq[:, 1] & eq[:, 2] & eq[:, 3]
     first = order[:-1][same]
     second = order[1:][same]
     boundary = np.ones(quads.shape[0], dtype=bool)
