@@ -184,3 +184,18 @@ def test_solver_quality_reuses_paired_faces_and_can_skip_the_tets():
     quick = solver_quality(pts, mesh.hexahedra, faces=faces, tets=False)
     assert quick.tet_errors == 0 and quick.max_skewness == fresh.max_skewness
     assert quick.pyramid_errors == fresh.pyramid_errors
+
+
+def test_hex_faces_pairs_the_same_faces_on_both_key_paths():
+    """Under 46 340 nodes a face's sorted nodes are packed into one int64 key; above, the
+    four are lexsorted: the same pairing either way (the same mesh, its ids shifted past
+    the limit)."""
+    from vascmesh.mesh.solver_quality import _ONE_KEY_NODES, hex_faces
+
+    hexes = tube_mesh(n_axial=10).hexahedra
+    packed, sorted4 = hex_faces(hexes), hex_faces(hexes + _ONE_KEY_NODES)
+    assert np.array_equal(packed.first, sorted4.first) and np.array_equal(packed.second, sorted4.second)
+    assert np.array_equal(packed.boundary, sorted4.boundary)
+    # every internal face pairs two different cells with the same four nodes
+    assert np.array_equal(np.sort(packed.quads[packed.first], axis=1), np.sort(packed.quads[packed.second], axis=1))
+    assert np.all(packed.first // 6 != packed.second // 6) and packed.first.size > 0
