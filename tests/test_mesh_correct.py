@@ -128,3 +128,30 @@ def test_a_trial_that_breaks_a_passing_furcation_later_in_the_loop_is_harm(befor
     trial = {5: _Block(5, False, 9), 7: _Block(7, *after), 3: _Block(3, False, 9)}
     current = {7: _Block(7, *before), 3: _Block(3, True, 0)}
     assert _harm(trial, 5, 0.3, current.__getitem__) == harm  # 3 < 5: not counted here
+
+
+@pytest.mark.slow
+def test_a_block_the_wall_holds_inverted_is_untangled_by_freeing_its_wall(shared_data, monkeypatch):
+    """BraVa BG0002.CNG furcation 0 at the defaults: a merged 4-furcation whose daughters
+    leave at 93-129 degrees.  The ladder's best rung (lumen thinned to 0.7, cuts at 4 radii)
+    left 8 cells at -0.014 when the wall could move 0.05 radii; freed within 0.15 radii
+    for up to three passes the wall moves ~0.1 radii and the block passes (min ~0.30)."""
+    from vascmesh import pipeline
+    from vascmesh.mesh import parts as parts_module
+    from vascmesh.model.adjust import scale_furcation_radius
+    from vascmesh.model.fit import adjust_cuts
+
+    model = pipeline.fit(pipeline.load(data_file(shared_data, "centerlines/brava/BG0002.CNG.swc")))
+    assert (model.furcations[0].degree, len(model.furcations[0].internal)) == (4, 2)
+    thinned, _ = scale_furcation_radius(model, 0, 0.7)
+    furcation = adjust_cuts(thinned.model, 0, outlet_cut_radii=4.0).model.furcations[0]
+    options = MeshOptions()
+    part = build_furcation(0, furcation, options.template, options.density)
+    radius = float(furcation.inlet.radius)
+    assert part.n_bad == 0 and part.min_quality > 0.25
+    moved = float(part.repair.split("wall nodes freed to untangle ")[1].split("(moved ")[1].split(" mm")[0])
+    assert 0.05 * radius < moved <= parts_module.UNTANGLE_MAX_MOVE * radius
+    assert "radii, at most" in part.repair
+    monkeypatch.setattr(parts_module, "UNTANGLE_MAX_MOVE", 0.05)
+    held = build_furcation(0, furcation, options.template, options.density)
+    assert held.n_bad > 0 and "wall nodes freed" not in (held.repair or "")

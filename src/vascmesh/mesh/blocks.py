@@ -119,29 +119,49 @@ def optimise_furcation_block(block, tubes, template) -> None:
     optimise_block(block, template, centers, radii)
 
 
-def untangle_block(block, template, max_move_mm: float) -> tuple[int, float] | None:
+def untangle_block(block, template, max_move_mm: float, target: float = 0.3,
+                   passes: int = 3) -> tuple[int, float] | None:
     """Optimise an optimised block once more with its wall nodes free (not held on the
-    tubes), to untangle the few cells the wall held inverted; applied in place when fewer
+    tubes), to untangle the cells the wall held inverted; applied in place when fewer
     cells are inverted and no node moved more than ``max_move_mm``.
 
-    Returns (cells untangled, the largest move in mm), or None (the block is unchanged).
-    A wall node the optimisation held on the surface can leave a corner folded by a few
-    hundredths (BraVa BG13records furcation 97: min -0.016); freed, it moves 0.004 mm.
+    Up to ``passes`` optimisations in a row, while cells stay inverted or the minimum
+    scaled Jacobian stays under ``target`` and the pass still helps (each pass starts from
+    the last one's nodes: the optimisation stops at a fixed step budget).  The best state
+    within the bound is kept.  Returns (cells untangled, the largest move in mm), or None
+    (the block is unchanged).  A wall node the optimisation held on the surface can leave
+    a corner folded by a few hundredths (BraVa BG13records furcation 97: min -0.016;
+    freed, it moves 0.004 mm; BG0002.CNG furcation 0 at the defaults: 8 cells at -0.014,
+    0 after one pass that moves the wall 0.069 mm, 0.08 radii, min 0.30 after three).
     """
     from vascmesh.mesh.smoothing import corner_scaled_jacobian, optimise_hexahedra
 
     store, hexes, fixed, _ = block_cells(block, template)
-    pts = store.points()
-    before = int((corner_scaled_jacobian(pts, hexes).min(axis=1) <= 0).sum())
-    if before == 0:
+    start = store.points()
+
+    def state(pts):
+        worst = corner_scaled_jacobian(pts, hexes).min(axis=1)
+        return int((worst <= 0).sum()), float(worst.min())
+
+    before = state(start)
+    if before[0] == 0:
         return None
-    new = optimise_hexahedra(pts, hexes, fixed, wall=None)
-    after = int((corner_scaled_jacobian(new, hexes).min(axis=1) <= 0).sum())
-    move = float(np.linalg.norm(new - pts, axis=1).max())
-    if after >= before or move > max_move_mm:
+    best, best_state, pts, current = None, before, start, before
+    for _ in range(passes):
+        new = optimise_hexahedra(pts, hexes, fixed, wall=None)
+        reached = state(new)
+        if float(np.linalg.norm(new - start, axis=1).max()) > max_move_mm or (reached[0], -reached[1]) >= (
+                current[0], -current[1]):
+            break
+        pts, current = new, reached
+        if (reached[0], -reached[1]) < (best_state[0], -best_state[1]):
+            best, best_state = new, reached
+        if reached[0] == 0 and reached[1] >= target:
+            break
+    if best is None or best_state[0] >= before[0]:
         return None
-    store.write_back(new)
-    return before - after, move
+    store.write_back(best)
+    return before[0] - best_state[0], float(np.linalg.norm(best - start, axis=1).max())
 
 
 def all_tubes(block, tubes) -> list:

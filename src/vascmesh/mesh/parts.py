@@ -60,8 +60,10 @@ MAX_NON_ORTHOGONALITY = 80.0
 TARGET_QUALITY = 0.3
 
 #: a block left with inverted cells after its optimisation gets its wall nodes freed when
-#: they move at most this fraction of the inlet radius (:func:`vascmesh.mesh.blocks.untangle_block`)
-UNTANGLE_MAX_MOVE = 0.05
+#: they move at most this fraction of the inlet radius (:func:`vascmesh.mesh.blocks.untangle_block`;
+#: the repair names the move in mm and radii): half the model's own tolerance to the data
+#: (0.3 radii, p95)
+UNTANGLE_MAX_MOVE = 0.15
 
 #: the skewness relaxation keeps the minimum scaled Jacobian at or above this (or what it was)
 OPTIMISE_TARGET_FLOOR = 0.3
@@ -352,10 +354,12 @@ def build_furcation(fid: int, furcation, template, density: float, measure_tets:
             if best.n_bad == 0:
                 break
     if best.n_bad:
-        untangled = untangle_block(best.block, template, UNTANGLE_MAX_MOVE * float(furcation.inlet.radius))
+        radius = float(furcation.inlet.radius)
+        untangled = untangle_block(best.block, template, UNTANGLE_MAX_MOVE * radius, TARGET_QUALITY)
         if untangled is not None:
             kept = (f"{kept}; " if kept else "") + (f"wall nodes freed to untangle {untangled[0]} cell(s) "
-                                                    f"(moved {untangled[1]:.3f} mm at most)")
+                                                    f"(moved {untangled[1]:.3f} mm, {untangled[1] / radius:.2f} "
+                                                    f"radii, at most)")
             best = FurcationPart.of(fid, best.block, template, kept)
     if (best.solver.max_skewness if measure_tets else best.max_skewness) >= MAX_SKEWNESS:
         if relax_skewness(best.block, template, MAX_SKEWNESS, OPTIMISE_TARGET_FLOOR):
