@@ -155,3 +155,26 @@ def test_a_block_the_wall_holds_inverted_is_untangled_by_freeing_its_wall(shared
     monkeypatch.setattr(parts_module, "UNTANGLE_MAX_MOVE", 0.05)
     held = build_furcation(0, furcation, options.template, options.density)
     assert held.n_bad > 0 and "wall nodes freed" not in (held.repair or "")
+
+
+@pytest.mark.parametrize("angle, cut", [(150, True), (120, False)])
+def test_a_block_cutting_across_a_u_turn_is_listed_as_a_correction(tmp_path, angle, cut):
+    """A daughter leaving at 150 degrees (a U-turn at the junction, as CEREBRAL furcation 0)
+    cannot be followed by a tube bending no tighter than the lumen allows: the cuts move
+    out and the block's tubes pass ~3 mm (2.9 radii) from the data points of the bend.
+    That departure is listed (``bend_cut``, with the file's point ids) instead of staying
+    silent; a daughter at 120 degrees is rounded within the limit (1.4 radii)."""
+    path = tmp_path / "u.txt"
+    path.write_text(f"0 20 1.2 41 0 -1\n1 15 1.0 31 {angle} 0\n2 10 0.4 21 10 0\n")
+    network = vio.read(path)
+    result = correct(fit(network), MeshOptions(nodes=16, density=0.5))
+    cuts = [c for c in result.corrections if c.kind == "bend_cut"]
+    assert len(cuts) == int(cut)
+    if cut:
+        (c,) = cuts
+        assert c.furcation == 0 and c.stage == "model" and 2.0 < c.deviation_radii < 4.0
+        assert 2.0 < c.deviation_mm < 4.5 and c.length_mm > 10.0
+        # the points cut across are the daughter's first ones (ids 41.. in the file)
+        assert c.point_ids and all(40 <= i <= 71 for i in c.point_ids)
+        assert "--max-correction" in c.message and "vessel(s) 1" in c.message
+    assert result.furcation_parts[0].n_bad == 0

@@ -26,7 +26,7 @@ class Correction:
     Attributes
     ----------
     kind : what was done, a short identifier: ``"reoriented"``, ``"smoothed_points"``,
-        ``"loop_cut"``, ``"bend_smoothed"``, ``"radius_bounded"``, ``"radius_shrunk"``,
+        ``"loop_cut"``, ``"bend_smoothed"``, ``"bend_cut"``, ``"radius_bounded"``, ``"radius_shrunk"``,
         ``"outlets_recut"``, ``"inlet_moved"``, ``"furcation_reshaped"``, ...
     stage : ``"input"`` (conditioning), ``"model"`` or ``"mesh"``.
     message : one line for the user, naming the file's point ids and the CLI knob that

@@ -148,27 +148,78 @@ def _bound_vessels(model, corrections, report):
     return model
 
 
-def _departure(model, fid) -> tuple[float, float]:
-    """Largest distance (mm, and in local radii) from the data points inside a furcation's
-    block to the nearest of its tubes' centerlines, minus nothing: how far the block's
-    lumen axis sits from the data it replaces."""
+def _block_data(model, fid) -> np.ndarray:
+    """The network points inside furcation ``fid``'s block: those of its parent past the
+    inlet cut and of its daughters before their outlet cuts."""
     f = model.furcations[fid]
     pts = [_points_between(model, f.parent, model.vessels[f.parent].t_end, 1.0)]
     for d in f.daughters:
         pts.append(_points_between(model, d, 0.0, model.vessels[d].t_start))
-    pts = np.unique(np.concatenate(pts)) if pts else np.zeros(0, dtype=np.int64)
-    if pts.size == 0 or model.network is None:
-        return 0.0, 0.0
+    return np.unique(np.concatenate(pts))
+
+
+def _departures(model, fid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The data points inside a furcation's block, their distances (mm) to the nearest of
+    its tubes' centerlines, and those distances in radii: over the larger of that tube's
+    radius and the point's own (a point of a wide parent near a thin daughter's tube is
+    not counted in the daughter's radii, nor a thin daughter's point inside the parent's
+    lumen in its own)."""
+    pts = _block_data(model, fid) if model.network is not None else np.zeros(0, dtype=np.int64)
+    if pts.size == 0:
+        return pts, np.zeros(0), np.zeros(0)
     xyz = model.network.positions[pts]
     best_d = np.full(pts.size, np.inf)
     best_r = np.ones(pts.size)
-    for tube in f.tubes:
+    for tube in model.furcations[fid].tubes:
         d, r, _ = sample_polyline(tube, 200)[0].nearest(xyz)
         better = d < best_d
         best_d = np.where(better, d, best_d)
         best_r = np.where(better, r, best_r)
-    k = int(np.argmax(best_d / best_r))
-    return float(best_d.max()), float(best_d[k] / best_r[k])
+    return pts, best_d, best_d / np.maximum(best_r, model.network.radii[pts])
+
+
+def _departure(model, fid) -> tuple[float, float]:
+    """Largest distance (mm, and in radii: :func:`_departures`) from the data points inside
+    a furcation's block to the nearest of its tubes' centerlines: how far the block's lumen
+    axis sits from the data it replaces."""
+    _, mm, radii = _departures(model, fid)
+    if mm.size == 0:
+        return 0.0, 0.0
+    return float(mm.max()), float(radii.max())
+
+
+#: a furcation block whose tubes pass further than this (radii, :func:`_departures`) from
+#: the data inside it cuts across them (a daughter curling back, a U-turn at the junction:
+#: the cuts moved out until the tubes bend no tighter than the lumen allows), and is listed
+#: as a ``bend_cut`` correction.  Under it: the junction's own rounding (BraVa P1 at most
+#: 1.5 radii, the ICA 0.3); over it on the corpus: CEREBRAL furcation 0 (a U-turn, 10.6 mm),
+#: BraVa BG0019 furcation 50 (31 mm of a curling daughter cut across, 9.2 mm off).
+CUT_ACROSS_RADII = 2.0
+
+
+def _cut_across(model, fid) -> Correction | None:
+    """The ``bend_cut`` correction of furcation ``fid`` when its block's tubes leave the
+    data further than :data:`CUT_ACROSS_RADII` (None otherwise)."""
+    pts, mm, radii = _departures(model, fid)
+    if radii.size == 0 or radii.max() <= CUT_ACROSS_RADII:
+        return None
+    f = model.furcations[fid]
+    far = pts[radii > CUT_ACROSS_RADII]
+    network = model.network
+    k = int(np.argmax(radii))
+    vessels = sorted({int(model.vessels[v].id) for v in [f.parent, *f.daughters]
+                      if np.isin(far, _branch_points(model, v)).any()})
+    pv = model.vessels[f.parent]
+    length = float(pv.length_mm - arc_at_t(pv, pv.t_end)) + sum(
+        float(arc_at_t(model.vessels[d], model.vessels[d].t_start)) for d in f.daughters)
+    return Correction(
+        kind="bend_cut", stage="model", furcation=int(fid), point_ids=point_ids_of(network, far),
+        deviation_mm=float(mm[k]), deviation_radii=float(radii[k]), length_mm=length,
+        location=tuple(network.positions[pts[k]].tolist()),
+        message=(f"furcation {fid} at {network.describe_points([f.point])}: its block's tubes cut across the data "
+                 f"of vessel(s) {', '.join(map(str, vessels))} ({network.describe_points(far)}), up to "
+                 f"{mm[k]:.2f} mm ({radii[k]:.1f} radii) from them: the data bend or curl tighter than the lumen "
+                 "allows there (edit those points, or --max-correction R to refuse)"))
 
 
 def _merge(first, second):
@@ -443,6 +494,10 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
                                             current)
         parts[fid] = part
     # (a correction that rebuilt other furcations put their new blocks into ``parts``)
+    # blocks whose tubes cut across their data, where no ladder rung (which reports its
+    # own departure) was taken
+    laddered = {c.furcation for c in corrections if c.stage == "mesh"}
+    corrections += [c for c in (_cut_across(model, fid) for fid in range(n) if fid not in laddered) if c is not None]
     if corrections:
         model = model.copy()
         model.corrections = list(model.corrections) + corrections
