@@ -325,8 +325,8 @@ def test_untangle_frees_the_wall_for_a_slightly_folded_cell():
     assert (worst() <= 0).sum() == 1
     assert untangle_block(part.block, options.template, max_move_mm=1e-6) is None  # too far: unchanged
     assert worst().min() == pytest.approx(-0.02, abs=1e-6)
-    cells, move = untangle_block(part.block, options.template, max_move_mm=0.5)
-    assert cells == 1 and 0 < move <= 0.5
+    freed = untangle_block(part.block, options.template, max_move_mm=0.5)
+    assert (freed.inverted_before, freed.inverted_after) == (1, 0) and 0 < freed.move_mm <= 0.5
     assert worst().min() > 0.1
 
 
@@ -346,3 +346,38 @@ def test_coarse_blocks_pass_the_face_tet_check(name):
     assert result.mesh.cell_quality.min() > 0.3
     trunk = result.mesh.parts.furcations[0].sweeps[0]
     assert trunk.shape[0] - 1 >= TRUNK_MIN_ROWS
+
+
+def test_freeing_the_wall_lifts_a_valid_block_under_the_target():
+    """A wall node pushed in until its cell's scaled Jacobian is 0.05 (valid, under the
+    0.3 target): freed, the wall lets the optimisation lift it; a block already over the
+    target is left as it is."""
+    import vascmesh
+    from vascmesh.mesh.blocks import block_cells, untangle_block
+    from vascmesh.mesh.parts import MeshOptions, build_furcation
+    from vascmesh.mesh.smoothing import corner_scaled_jacobian
+    from vascmesh.model import fit
+
+    model = fit(vascmesh.read(EXAMPLES / "stress_close_bifurcations.txt"))
+    options = MeshOptions(nodes=16, density=0.5)
+    part = build_furcation(0, model.furcations[0], options.template, options.density)
+    store, hexes, fixed, wall = block_cells(part.block, options.template)
+    points = store.points()
+    quality = corner_scaled_jacobian(points, hexes).min(axis=1)
+    assert untangle_block(part.block, options.template, 0.5, target=float(quality.min()) - 1e-9) is None
+    cell = next(c for c in np.argsort(-quality) if any(wall[n] and not fixed[n] for n in hexes[c]))
+    node = next(n for n in hexes[cell] if wall[n] and not fixed[n])
+    toward = points[hexes[cell]].mean(axis=0) - points[node]
+    lo, hi = 0.0, 3.0
+    for _ in range(40):
+        pushed = points.copy()
+        pushed[node] += 0.5 * (lo + hi) * toward
+        low = corner_scaled_jacobian(pushed, hexes).min() <= 0.05
+        lo, hi = (lo, 0.5 * (lo + hi)) if low else (0.5 * (lo + hi), hi)
+    pushed = points.copy()
+    pushed[node] += hi * toward
+    store.write_back(pushed)
+    freed = untangle_block(part.block, options.template, max_move_mm=0.5, target=0.3)
+    assert freed.inverted_before == freed.inverted_after == 0
+    assert freed.min_before == pytest.approx(0.05, abs=1e-3) and freed.min_after > freed.min_before + 0.05
+    assert 0 < freed.move_mm <= 0.5

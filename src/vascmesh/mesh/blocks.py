@@ -8,6 +8,8 @@ The functions here work on any block through that method.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from vascmesh.mesh.section import swept_hexahedra
@@ -119,20 +121,37 @@ def optimise_furcation_block(block, tubes, template) -> None:
     optimise_block(block, template, centers, radii)
 
 
+class WallFreed(NamedTuple):
+    """What :func:`untangle_block` did: inverted cells and minimum scaled Jacobian before and
+    after, and the largest node move (mm)."""
+
+    inverted_before: int
+    inverted_after: int
+    min_before: float
+    min_after: float
+    move_mm: float
+
+
+#: a pass with the wall free that leaves the inverted cells as they were is kept only when
+#: it raises the minimum scaled Jacobian by this much
+WALL_FREED_MIN_GAIN = 0.01
+
+
 def untangle_block(block, template, max_move_mm: float, target: float = 0.3,
-                   passes: int = 3) -> tuple[int, float] | None:
+                   passes: int = 3) -> WallFreed | None:
     """Optimise an optimised block once more with its wall nodes free (not held on the
-    tubes), to untangle the cells the wall held inverted; applied in place when fewer
-    cells are inverted and no node moved more than ``max_move_mm``.
+    tubes), to untangle the cells the wall held inverted or lift the worst ones to
+    ``target``; applied in place when it helps and no node moved more than ``max_move_mm``.
 
     Up to ``passes`` optimisations in a row, while cells stay inverted or the minimum
     scaled Jacobian stays under ``target`` and the pass still helps (each pass starts from
     the last one's nodes: the optimisation stops at a fixed step budget).  The best state
-    within the bound is kept.  Returns (cells untangled, the largest move in mm), or None
-    (the block is unchanged).  A wall node the optimisation held on the surface can leave
-    a corner folded by a few hundredths (BraVa BG13records furcation 97: min -0.016;
-    freed, it moves 0.004 mm; BG0002.CNG furcation 0 at the defaults: 8 cells at -0.014,
-    0 after one pass that moves the wall 0.069 mm, 0.08 radii, min 0.30 after three).
+    within the bound is kept when it has fewer inverted cells, or as many and a minimum
+    higher by :data:`WALL_FREED_MIN_GAIN`.  Returns what it did, or None (the block is
+    unchanged).  A wall node the optimisation held on the surface can leave a corner
+    folded by a few hundredths (BraVa BG13records furcation 97: min -0.016; freed, it moves
+    0.004 mm; BG0002.CNG furcation 0 at the defaults: 8 cells at -0.014, 0 after one pass
+    that moves the wall 0.069 mm, 0.08 radii, min 0.30 after three).
     """
     from vascmesh.mesh.smoothing import corner_scaled_jacobian, optimise_hexahedra
 
@@ -141,27 +160,28 @@ def untangle_block(block, template, max_move_mm: float, target: float = 0.3,
 
     def state(pts):
         worst = corner_scaled_jacobian(pts, hexes).min(axis=1)
-        return int((worst <= 0).sum()), float(worst.min())
+        return int((worst <= 0).sum()), -float(worst.min())  # a sort key: smaller is better
 
     before = state(start)
-    if before[0] == 0:
+    if before[0] == 0 and -before[1] >= target:
         return None
     best, best_state, pts, current = None, before, start, before
     for _ in range(passes):
         new = optimise_hexahedra(pts, hexes, fixed, wall=None)
         reached = state(new)
-        if float(np.linalg.norm(new - start, axis=1).max()) > max_move_mm or (reached[0], -reached[1]) >= (
-                current[0], -current[1]):
+        if float(np.linalg.norm(new - start, axis=1).max()) > max_move_mm or reached >= current:
             break
         pts, current = new, reached
-        if (reached[0], -reached[1]) < (best_state[0], -best_state[1]):
+        if reached < best_state:
             best, best_state = new, reached
-        if reached[0] == 0 and reached[1] >= target:
+        if reached[0] == 0 and -reached[1] >= target:
             break
-    if best is None or best_state[0] >= before[0]:
+    if best is None or not (best_state[0] < before[0]
+                            or (best_state[0] == before[0] and before[1] - best_state[1] >= WALL_FREED_MIN_GAIN)):
         return None
     store.write_back(best)
-    return before[0] - best_state[0], float(np.linalg.norm(best - start, axis=1).max())
+    return WallFreed(before[0], best_state[0], -before[1], -best_state[1],
+                     float(np.linalg.norm(best - start, axis=1).max()))
 
 
 def all_tubes(block, tubes) -> list:

@@ -353,13 +353,15 @@ def build_furcation(fid: int, furcation, template, density: float, measure_tets:
                 best, kept = candidate, name
             if best.n_bad == 0:
                 break
-    if best.n_bad:
+    if best.n_bad or best.min_quality < TARGET_QUALITY:
         radius = float(furcation.inlet.radius)
-        untangled = untangle_block(best.block, template, UNTANGLE_MAX_MOVE * radius, TARGET_QUALITY)
-        if untangled is not None:
-            kept = (f"{kept}; " if kept else "") + (f"wall nodes freed to untangle {untangled[0]} cell(s) "
-                                                    f"(moved {untangled[1]:.3f} mm, {untangled[1] / radius:.2f} "
-                                                    f"radii, at most)")
+        freed = untangle_block(best.block, template, UNTANGLE_MAX_MOVE * radius, TARGET_QUALITY)
+        if freed is not None:
+            did = (f"untangle {freed.inverted_before - freed.inverted_after} cell(s)"
+                   if freed.inverted_after < freed.inverted_before else
+                   f"raise the minimum scaled Jacobian {freed.min_before:.3f} -> {freed.min_after:.3f}")
+            kept = (f"{kept}; " if kept else "") + (f"wall nodes freed to {did} (moved {freed.move_mm:.3f} mm, "
+                                                    f"{freed.move_mm / radius:.2f} radii, at most)")
             best = FurcationPart.of(fid, best.block, template, kept)
     if (best.solver.max_skewness if measure_tets else best.max_skewness) >= MAX_SKEWNESS:
         if relax_skewness(best.block, template, MAX_SKEWNESS, OPTIMISE_TARGET_FLOOR):
