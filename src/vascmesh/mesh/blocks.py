@@ -235,8 +235,8 @@ def relax_skewness(block, template, max_skewness: float, min_quality: float, ite
             trial = pts.copy()
             trial[free] += w * step[free]
             trial_skew = solver_quality(trial, hexes, faces=faces, tets=False).max_skewness
-            trial_worst = float(scaled_jacobian(trial, hexes).min())
-            if trial_skew < skew - 1e-3 and trial_worst >= floor:
+            # (the scaled Jacobians only of a step that lowers the skewness)
+            if trial_skew < skew - 1e-3 and float(scaled_jacobian(trial, hexes).min()) >= floor:
                 pts, skew, changed = trial, trial_skew, True
                 break
         else:
