@@ -291,9 +291,11 @@ def test_separation_surface_stays_behind_short_outlets():
     assert quality() > quality(separation_reach=np.inf, split_fraction=1.2) + 0.3
 
 
-def test_untangle_frees_the_wall_for_a_slightly_folded_cell():
+def _close_bifurcation_block():
+    """The first block of the close-bifurcation example at 16 nodes, density 0.5, its
+    options and the scaled Jacobian of its cells (corners)."""
     import vascmesh
-    from vascmesh.mesh.blocks import block_cells, untangle_block
+    from vascmesh.mesh.blocks import block_cells
     from vascmesh.mesh.parts import MeshOptions, build_furcation
     from vascmesh.mesh.smoothing import corner_scaled_jacobian
     from vascmesh.model import fit
@@ -301,22 +303,39 @@ def test_untangle_frees_the_wall_for_a_slightly_folded_cell():
     model = fit(vascmesh.read(EXAMPLES / "stress_close_bifurcations.txt"))
     options = MeshOptions(nodes=16, density=0.5)
     part = build_furcation(0, model.furcations[0], options.template, options.density)
+    store, hexes, _, _ = block_cells(part.block, options.template)
+    return part, options, corner_scaled_jacobian(store.points(), hexes).min(axis=1)
+
+
+def _push_a_wall_node(part, options, quality, until: float) -> None:
+    """Push a free wall node of the block's best cell toward the cell's centre until the
+    block's worst scaled Jacobian is ``until`` (bisection), in place."""
+    from vascmesh.mesh.blocks import block_cells
+    from vascmesh.mesh.smoothing import corner_scaled_jacobian
+
     store, hexes, fixed, wall = block_cells(part.block, options.template)
     points = store.points()
-    quality = corner_scaled_jacobian(points, hexes).min(axis=1)
-    assert quality.min() > 0
-    # a free wall node of a good cell, pushed toward the cell centre until the cell folds to -0.02
     cell = next(c for c in np.argsort(-quality) if any(wall[n] and not fixed[n] for n in hexes[c]))
     node = next(n for n in hexes[cell] if wall[n] and not fixed[n])
     toward = points[hexes[cell]].mean(axis=0) - points[node]
     lo, hi = 0.0, 3.0
     for _ in range(40):
-        folded = points.copy()
-        folded[node] += 0.5 * (lo + hi) * toward
-        lo, hi = (lo, 0.5 * (lo + hi)) if corner_scaled_jacobian(folded, hexes).min() <= -0.02 else (0.5 * (lo + hi), hi)
-    folded = points.copy()
-    folded[node] += hi * toward
-    store.write_back(folded)
+        pushed = points.copy()
+        pushed[node] += 0.5 * (lo + hi) * toward
+        low = corner_scaled_jacobian(pushed, hexes).min() <= until
+        lo, hi = (lo, 0.5 * (lo + hi)) if low else (0.5 * (lo + hi), hi)
+    pushed = points.copy()
+    pushed[node] += hi * toward
+    store.write_back(pushed)
+
+
+def test_untangle_frees_the_wall_for_a_slightly_folded_cell():
+    from vascmesh.mesh.blocks import block_cells, untangle_block
+    from vascmesh.mesh.smoothing import corner_scaled_jacobian
+
+    part, options, quality = _close_bifurcation_block()
+    assert quality.min() > 0
+    _push_a_wall_node(part, options, quality, until=-0.02)  # the cell folds to -0.02
 
     def worst():
         s, h, _, _ = block_cells(part.block, options.template)
@@ -352,31 +371,11 @@ def test_freeing_the_wall_lifts_a_valid_block_under_the_target():
     """A wall node pushed in until its cell's scaled Jacobian is 0.05 (valid, under the
     0.3 target): freed, the wall lets the optimisation lift it; a block already over the
     target is left as it is."""
-    import vascmesh
-    from vascmesh.mesh.blocks import block_cells, untangle_block
-    from vascmesh.mesh.parts import MeshOptions, build_furcation
-    from vascmesh.mesh.smoothing import corner_scaled_jacobian
-    from vascmesh.model import fit
+    from vascmesh.mesh.blocks import untangle_block
 
-    model = fit(vascmesh.read(EXAMPLES / "stress_close_bifurcations.txt"))
-    options = MeshOptions(nodes=16, density=0.5)
-    part = build_furcation(0, model.furcations[0], options.template, options.density)
-    store, hexes, fixed, wall = block_cells(part.block, options.template)
-    points = store.points()
-    quality = corner_scaled_jacobian(points, hexes).min(axis=1)
+    part, options, quality = _close_bifurcation_block()
     assert untangle_block(part.block, options.template, 0.5, target=float(quality.min()) - 1e-9) is None
-    cell = next(c for c in np.argsort(-quality) if any(wall[n] and not fixed[n] for n in hexes[c]))
-    node = next(n for n in hexes[cell] if wall[n] and not fixed[n])
-    toward = points[hexes[cell]].mean(axis=0) - points[node]
-    lo, hi = 0.0, 3.0
-    for _ in range(40):
-        pushed = points.copy()
-        pushed[node] += 0.5 * (lo + hi) * toward
-        low = corner_scaled_jacobian(pushed, hexes).min() <= 0.05
-        lo, hi = (lo, 0.5 * (lo + hi)) if low else (0.5 * (lo + hi), hi)
-    pushed = points.copy()
-    pushed[node] += hi * toward
-    store.write_back(pushed)
+    _push_a_wall_node(part, options, quality, until=0.05)
     freed = untangle_block(part.block, options.template, max_move_mm=0.5, target=0.3)
     assert freed.inverted_before == freed.inverted_after == 0
     assert freed.min_before == pytest.approx(0.05, abs=1e-3) and freed.min_after > freed.min_before + 0.05
