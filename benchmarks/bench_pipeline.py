@@ -28,6 +28,10 @@ times are not a machine's own; CPU seconds are):
 - After the faster checkMesh measures of the blocks (issue 11's stop 21), the other core
   free: BraVa P1 CLI 67.0 s CPU with ``--workers 1``; 68.6 s CPU, 48.2 s wall, 2.31 GB with
   ``--workers 2``; the ICA CLI 2.06 s CPU, 1.85 s wall.
+- checkMesh's measures on (x, y, z) arrays (stop 24), ``--workers 1``, the other core busy:
+  BraVa P1 stage table 61.8 -> 44.6 s CPU in all (corrections 47.5 -> 30.9 s, of which the
+  kept blocks 21.6 -> 16.1 s), 2.26 GB, 15 -> 12 corrections (the freed wall lifts three
+  blocks the ladder corrected before).
 """
 
 from __future__ import annotations
