@@ -104,8 +104,8 @@ def test_a_valid_block_under_the_target_is_not_traded_for_turned_daughters(backw
 class _Block:
     """A furcation block as the correction ladder sees it: whether it passes, its rank."""
 
-    def __init__(self, furcation: int, passes: bool, rank: int):
-        self.furcation, self._passes, self._rank = furcation, passes, rank
+    def __init__(self, furcation: int, passes: bool, rank: int, n_bad: int = 0):
+        self.furcation, self._passes, self._rank, self.n_bad = furcation, passes, rank, n_bad
 
     def passes(self, target):
         return self._passes
@@ -118,11 +118,15 @@ class _Block:
     ((True, 0), (False, 5), 1),  # a neighbour that passed would not: harm
     ((False, 3), (False, 5), 0),  # one already under the target is corrected in its turn
     ((True, 0), (True, 1), 0),  # one that still passes may change
+    ((False, 3), (False, 9, 16868), 1),  # valid under the target -> inverted: harm (BG0002records 98)
+    ((False, 3, 20), (False, 9, 40), 0),  # already inverted: corrected in its turn
 ])
-def test_a_trial_that_breaks_a_passing_furcation_later_in_the_loop_is_harm(before, after, harm):
+def test_a_trial_that_breaks_a_furcation_later_in_the_loop_is_harm(before, after, harm):
     """On BraVa BG0019 at the defaults furcation 50's regularisation took furcation 53
     (not corrected yet) from 0.305 to 0.086, and 53's own ladder then stopped at 0.136;
-    counted as harm, the ladder goes on, 50 is corrected otherwise and 53 keeps 0.324."""
+    counted as harm, the ladder goes on, 50 is corrected otherwise and 53 keeps 0.324.
+    A block without inverted cells that a trial would invert is harmed too, under the
+    target or not (BG0002records: furcation 94's recut inverted 98)."""
     from vascmesh.mesh.correct import _harm
 
     trial = {5: _Block(5, False, 9), 7: _Block(7, *after), 3: _Block(3, False, 9)}

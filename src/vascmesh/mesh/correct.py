@@ -427,13 +427,20 @@ def _full_trial(edit, fid, template, density, parts, target, model):
 
 
 def _harm(trial, fid, target, current) -> int:
-    """The furcations not corrected yet (higher ids) whose block passed (``current(k)``) and
-    would not in ``trial``.  The ladder goes on past a trial that harms one and keeps it only
-    when no rung passes without harm: on BraVa BG0019 at the defaults, furcation 50's
-    regularisation took furcation 53 from 0.305 to 0.086, and 53's own ladder then stopped
-    at 0.136 (refusing such trials outright left a block of BG0002records at 24/0.5 with
-    3601 inverted cells)."""
-    return sum(1 for k, p in trial.items() if k > fid and not p.passes(target) and current(k).passes(target))
+    """The furcations not corrected yet (higher ids) that ``trial`` would break: a block that
+    passed (``current(k)``) and would not, or one without inverted cells that would have
+    some.  The ladder goes on past a trial that harms one and keeps it only when no rung
+    passes without harm: on BraVa BG0019 at the defaults, furcation 50's regularisation
+    took furcation 53 from 0.305 to 0.086, and 53's own ladder then stopped at 0.136
+    (refusing such trials outright left a block of BG0002records at 24/0.5 with 3601
+    inverted cells); on BG0002records furcation 94's recut took furcation 98 from 0.065
+    (valid, under the target) to 16 868 inverted cells, and 98's ladder then stopped at 75."""
+
+    def breaks(k, p):
+        before = current(k)
+        return (before.passes(target) and not p.passes(target)) or (before.n_bad == 0 and p.n_bad > 0)
+
+    return sum(1 for k, p in trial.items() if k > fid and breaks(k, p))
 
 
 def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None,
