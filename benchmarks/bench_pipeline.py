@@ -31,7 +31,9 @@ times are not a machine's own; CPU seconds are):
 - checkMesh's measures on (x, y, z) arrays (stop 24), ``--workers 1``, the other core busy:
   BraVa P1 stage table 61.8 -> 44.6 s CPU in all (corrections 47.5 -> 30.9 s, of which the
   kept blocks 21.6 -> 16.1 s), 2.26 GB, 15 -> 12 corrections (the freed wall lifts three
-  blocks the ladder corrected before).
+  blocks the ladder corrected before).  CLI end to end, the machine idle: BraVa P1 54.5 s
+  CPU with ``--workers 1``; 48.3 s CPU, 35.0 s wall, 2.28 GB with ``--workers 2``; the ICA
+  1.61-1.75 s CPU, 1.44-1.58 s wall.
 """
 
 from __future__ import annotations
