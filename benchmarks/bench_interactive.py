@@ -26,8 +26,10 @@ brackets): BraVa P1 at the defaults (20.6 M hexahedra, first mesh 58 s CPU): con
 in the middle 31 ms (1.15 s), at the end 165 ms (1.15 s), smoothing x 10 336 ms (1.23 s),
 rotation of a branch with 15-23 vessels downstream 311 ms (0.86 s); the ICA: 24 ms
 (37 ms), 23 ms (214 ms), 195 ms (221 ms), rotation 178 ms (198 ms); after the faster
-checkMesh measures (stop 24, idle machine): 31 ms (45 ms), 28 ms (199 ms), 189 ms (215 ms),
-rotation 185 ms (209 ms).
+checkMesh measures (stop 24): the ICA (idle machine) 31 ms (45 ms), 28 ms (199 ms), 189 ms
+(215 ms), rotation 185 ms (209 ms); BraVa P1 (the other core busy; first mesh 38 s CPU) 24 ms
+(597 ms), 115 ms (523 ms), 214 ms (555 ms), rotation with 15-23 vessels downstream 184 ms
+(538 ms).
 """
 
 from __future__ import annotations
