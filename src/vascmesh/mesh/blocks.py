@@ -145,7 +145,7 @@ def untangle_block(block, template, max_move_mm: float, target: float = 0.3,
 
     Up to ``passes`` optimisations in a row, while cells stay inverted or the minimum
     scaled Jacobian stays under ``target`` and the pass still helps (each pass starts from
-    the last one's nodes: the optimisation stops at a fixed step budget).  The best state
+    the last one's nodes: the optimisation stops at a fixed step budget).  The last state
     within the bound is kept when it has fewer inverted cells, or as many and a minimum
     higher by :data:`WALL_FREED_MIN_GAIN`.  Returns what it did, or None (the block is
     unchanged).  A wall node the optimisation held on the surface can leave a corner
@@ -165,23 +165,19 @@ def untangle_block(block, template, max_move_mm: float, target: float = 0.3,
     before = state(start)
     if before[0] == 0 and -before[1] >= target:
         return None
-    best, best_state, pts, current = None, before, start, before
+    pts, current = start, before  # a pass is kept only when it improves on the last one
     for _ in range(passes):
         new = optimise_hexahedra(pts, hexes, fixed, wall=None)
         reached = state(new)
         if float(np.linalg.norm(new - start, axis=1).max()) > max_move_mm or reached >= current:
             break
         pts, current = new, reached
-        if reached < best_state:
-            best, best_state = new, reached
         if reached[0] == 0 and -reached[1] >= target:
             break
-    if best is None or not (best_state[0] < before[0]
-                            or (best_state[0] == before[0] and before[1] - best_state[1] >= WALL_FREED_MIN_GAIN)):
+    if not (current[0] < before[0] or (current[0] == before[0] and before[1] - current[1] >= WALL_FREED_MIN_GAIN)):
         return None
-    store.write_back(best)
-    return WallFreed(before[0], best_state[0], -before[1], -best_state[1],
-                     float(np.linalg.norm(best - start, axis=1).max()))
+    store.write_back(pts)
+    return WallFreed(before[0], current[0], -before[1], -current[1], float(np.linalg.norm(pts - start, axis=1).max()))
 
 
 def all_tubes(block, tubes) -> list:

@@ -13,8 +13,9 @@ and changes the model there only, least first:
    thinner junction -- each tried on that furcation (and the ones it moves), the first
    that reaches the target kept, else the best; when the best still has inverted cells,
    the daughters that leave backwards are turned forwards (:data:`LAST_RESORT`).  A trial
-   that takes another furcation's block under the target, where it was above, is kept
-   only when no rung passes without doing so.
+   that takes another furcation's block under the target, where it was above, or inverts
+   cells of a valid one, is kept only when no rung passes without doing so.  Blocks whose
+   tubes cut across their data are listed (``bend_cut``, :data:`CUT_ACROSS_RADII`).
 
 Every change is a :class:`vascmesh.corrections.Correction` with the file's point ids and
 its largest departure from the data in mm and in radii.  The blocks built on the way are
@@ -158,6 +159,15 @@ def _block_data(model, fid) -> np.ndarray:
     return np.unique(np.concatenate(pts))
 
 
+def _block_length(model, fid) -> float:
+    """The centerline length (mm) inside furcation ``fid``'s block: its parent past the inlet
+    cut and its daughters up to their outlet cuts."""
+    f = model.furcations[fid]
+    pv = model.vessels[f.parent]
+    return float(pv.length_mm - arc_at_t(pv, pv.t_end)) + sum(
+        float(arc_at_t(model.vessels[d], model.vessels[d].t_start)) for d in f.daughters)
+
+
 def _departures(model, fid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The data points inside a furcation's block, their distances (mm) to the nearest of
     its tubes' centerlines, and those distances in radii: over the larger of that tube's
@@ -207,14 +217,10 @@ def _cut_across(model, fid) -> Correction | None:
     far = pts[radii > CUT_ACROSS_RADII]
     network = model.network
     k = int(np.argmax(radii))
-    vessels = sorted({int(model.vessels[v].id) for v in [f.parent, *f.daughters]
-                      if np.isin(far, _branch_points(model, v)).any()})
-    pv = model.vessels[f.parent]
-    length = float(pv.length_mm - arc_at_t(pv, pv.t_end)) + sum(
-        float(arc_at_t(model.vessels[d], model.vessels[d].t_start)) for d in f.daughters)
+    vessels = sorted(int(v) for v in {f.parent, *f.daughters} if np.isin(far, _branch_points(model, v)).any())
     return Correction(
         kind="bend_cut", stage="model", furcation=int(fid), point_ids=point_ids_of(network, far),
-        deviation_mm=float(mm[k]), deviation_radii=float(radii[k]), length_mm=length,
+        deviation_mm=float(mm[k]), deviation_radii=float(radii[k]), length_mm=_block_length(model, fid),
         location=tuple(network.positions[pts[k]].tolist()),
         message=(f"furcation {fid} at {network.describe_points([f.point])}: its block's tubes cut across the data "
                  f"of vessel(s) {', '.join(map(str, vessels))} ({network.describe_points(far)}), up to "
@@ -384,9 +390,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     if kind == "radius_scaled":
         dev_r = max(dev_r, 1.0 - options["factor"])
         dev_mm = max(dev_mm, (1.0 - options["factor"]) * float(f.inlet.radius))
-    pv = new_model.vessels[f.parent]
-    length = float(pv.length_mm - arc_at_t(pv, pv.t_end)) + sum(
-        float(arc_at_t(new_model.vessels[d], new_model.vessels[d].t_start)) for d in f.daughters)
+    length = _block_length(new_model, fid)
     network = new_model.network
     where = network.describe_points([f.point]) if network is not None else f"point {f.point}"
     correction = Correction(

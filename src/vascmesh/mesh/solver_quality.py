@@ -66,7 +66,7 @@ class SolverQuality:
 
 # Vectors are kept as (x, y, z) tuples of (F,) arrays (structure of arrays): numpy's
 # element-wise operations on contiguous 1-D arrays are several times faster than einsum and
-# short-axis reductions over (F, 4, 3) arrays (a block's checks: 87 -> ~20 ms for 14 k cells).
+# short-axis reductions over (F, 4, 3) arrays (a 14 k-cell block's checks: 84 -> 28 ms).
 def _sub(a, b):
     return a[0] - b[0], a[1] - b[1], a[2] - b[2]
 
