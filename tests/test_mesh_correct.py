@@ -131,7 +131,32 @@ def test_a_trial_that_breaks_a_furcation_later_in_the_loop_is_harm(before, after
 
     trial = {5: _Block(5, False, 9), 7: _Block(7, *after), 3: _Block(3, False, 9)}
     current = {7: _Block(7, *before), 3: _Block(3, True, 0)}
-    assert _harm(trial, 5, 0.3, current.__getitem__) == harm  # 3 < 5: not counted here
+    assert _harm(trial, 5, 0.3, current.__getitem__).count == harm  # 3 < 5: not counted here
+
+
+def test_of_trials_that_pass_but_harm_a_neighbour_the_least_harmful_is_kept():
+    """BraVa BG10records at the defaults: furcation 74's first passing rung took 76 (not
+    corrected yet, 0.304) to 4 174 inverted cells, a later one to 0.28; keeping the first
+    left 76's own ladder at 0.002.  Of passing trials that all harm, the one whose worst
+    harmed block ranks best is kept; a trial harming none is kept before any of them."""
+    from vascmesh.mesh.correct import _choose, _harm, _Trial
+
+    current = {76: _Block(76, True, 0)}
+    inverting = {74: _Block(74, True, 1), 76: _Block(76, False, 9, n_bad=4174)}
+    lowering = {74: _Block(74, True, 2), 76: _Block(76, False, 3)}
+    sparing = {74: _Block(74, True, 3), 76: _Block(76, True, 1)}
+    failing = {74: _Block(74, False, 0), 76: _Block(76, True, 0)}
+
+    def trial(parts):
+        return _Trial(parts[74].rank(), "outlets_recut", {}, None, parts, None, _harm(parts, 74, 0.3, current.__getitem__))
+
+    first, second, third, fourth = map(trial, (inverting, lowering, sparing, failing))
+    assert first.harm.count == second.harm.count == 1 and first.harm > second.harm
+    assert _choose([first, second], 74, 0.3) is second
+    assert _choose([first, second, third], 74, 0.3) is third
+    assert _choose([fourth, first], 74, 0.3) is first  # one that passes before one that does not
+    assert _choose([fourth], 74, 0.3) is fourth
+    assert _choose([], 74, 0.3) is None
 
 
 @pytest.mark.slow

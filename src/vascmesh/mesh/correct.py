@@ -300,7 +300,7 @@ def _rough_part(fid, furcation, template, density):
 class _Trial(NamedTuple):
     """A rung of the ladder built in full: the rank of the furcation's block, the rung, its
     model edit, the blocks of every furcation it rebuilt, its own departure from the data
-    (or None) and its :func:`_harm`."""
+    (or None) and its :class:`Harm`."""
 
     rank: tuple
     kind: str
@@ -308,11 +308,11 @@ class _Trial(NamedTuple):
     edit: object
     parts: dict
     own: tuple | None
-    harm: int
+    harm: Harm
 
     def clean_pass(self, fid: int, target: float) -> bool:
         """The furcation's block passes and no neighbour's was taken under the target."""
-        return self.parts[fid].passes(target) and not self.harm
+        return self.parts[fid].passes(target) and not self.harm.count
 
 
 def _correct_furcation(model, fid, part, template, density, parts, corrections, target, current):
@@ -374,10 +374,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                 continue
             if build_in_full(kind, options, edit, own):
                 break
-    # a trial that passes without harming a neighbour, else one that passes, else the best
-    reached = ([item for item in full if item.clean_pass(fid, target)]
-               or [item for item in full if item.parts[fid].passes(target)])
-    chosen = reached[0] if reached else (min(full, key=lambda item: item.rank) if full else None)
+    chosen = _choose(full, fid, target)
     if chosen is None or chosen.rank >= part.rank():
         return model, part, None
     kind, options, edit, trial, own = chosen.kind, chosen.options, chosen.edit, chosen.parts, chosen.own
@@ -401,6 +398,19 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     corrections.append(correction)
     parts.update(trial)
     return new_model, trial[fid], correction
+
+
+def _choose(full, fid, target):
+    """The trial kept of those built in full: the first that passes without harming a
+    neighbour, else the passing one that harms its neighbours least (:class:`Harm`), else
+    the best ranked (None when there is none)."""
+    clean = [item for item in full if item.clean_pass(fid, target)]
+    if clean:
+        return clean[0]
+    harming = [item for item in full if item.parts[fid].passes(target)]
+    if harming:
+        return min(harming, key=lambda item: item.harm)
+    return min(full, key=lambda item: item.rank) if full else None
 
 
 def _full_trial(edit, fid, template, density, parts, target, model):
@@ -430,21 +440,35 @@ def _full_trial(edit, fid, template, density, parts, target, model):
     return trial
 
 
-def _harm(trial, fid, target, current) -> int:
+class Harm(NamedTuple):
+    """What a trial does to the furcations not corrected yet (higher ids): the worst rank
+    among the blocks it breaks (``()`` when none) and how many it breaks.  Ordered so
+    that a trial taking one neighbour a little under the target is preferred to one
+    inverting it."""
+
+    worst: tuple
+    count: int
+
+
+def _harm(trial, fid, target, current) -> Harm:
     """The furcations not corrected yet (higher ids) that ``trial`` would break: a block that
     passed (``current(k)``) and would not, or one without inverted cells that would have
     some.  The ladder goes on past a trial that harms one and keeps it only when no rung
-    passes without harm: on BraVa BG0019 at the defaults, furcation 50's regularisation
-    took furcation 53 from 0.305 to 0.086, and 53's own ladder then stopped at 0.136
-    (refusing such trials outright left a block of BG0002records at 24/0.5 with 3601
-    inverted cells); on BG0002records furcation 94's recut took furcation 98 from 0.065
-    (valid, under the target) to 16 868 inverted cells, and 98's ladder then stopped at 75."""
+    passes without harm, and then the one harming least: on BraVa BG0019 at the defaults,
+    furcation 50's regularisation took furcation 53 from 0.305 to 0.086, and 53's own
+    ladder then stopped at 0.136 (refusing such trials outright left a block of
+    BG0002records at 24/0.5 with 3601 inverted cells); on BG0002records furcation 94's
+    recut took furcation 98 from 0.065 (valid, under the target) to 16 868 inverted cells,
+    and 98's ladder then stopped at 75; on BG10records furcation 74's first passing rung
+    took 76 from 0.304 to 4 174 inverted cells, another to 0.28, and 76's ladder, started
+    from the first, stopped at 0.002."""
 
     def breaks(k, p):
         before = current(k)
         return (before.passes(target) and not p.passes(target)) or (before.n_bad == 0 and p.n_bad > 0)
 
-    return sum(1 for k, p in trial.items() if k > fid and breaks(k, p))
+    broken = [p.rank() for k, p in trial.items() if k > fid and breaks(k, p)]
+    return Harm(max(broken, default=()), len(broken))
 
 
 def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None,
