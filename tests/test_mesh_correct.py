@@ -134,29 +134,28 @@ def test_a_trial_that_breaks_a_furcation_later_in_the_loop_is_harm(before, after
     assert _harm(trial, 5, 0.3, current.__getitem__).count == harm  # 3 < 5: not counted here
 
 
-def test_the_trial_kept_is_the_one_whose_worst_block_ranks_best():
-    """BraVa BG10records at the defaults: furcation 74's passing regularisation took 76
-    (not corrected yet, 0.304) to 4 174 inverted cells, and 76's own ladder, started from
-    there, stopped at 0.002.  With no trial passing cleanly, the one kept is the one
-    whose worst block (its own or one it breaks) ranks best; a clean pass before any."""
+def test_of_trials_that_pass_but_harm_a_neighbour_the_least_harmful_is_kept():
+    """BraVa BG10records at the defaults: furcation 74's first passing rung took 76 (not
+    corrected yet, 0.304) to 4 174 inverted cells, a later one to 0.28; keeping the first
+    left 76's own ladder at 0.002.  Of passing trials that all harm, the one whose worst
+    harmed block ranks best is kept; a trial harming none is kept before any of them."""
     from vascmesh.mesh.correct import _choose, _harm, _Trial
 
     current = {76: _Block(76, True, 0)}
+    inverting = {74: _Block(74, True, 1), 76: _Block(76, False, 9, n_bad=4174)}
+    lowering = {74: _Block(74, True, 2), 76: _Block(76, False, 3)}
+    sparing = {74: _Block(74, True, 3), 76: _Block(76, True, 1)}
+    failing = {74: _Block(74, False, 0), 76: _Block(76, True, 0)}
 
-    def trial(own_passes, own_rank, neighbour):
-        parts = {74: _Block(74, own_passes, own_rank), 76: _Block(76, *neighbour)}
+    def trial(parts):
         return _Trial(parts[74].rank(), "outlets_recut", {}, None, parts, None, _harm(parts, 74, 0.3, current.__getitem__))
 
-    inverting = trial(True, 1, (False, 9, 4174))  # passes, inverts the neighbour
-    lowering = trial(False, 3, (False, 4))  # under the target, so is the neighbour
-    short = trial(False, 5, (True, 0))  # under the target, the neighbour untouched
-    clean = trial(True, 2, (True, 1))
-    assert inverting.harm.count == lowering.harm.count == 1 and short.harm.count == 0
-    assert inverting.worst == (9,) and lowering.worst == (4,) and short.worst == (5,)
-    assert _choose([inverting, lowering, short], 74, 0.3) is lowering
-    assert _choose([inverting, short], 74, 0.3) is short
-    assert _choose([inverting, lowering, clean], 74, 0.3) is clean
-    assert _choose([inverting], 74, 0.3) is inverting  # judged against the block as it was by the caller
+    first, second, third, fourth = map(trial, (inverting, lowering, sparing, failing))
+    assert first.harm.count == second.harm.count == 1 and first.harm > second.harm
+    assert _choose([first, second], 74, 0.3) is second
+    assert _choose([first, second, third], 74, 0.3) is third
+    assert _choose([fourth, first], 74, 0.3) is first  # one that passes before one that does not
+    assert _choose([fourth], 74, 0.3) is fourth
     assert _choose([], 74, 0.3) is None
 
 

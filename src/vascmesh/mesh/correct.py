@@ -314,11 +314,6 @@ class _Trial(NamedTuple):
         """The furcation's block passes and no neighbour's was taken under the target."""
         return self.parts[fid].passes(target) and not self.harm.count
 
-    @property
-    def worst(self) -> tuple:
-        """The worse rank of the furcation's block and of the blocks it breaks."""
-        return max(self.rank, self.harm.worst)
-
 
 def _correct_furcation(model, fid, part, template, density, parts, corrections, target, current):
     """Try :data:`FURCATION_LADDER` on furcation ``fid``, least correction first; returns the
@@ -380,7 +375,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             if build_in_full(kind, options, edit, own):
                 break
     chosen = _choose(full, fid, target)
-    if chosen is None or chosen.worst >= part.rank():
+    if chosen is None or chosen.rank >= part.rank():
         return model, part, None
     kind, options, edit, trial, own = chosen.kind, chosen.options, chosen.edit, chosen.parts, chosen.own
     new_model = edit.model
@@ -407,15 +402,15 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
 
 def _choose(full, fid, target):
     """The trial kept of those built in full: the first that passes without harming a
-    neighbour, else the one whose worst block -- its own or one it breaks (:class:`Harm`)
-    -- ranks best, fewest broken on a tie (None when there is none).  A trial that passes
-    by inverting a neighbour ranks as that neighbour: on BraVa BG10records at the defaults,
-    furcation 74's passing regularisation took 76 from 0.304 to 4 174 inverted cells, and
-    76's own ladder, started from there, stopped at 0.002."""
+    neighbour, else the passing one that harms its neighbours least (:class:`Harm`), else
+    the best ranked (None when there is none)."""
     clean = [item for item in full if item.clean_pass(fid, target)]
     if clean:
         return clean[0]
-    return min(full, key=lambda item: (item.worst, item.harm.count)) if full else None
+    harming = [item for item in full if item.parts[fid].passes(target)]
+    if harming:
+        return min(harming, key=lambda item: item.harm)
+    return min(full, key=lambda item: item.rank) if full else None
 
 
 def _full_trial(edit, fid, template, density, parts, target, model):
@@ -447,7 +442,9 @@ def _full_trial(edit, fid, template, density, parts, target, model):
 
 class Harm(NamedTuple):
     """What a trial does to the furcations not corrected yet (higher ids): the worst rank
-    among the blocks it breaks (``()`` when none: under any rank) and how many."""
+    among the blocks it breaks (``()`` when none) and how many it breaks.  Ordered so
+    that a trial taking one neighbour a little under the target is preferred to one
+    inverting it."""
 
     worst: tuple
     count: int
@@ -457,12 +454,14 @@ def _harm(trial, fid, target, current) -> Harm:
     """The furcations not corrected yet (higher ids) that ``trial`` would break: a block that
     passed (``current(k)``) and would not, or one without inverted cells that would have
     some.  The ladder goes on past a trial that harms one and keeps it only when no rung
-    passes without harm, and then by the worst block it leaves (:func:`_choose`): on BraVa
-    BG0019 at the defaults, furcation 50's regularisation took furcation 53 from 0.305 to
-    0.086, and 53's own ladder then stopped at 0.136 (refusing such trials outright left a block of
+    passes without harm, and then the one harming least: on BraVa BG0019 at the defaults,
+    furcation 50's regularisation took furcation 53 from 0.305 to 0.086, and 53's own
+    ladder then stopped at 0.136 (refusing such trials outright left a block of
     BG0002records at 24/0.5 with 3601 inverted cells); on BG0002records furcation 94's
     recut took furcation 98 from 0.065 (valid, under the target) to 16 868 inverted cells,
-    and 98's ladder then stopped at 75."""
+    and 98's ladder then stopped at 75; on BG10records furcation 74's first passing rung
+    took 76 from 0.304 to 4 174 inverted cells, another to 0.28, and 76's ladder, started
+    from the first, stopped at 0.002."""
 
     def breaks(k, p):
         before = current(k)
