@@ -287,3 +287,65 @@ def test_recut_outlets_longer_cuts_local_and_continuous(ica):
         recut_outlets(model, 99, 2.0)
     with pytest.raises(EditError, match="> 0"):
         recut_outlets(model, 0, 0.0)
+
+
+def cluster_network(step: float, radius: float = 1.0, spacing: float = 0.4) -> Network:
+    """A parent along +x feeding three furcations ``step`` mm apart along its axis, one
+    daughter leaving sideways at each (+y, -y, +z) and the last going on: one
+    4-furcation when merged."""
+    pos, edges = [], []
+
+    def line(a, b, start=None):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        n = max(int(np.ceil(np.linalg.norm(b - a) / spacing)), 2)
+        first = len(pos)
+        pos.extend(a + u * (b - a) for u in np.linspace(0, 1, n + 1)[0 if start is None else 1:])
+        idx = ([start] if start is not None else []) + list(range(first, len(pos)))
+        edges.extend(zip(idx[:-1], idx[1:]))
+        return idx[-1]
+
+    j0 = line((-20, 0, 0), (0, 0, 0))
+    line((0, 0, 0), (0, 15, 0), start=j0)
+    j1 = line((0, 0, 0), (step, 0, 0), start=j0)
+    line((step, 0, 0), (step, -15, 0), start=j1)
+    j2 = line((step, 0, 0), (2 * step, 0, 0), start=j1)
+    line((2 * step, 0, 0), (2 * step, 0, 15), start=j2)
+    line((2 * step, 0, 0), (2 * step + 15, 0, 0), start=j2)
+    return Network(np.array(pos), np.full(len(pos), radius), np.array(edges))
+
+
+def test_a_merged_4_furcation_is_thinned_apart_and_reported(monkeypatch):
+    """Three furcations 2 radii apart merge into one 4-furcation (every merged 4-furcation
+    of the BraVa corpus meshed at 0.03 or inverted).  The fit thins the cluster's lumen,
+    mildest factor first, until its furcations separate into at most trifurcations; the
+    radius is the factor x the data inside the cluster and the data's far from it, and
+    the correction names the three furcation points."""
+    import importlib
+
+    fit_module = importlib.import_module("vascmesh.model.fit")
+    network = cluster_network(2.0)
+    model = fit(network)
+    assert sorted(len(f.daughters) for f in model.furcations) == [2, 3]
+    (correction,) = model.corrections
+    factor = 1.0 - correction.deviation_radii
+    assert correction.kind == "cluster_thinned" and factor == pytest.approx(0.7)
+    assert correction.deviation_mm == pytest.approx(0.3, abs=0.02)
+    ids = set(correction.point_ids)  # the points whose radius the thinning changed
+    assert {int(p) for p in network.topology().furcations} <= ids and 0 not in ids
+    thinned = np.isin(np.arange(network.n_points), sorted(ids))
+    span = np.linalg.norm(network.positions[thinned] - network.positions[thinned].mean(axis=0), axis=1).max()
+    assert 4.0 < span < 12.0  # the cluster (4 mm long), its cuts and 3 radii of taper
+    assert "one 4-furcation" in correction.message and "mesh as 3-furcation + bifurcation" in correction.message
+    parent = model.vessels[0]
+    assert parent.evaluate(1.0)[0, 3] == pytest.approx(factor, abs=0.02)  # at the cluster
+    assert parent.evaluate(0.0)[0, 3] == pytest.approx(1.0, abs=0.02)  # 20 radii upstream
+    for v in model.vessels:
+        assert v.evaluate(np.linspace(0, 1, 50))[:, 3].min() > 0.69 * 0.99
+    # without the thinning: one 4-furcation, and nothing corrected
+    monkeypatch.setattr(fit_module, "MAX_MERGED_DAUGHTERS", 4)
+    merged = fit(network)
+    assert [len(f.daughters) for f in merged.furcations] == [4] and merged.corrections == []
+    # closer, no factor separates them: left merged, nothing reported
+    monkeypatch.setattr(fit_module, "MAX_MERGED_DAUGHTERS", 3)
+    close = fit(cluster_network(1.0))
+    assert [len(f.daughters) for f in close.furcations] == [4] and close.corrections == []

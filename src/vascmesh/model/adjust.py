@@ -22,19 +22,11 @@ import numpy as np
 
 from vascmesh.errors import EditError
 from vascmesh.model.base import NetworkModel
-from vascmesh.model.fit import edit_record, find_hairpins, own_vessels, rebuild_furcations
+from vascmesh.model.fit import edit_record, find_hairpins, own_vessels, rebuild_furcations, thin_group
 from vascmesh.model.geometry import arc_at_t, curvature, vessel_arc
 
 #: samples per knot span where curvature is measured for the radius bound
 _SAMPLES_PER_SPAN = 16
-
-
-def _greville(vessel) -> np.ndarray:
-    """Greville abscissae (K,) of the vessel's control points (where each one pulls)."""
-    p = vessel.degree
-    t = vessel.knots
-    K = vessel.control_points.shape[0]
-    return np.array([t[k + 1:k + p + 1].mean() for k in range(K)])
 
 
 def bound_vessel_radius(model: NetworkModel, vessel: int, max_curvature_radius: float = 0.8,
@@ -128,27 +120,7 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
     new = model.copy()
     members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
     own_vessels(new, members)
-    worst = 0.0
-    for vid in members:
-        v = new.vessels[vid]
-        s = arc_at_t(v, _greville(v))  # arc length of each control point, mm
-        L = v.length_mm
-        r = v.control_points[:, 3]
-        if vid == group.parent:
-            full = L - float(arc_at_t(v, v.t_end))  # from the inlet cut to the end
-            dist = np.maximum(L - s - full, 0.0)
-        elif vid in group.internal:
-            dist = np.zeros_like(s)
-        else:
-            full = float(arc_at_t(v, v.t_start))  # from the start to the outlet cut
-            dist = np.maximum(s - full, 0.0)
-        ramp = np.clip(1.0 - dist / np.maximum(taper_radii * r, 1e-12), 0.0, 1.0)
-        scale = 1.0 - (1.0 - factor) * ramp
-        P = v.control_points.copy()
-        P[:, 3] = r * scale
-        worst = max(worst, float(np.max(r - P[:, 3])))
-        v.control_points = P
-        v.length_mm = float(vessel_arc(v)[1][-1])
+    worst = thin_group(new.vessels, group, factor, taper_radii)
     # fresh cuts for this furcation (the warm start would keep the thick tubes' cuts)
     _rebuild_afresh(new, furcation, members)
     return edit_record(model, new, f"furcation {furcation}: radius x {factor:g} near the junction"), worst

@@ -21,7 +21,7 @@ from vascmesh.errors import EditError, ModelError
 from vascmesh.model import spline
 from vascmesh.model.base import ModelEdit, NetworkModel, VesselModel
 from vascmesh.model.furcation import CutConflict, Group, build_group, furcation_angles
-from vascmesh.model.geometry import Polyline, arc_at_t, vessel_arc
+from vascmesh.model.geometry import Polyline, arc_at_t, greville, sample_polyline, vessel_arc
 
 DEFAULTS = {
     "penalty_order": 2,
@@ -126,8 +126,10 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
         for b in np.flatnonzero(topo.branch_end == f):
             vessels[int(b)].feeds_furcation = True
     model = NetworkModel(network=network, vessels=vessels, furcations=[], options=opts, warnings=[])
+    mark = len(model.warnings)
     model.groups = _initial_groups(model, topo)
     _build_all_furcations(model)
+    _thin_clusters(model, topo, mark)
     find_hairpins(model)
     _report_lambda_edges(model)
     model.seconds = time.process_time() - start
@@ -313,6 +315,142 @@ def _build_all_furcations(model: NetworkModel) -> None:
         )
     model.furcations = furcations
     model.warnings.extend(warnings)
+
+
+#: a merged furcation with more daughters than this is thinned apart (:func:`_thin_clusters`)
+MAX_MERGED_DAUGHTERS = 3
+#: the lumen factors tried on such a cluster, mildest first
+CLUSTER_FACTORS = (0.85, 0.7, 0.6)
+#: over how many radii past a thinned furcation's cuts the lumen returns to the data
+THIN_TAPER_RADII = 3.0
+
+
+def thin_group(vessels, group: Group, factor: float, taper_radii: float = THIN_TAPER_RADII) -> tuple[float, dict]:
+    """Thin a furcation group's lumen by ``factor``, in place on ``vessels`` (the caller's
+    own copies of the group's members): the parent from its inlet cut to its end, the
+    internal vessels, each daughter from its start to its outlet cut; the factor tapers
+    linearly back to 1 over ``taper_radii`` radii beyond the cuts, on the radius control
+    points (a convex combination: the radius stays positive and smooth, and the pinned
+    start of a daughter keeps its parent's end radius).  Returns the largest radius
+    reduction (mm) and, per vessel, the arc range thinned ``(from, to)`` (mm)."""
+    worst, ranges = 0.0, {}
+    for vid in [group.parent, *group.internal, *(d for d, _ in group.daughters)]:
+        v = vessels[vid]
+        s = arc_at_t(v, greville(v))  # arc length of each control point, mm
+        L = v.length_mm
+        r = v.control_points[:, 3]
+        taper = taper_radii * float(np.median(r))
+        if vid == group.parent:
+            full = L - float(arc_at_t(v, v.t_end))  # from the inlet cut to the end
+            dist = np.maximum(L - s - full, 0.0)
+        elif vid in group.internal:
+            full = L
+            dist = np.zeros_like(s)
+        else:
+            full = float(arc_at_t(v, v.t_start))  # from the start to the outlet cut
+            dist = np.maximum(s - full, 0.0)
+        ramp = np.clip(1.0 - dist / np.maximum(taper_radii * r, 1e-12), 0.0, 1.0)
+        P = v.control_points.copy()
+        P[:, 3] = r * (1.0 - (1.0 - factor) * ramp)
+        worst = max(worst, float(np.max(r - P[:, 3])))
+        reach = min(L, full + (taper if vid not in group.internal else 0.0))
+        ranges[vid] = (L - reach, L) if vid == group.parent else (0.0, reach)
+        v.control_points = P
+        v.length_mm = float(vessel_arc(v)[1][-1])
+    return worst, ranges
+
+
+def _points_in_ranges(model: NetworkModel, topo, ranges: dict) -> np.ndarray:
+    """The network points of the vessels' branches whose nearest point on the vessel lies
+    in its arc range (mm), ``ranges = {vessel: (from, to)}``."""
+    found = [np.zeros(0, dtype=np.int64)]
+    for vid, (lo, hi) in ranges.items():
+        v = model.vessels[vid]
+        if v.branch < 0:
+            continue
+        pts = topo.branch(v.branch)
+        poly, t = sample_polyline(v, 400)
+        _, _, f = poly.nearest(model.network.positions[pts])
+        s = arc_at_t(v, np.interp(f, np.arange(t.size), t))
+        found.append(pts[(s >= lo - 1e-9) & (s <= hi + 1e-9)])
+    return np.unique(np.concatenate(found))
+
+
+def _cluster_points(model: NetworkModel, group: Group) -> set[int]:
+    """The network furcation points a (merged) group holds: its own and those at the ends
+    of its internal vessels."""
+    return {int(group.point), *(int(model.vessels[v].end_point) for v in group.internal)}
+
+
+def _cluster_degree(model: NetworkModel, points: set[int]) -> int:
+    """The most daughters of a group holding one of ``points``."""
+    return max((len(g.daughters) for g in model.groups if _cluster_points(model, g) & points), default=0)
+
+
+def _rebuild_groups(model: NetworkModel, topo, mark: int) -> None:
+    del model.warnings[mark:]
+    model.groups = _initial_groups(model, topo)
+    _build_all_furcations(model)
+
+
+def _thin_clusters(model: NetworkModel, topo, mark: int) -> None:
+    """Thin apart the merged furcations of more than :data:`MAX_MERGED_DAUGHTERS` daughters.
+
+    Furcations so close, for their radii, that the vessels between them cannot hold their
+    cuts are merged into one block; with four daughters or more, leaving over a wide solid
+    angle from one inlet, that block meshes poorly or not at all (every merged 4-furcation
+    of the BraVa corpus: BG05 and BG15 furcation 2 at 0.03, BG09 38, BG17 69, BG18 47
+    inverted; vascpy's one_loop, an 8-furcation, 3 532 inverted cells).  The cluster's
+    lumen is thinned (:func:`thin_group`), mildest of :data:`CLUSTER_FACTORS` first,
+    until its furcations separate into groups of at most :data:`MAX_MERGED_DAUGHTERS`
+    daughters (kept: the factor giving the fewest, else the cluster is left as it was),
+    and each is reported as a ``cluster_thinned`` correction in ``model.corrections``."""
+    from vascmesh.corrections import Correction, point_ids_of
+
+    network = model.network
+    for point in sorted(g.point for g in model.groups if len(g.daughters) > MAX_MERGED_DAUGHTERS):
+        group = next((g for g in model.groups if g.point == point and len(g.daughters) > MAX_MERGED_DAUGHTERS), None)
+        if group is None:  # an earlier cluster's thinning separated it
+            continue
+        points = _cluster_points(model, group)
+        degree = len(group.daughters)
+        members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
+        fitted = {v: model.vessels[v] for v in members}  # carrying the merged build's cuts
+
+        def thin(factor):
+            for v in members:
+                model.vessels[v] = copy.copy(fitted[v]) if factor is not None else fitted[v]
+            thinned = thin_group(model.vessels, group, factor) if factor is not None else None
+            _rebuild_groups(model, topo, mark)
+            return _cluster_degree(model, points), thinned
+
+        best = (degree, None, None)
+        for factor in CLUSTER_FACTORS:
+            got, thinned = thin(factor)
+            if got < best[0]:
+                best = (got, factor, thinned)
+            if got <= MAX_MERGED_DAUGHTERS:
+                break
+        got, chosen, thinned = best
+        if chosen != factor:  # the state is the last factor tried
+            thin(chosen)
+        if chosen is None:
+            continue
+        worst_mm, ranges = thinned
+        touched = _points_in_ranges(model, topo, ranges) if network is not None else np.zeros(0, dtype=np.int64)
+        where = network.describe_points(sorted(points)) if network is not None else f"points {sorted(points)}"
+        degrees = sorted((len(g.daughters) for g in model.groups if _cluster_points(model, g) & points), reverse=True)
+        model.corrections.append(Correction(
+            kind="cluster_thinned", stage="model",
+            point_ids=point_ids_of(network, touched) if network is not None else tuple(sorted(points)),
+            deviation_mm=worst_mm, deviation_radii=1.0 - chosen,
+            length_mm=float(sum(hi - lo for lo, hi in ranges.values())),
+            location=tuple(model.vessels[group.parent].evaluate(1.0)[0, :3].tolist()),
+            message=(f"furcations at {where} lie too close for their radii to be cut apart (one {degree}-furcation, "
+                     f"which does not mesh well): their lumen is thinned to {chosen:g} x there, back to the data's "
+                     f"radius over {THIN_TAPER_RADII:g} radii, so they mesh as "
+                     f"{' + '.join(f'{n}-furcation' if n > 2 else 'bifurcation' for n in degrees)} "
+                     "(edit the radii there, or --max-correction R to refuse)")))
 
 
 def own_vessels(model: NetworkModel, vessel_ids) -> None:

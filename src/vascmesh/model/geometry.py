@@ -19,6 +19,14 @@ def arc_table(curve, a: float = 0.0, b: float = 1.0, n: int = ARC_SAMPLES):
     return t, s
 
 
+def greville(vessel) -> np.ndarray:
+    """Greville abscissae (K,) of the vessel's control points (where each one pulls)."""
+    p = vessel.degree
+    t = vessel.knots
+    K = vessel.control_points.shape[0]
+    return np.array([t[k + 1:k + p + 1].mean() for k in range(K)])
+
+
 def vessel_arc(vessel):
     """Cached arc-length table of a vessel (rebuilt when its control points change)."""
     cache = vessel._arc_cache
