@@ -349,3 +349,23 @@ def test_a_merged_4_furcation_is_thinned_apart_and_reported(monkeypatch):
     monkeypatch.setattr(fit_module, "MAX_MERGED_DAUGHTERS", 3)
     close = fit(cluster_network(1.0))
     assert [len(f.daughters) for f in close.furcations] == [4] and close.corrections == []
+
+
+def test_the_thinning_is_reported_by_the_mesh_and_refused_when_strict():
+    """``pipeline.mesh`` lists the fit's ``cluster_thinned`` first, the mesh it makes has no
+    inverted cell, ``--strict`` refuses with the same list, and a bound above the
+    thinning's 0.3 radii lets it through."""
+    from vascmesh import pipeline
+    from vascmesh.corrections import CorrectionRefused, enforce
+
+    model = fit(cluster_network(2.0))
+    result = pipeline.mesh(model, nodes=16, density=0.5, workers=1)
+    kinds = [c.kind for c in result.corrections]
+    assert kinds[0] == "cluster_thinned" and result.quality.n_nonpositive == 0
+    with pytest.raises(CorrectionRefused) as refused:
+        pipeline.mesh(model, nodes=16, density=0.5, strict=True, workers=1)
+    assert [c.kind for c in refused.value.corrections] == kinds
+    with pytest.raises(CorrectionRefused) as bounded:
+        enforce(result.corrections, max_correction=0.2)
+    assert "cluster_thinned" in [c.kind for c in bounded.value.corrections]
+    enforce([c for c in result.corrections if c.kind == "cluster_thinned"], max_correction=0.35)

@@ -408,6 +408,7 @@ def _thin_clusters(model: NetworkModel, topo, mark: int) -> None:
     from vascmesh.corrections import Correction, point_ids_of
 
     network = model.network
+    thinned_apart = []
     for point in sorted(g.point for g in model.groups if len(g.daughters) > MAX_MERGED_DAUGHTERS):
         group = next((g for g in model.groups if g.point == point and len(g.daughters) > MAX_MERGED_DAUGHTERS), None)
         if group is None:  # an earlier cluster's thinning separated it
@@ -451,6 +452,8 @@ def _thin_clusters(model: NetworkModel, topo, mark: int) -> None:
                      f"radius over {THIN_TAPER_RADII:g} radii, so they mesh as "
                      f"{' + '.join(f'{n}-furcation' if n > 2 else 'bifurcation' for n in degrees)} "
                      "(edit the radii there, or --max-correction R to refuse)")))
+        thinned_apart.append(model.corrections[-1].message)
+    model.warnings.extend(thinned_apart)  # after every rebuild (each drops the warnings past ``mark``)
 
 
 def own_vessels(model: NetworkModel, vessel_ids) -> None:
