@@ -314,58 +314,75 @@ def cluster_network(step: float, radius: float = 1.0, spacing: float = 0.4) -> N
     return Network(np.array(pos), np.full(len(pos), radius), np.array(edges))
 
 
-def test_a_merged_4_furcation_is_thinned_apart_and_reported(monkeypatch):
-    """Three furcations 2 radii apart merge into one 4-furcation (every merged 4-furcation
-    of the BraVa corpus meshed at 0.03 or inverted).  The fit thins the cluster's lumen,
+def test_a_merged_4_furcation_is_thinned_apart_and_reported():
+    """Three furcations 2 radii apart merge into one 4-furcation (most merged 4-furcations
+    of the BraVa corpus mesh inverted).  ``thin_clusters`` thins the cluster's lumen,
     mildest factor first, until its furcations separate into at most trifurcations; the
-    radius is the factor x the data inside the cluster and the data's far from it, and
-    the correction names the three furcation points."""
-    import importlib
+    radius is the factor x the data inside the cluster and the data's far from it, the
+    correction names the points it changed, and the model it was given is untouched."""
+    from vascmesh.model.fit import clusters, holding, thin_clusters
 
-    fit_module = importlib.import_module("vascmesh.model.fit")
     network = cluster_network(2.0)
-    model = fit(network)
+    merged = fit(network)
+    assert [len(f.daughters) for f in merged.furcations] == [4] and clusters(merged) == [int(merged.groups[0].point)]
+    radii_before = [v.control_points[:, 3].copy() for v in merged.vessels]
+    model, made = thin_clusters(merged, clusters(merged))
     assert sorted(len(f.daughters) for f in model.furcations) == [2, 3]
-    (correction,) = model.corrections
+    (correction, cluster), = made
+    assert cluster == {int(p) for p in network.topology().furcations} and holding(model, cluster) == [0, 1]
     factor = 1.0 - correction.deviation_radii
     assert correction.kind == "cluster_thinned" and factor == pytest.approx(0.7)
     assert correction.deviation_mm == pytest.approx(0.3, abs=0.02)
     ids = set(correction.point_ids)  # the points whose radius the thinning changed
-    assert {int(p) for p in network.topology().furcations} <= ids and 0 not in ids
+    assert cluster <= ids and 0 not in ids
     thinned = np.isin(np.arange(network.n_points), sorted(ids))
     span = np.linalg.norm(network.positions[thinned] - network.positions[thinned].mean(axis=0), axis=1).max()
     assert 4.0 < span < 12.0  # the cluster (4 mm long), its cuts and 3 radii of taper
     assert "one 4-furcation" in correction.message and "mesh as 3-furcation + bifurcation" in correction.message
+    assert correction.message in model.warnings
     parent = model.vessels[0]
     assert parent.evaluate(1.0)[0, 3] == pytest.approx(factor, abs=0.02)  # at the cluster
     assert parent.evaluate(0.0)[0, 3] == pytest.approx(1.0, abs=0.02)  # 20 radii upstream
     for v in model.vessels:
         assert v.evaluate(np.linspace(0, 1, 50))[:, 3].min() > 0.69 * 0.99
-    # without the thinning: one 4-furcation, and nothing corrected
-    monkeypatch.setattr(fit_module, "MAX_MERGED_DAUGHTERS", 4)
-    merged = fit(network)
-    assert [len(f.daughters) for f in merged.furcations] == [4] and merged.corrections == []
+    # the fitted model is untouched
+    assert [len(f.daughters) for f in merged.furcations] == [4]
+    assert all(np.array_equal(v.control_points[:, 3], r) for v, r in zip(merged.vessels, radii_before))
+    assert all(v.t_start == 0.0 or v.upstream_furcation == 0 for v in merged.vessels)
     # closer, no factor separates them: left merged, nothing reported
-    monkeypatch.setattr(fit_module, "MAX_MERGED_DAUGHTERS", 3)
     close = fit(cluster_network(1.0))
-    assert [len(f.daughters) for f in close.furcations] == [4] and close.corrections == []
+    same, made = thin_clusters(close, clusters(close))
+    assert [len(f.daughters) for f in same.furcations] == [4] and made == []
 
 
-def test_the_thinning_is_reported_by_the_mesh_and_refused_when_strict():
-    """``pipeline.mesh`` lists the fit's ``cluster_thinned`` first, the mesh it makes has no
-    inverted cell, ``--strict`` refuses with the same list, and a bound above the
-    thinning's 0.3 radii lets it through."""
-    from vascmesh import pipeline
+def test_the_mesher_thins_a_cluster_apart_only_where_its_blocks_mesh_better(shared_data):
+    """``correct`` keeps a merged 4-furcation whose block is valid and better than its
+    furcations apart (the synthetic cluster: 0.27 merged, 13 inverted cells apart at 16
+    nodes), and thins apart one that meshes worse merged: vascpy's one_loop, an
+    8-furcation (4 933 inverted cells merged at the defaults, its worst block apart
+    1 692; at 16 nodes as well).  ``--strict`` refuses the correction, a bound of 0.35
+    radii lets it by."""
     from vascmesh.corrections import CorrectionRefused, enforce
+    from vascmesh.mesh.correct import _thin_apart
+    from vascmesh.mesh.parts import MeshOptions, build_furcation
+    from vascmesh.model.fit import clusters, holding
 
-    model = fit(cluster_network(2.0))
-    result = pipeline.mesh(model, nodes=16, density=0.5, workers=1)
-    kinds = [c.kind for c in result.corrections]
-    assert kinds[0] == "cluster_thinned" and result.quality.n_nonpositive == 0
+    options = MeshOptions(16, 0.5)
+    merged = fit(cluster_network(2.0))
+    kept, made = _thin_apart(merged, options.template, options.density)
+    assert kept is merged and made == []
+    loop = fit(vio.read(data_file(shared_data, "centerlines/graphs/one_loop.vtk")))
+    (point,) = clusters(loop)
+    thinned, made = _thin_apart(loop, options.template, options.density)
+    assert [c.kind for c in made] == ["cluster_thinned"] and clusters(thinned) == []
+    assert max(len(f.daughters) for f in thinned.furcations) == 3 and max(len(f.daughters) for f in loop.furcations) == 8
+
+    def worst(model, fids):
+        return max(build_furcation(k, model.furcations[k], options.template, options.density).n_bad for k in fids)
+
+    cluster = {point, *(int(loop.vessels[v].end_point) for v in loop.groups[holding(loop, {point})[0]].internal)}
+    assert worst(thinned, holding(thinned, cluster)) < worst(loop, holding(loop, cluster))
     with pytest.raises(CorrectionRefused) as refused:
-        pipeline.mesh(model, nodes=16, density=0.5, strict=True, workers=1)
-    assert [c.kind for c in refused.value.corrections] == kinds
-    with pytest.raises(CorrectionRefused) as bounded:
-        enforce(result.corrections, max_correction=0.2)
-    assert "cluster_thinned" in [c.kind for c in bounded.value.corrections]
-    enforce([c for c in result.corrections if c.kind == "cluster_thinned"], max_correction=0.35)
+        enforce(made, strict=True)
+    assert refused.value.corrections == made
+    enforce(made, max_correction=0.35)

@@ -34,7 +34,7 @@ from vascmesh.corrections import Correction, point_ids_of
 from vascmesh.errors import EditError, MeshError, ModelError
 from vascmesh.mesh.parts import TARGET_QUALITY, MeshOptions, build_furcation, is_swept
 from vascmesh.model.adjust import bound_vessel_radius, regularize_furcation, scale_furcation_radius, turn_daughters
-from vascmesh.model.fit import adjust_cuts
+from vascmesh.model.fit import adjust_cuts, clusters, holding, thin_clusters
 from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline
 from vascmesh.parallel import build_furcations, resolve_workers
 
@@ -471,6 +471,33 @@ def _harm(trial, fid, target, current) -> Harm:
     return Harm(max(broken, default=()), len(broken))
 
 
+def _thin_apart(model, template, density) -> tuple[object, list[Correction]]:
+    """Thin apart the merged furcations of more than 3 daughters whose blocks mesh worse
+    merged (:func:`vascmesh.model.fit.thin_clusters`): each cluster is thinned alone, and
+    kept thinned when the worst of its new blocks ranks better than the merged block (all
+    built without correction).  On BraVa the merged 4-furcations of BG09, BG17 and BG18
+    are inverted and mesh apart; those of BG0002.CNG (0.302) and BG15 (0.037) are valid
+    merged and worse apart (0.031; 37 inverted cells).  Returns the model and the
+    ``cluster_thinned`` corrections."""
+    if model.network is None or not clusters(model):
+        return model, []
+    keep = []
+    for point in clusters(model):
+        trial, made = thin_clusters(model, [point])
+        if not made:
+            continue
+        merged = [build_furcation(k, model.furcations[k], template, density) for k in holding(model, made[0][1])]
+        if all(part.passes(TARGET) for part in merged):
+            continue
+        apart = [build_furcation(k, trial.furcations[k], template, density) for k in holding(trial, made[0][1])]
+        if max(part.rank() for part in apart) < max(part.rank() for part in merged):
+            keep.append(point)
+    if not keep:
+        return model, []
+    thinned, made = thin_clusters(model, keep)
+    return thinned, [c for c, _ in made]
+
+
 def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None,
             workers: int | None = 1) -> Corrected:
     """Correct a fitted model where it cannot be meshed as it is.
@@ -492,9 +519,10 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
     options = options or MeshOptions()
     report = progress or (lambda stage, fraction: None)
     start = time.process_time()
-    corrections = _hairpins(model)
-    model = _bound_vessels(model, corrections, report)
     template = options.template
+    model, corrections = _thin_apart(model, template, options.density)
+    corrections += _hairpins(model)
+    model = _bound_vessels(model, corrections, report)
     parts: dict = {}
     n = len(model.furcations)
     # --- workers (issue 15): with several workers the blocks of the model as it stands are

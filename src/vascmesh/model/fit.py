@@ -126,10 +126,8 @@ def fit(network, lambda_s: float | None = None, lambda_r: float | None = None, *
         for b in np.flatnonzero(topo.branch_end == f):
             vessels[int(b)].feeds_furcation = True
     model = NetworkModel(network=network, vessels=vessels, furcations=[], options=opts, warnings=[])
-    mark = len(model.warnings)
     model.groups = _initial_groups(model, topo)
     _build_all_furcations(model)
-    _thin_clusters(model, topo, mark)
     find_hairpins(model)
     _report_lambda_edges(model)
     model.seconds = time.process_time() - start
@@ -317,7 +315,7 @@ def _build_all_furcations(model: NetworkModel) -> None:
     model.warnings.extend(warnings)
 
 
-#: a merged furcation with more daughters than this is thinned apart (:func:`_thin_clusters`)
+#: a merged furcation with more daughters than this is thinned apart (:func:`thin_clusters`)
 MAX_MERGED_DAUGHTERS = 3
 #: the lumen factors tried on such a cluster, mildest first
 CLUSTER_FACTORS = (0.85, 0.7, 0.6)
@@ -382,78 +380,122 @@ def _cluster_points(model: NetworkModel, group: Group) -> set[int]:
     return {int(group.point), *(int(model.vessels[v].end_point) for v in group.internal)}
 
 
-def _cluster_degree(model: NetworkModel, points: set[int]) -> int:
-    """The most daughters of a group holding one of ``points``."""
-    return max((len(g.daughters) for g in model.groups if _cluster_points(model, g) & points), default=0)
+def _cluster_shape(model: NetworkModel, points: set[int]) -> tuple[int, float]:
+    """The most daughters of a group holding one of ``points``, and the largest curvature x
+    radius of those groups' tubes."""
+    from vascmesh.model.geometry import curvature
+
+    t = np.linspace(0.0, 1.0, 200)
+    degree, kr = 0, 0.0
+    for g, f in zip(model.groups, model.furcations):
+        if _cluster_points(model, g) & points:
+            degree = max(degree, len(g.daughters))
+            kr = max([kr] + [float((curvature(tube, t) * tube.evaluate(t)[:, 3]).max()) for tube in f.tubes])
+    return degree, kr
 
 
-def _rebuild_groups(model: NetworkModel, topo, mark: int) -> None:
-    del model.warnings[mark:]
+def _rebuild_groups(model: NetworkModel, topo, warnings: list[str]) -> None:
+    """Group and build every furcation of ``model`` afresh (merging where needed) and find
+    its hairpins; its warnings are ``warnings`` and the new ones of the grouping."""
+    model.warnings = []
     model.groups = _initial_groups(model, topo)
     _build_all_furcations(model)
+    find_hairpins(model)
+    model.warnings = list(warnings) + [w for w in model.warnings if w not in warnings]
 
 
-def _thin_clusters(model: NetworkModel, topo, mark: int) -> None:
-    """Thin apart the merged furcations of more than :data:`MAX_MERGED_DAUGHTERS` daughters.
+def clusters(model: NetworkModel) -> list[int]:
+    """The network points of the merged furcations of more than :data:`MAX_MERGED_DAUGHTERS`
+    daughters (the candidates of :func:`thin_clusters`)."""
+    return sorted(int(g.point) for g in model.groups if len(g.daughters) > MAX_MERGED_DAUGHTERS)
+
+
+def thin_clusters(model: NetworkModel, points) -> tuple[NetworkModel, list]:
+    """Thin apart the merged furcations at ``points`` (see :func:`clusters`).
 
     Furcations so close, for their radii, that the vessels between them cannot hold their
     cuts are merged into one block; with four daughters or more, leaving over a wide solid
-    angle from one inlet, that block meshes poorly or not at all (every merged 4-furcation
-    of the BraVa corpus: BG05 and BG15 furcation 2 at 0.03, BG09 38, BG17 69, BG18 47
-    inverted; vascpy's one_loop, an 8-furcation, 3 532 inverted cells).  The cluster's
-    lumen is thinned (:func:`thin_group`), mildest of :data:`CLUSTER_FACTORS` first,
-    until its furcations separate into groups of at most :data:`MAX_MERGED_DAUGHTERS`
-    daughters (kept: the factor giving the fewest, else the cluster is left as it was),
-    and each is reported as a ``cluster_thinned`` correction in ``model.corrections``."""
+    angle from one inlet, that block often meshes poorly or not at all (BraVa BG05 at
+    0.03, BG09, BG17, BG18 inverted; vascpy's one_loop, an 8-furcation, 3 532 inverted
+    cells), though not always (BG0002.CNG, BG15: valid merged, worse apart).  Each
+    cluster's lumen is thinned (:func:`thin_group`), mildest of :data:`CLUSTER_FACTORS`
+    first, until its furcations separate into groups of at most
+    :data:`MAX_MERGED_DAUGHTERS` daughters whose tubes bend no tighter than the merged
+    block's (or than curvature x radius 1), else at the first factor that separates
+    them; a cluster no factor separates is left as it was.
+
+    Returns
+    -------
+    (the new model -- its own copy of every vessel, furcations grouped and built afresh --,
+    [(Correction ``cluster_thinned``, the network furcation points of the cluster)]).
+    ``model`` is left untouched.
+    """
     from vascmesh.corrections import Correction, point_ids_of
 
     network = model.network
-    thinned_apart = []
-    for point in sorted(g.point for g in model.groups if len(g.daughters) > MAX_MERGED_DAUGHTERS):
-        group = next((g for g in model.groups if g.point == point and len(g.daughters) > MAX_MERGED_DAUGHTERS), None)
-        if group is None:  # an earlier cluster's thinning separated it
+    topo = network.topology()
+    new = model.copy()
+    new.vessels = [copy.copy(v) for v in model.vessels]
+    made = []
+    for point in sorted(int(p) for p in points):
+        group = next((g for g in new.groups if g.point == point and len(g.daughters) > MAX_MERGED_DAUGHTERS), None)
+        if group is None:  # an earlier cluster's thinning separated it, or no such cluster
             continue
-        points = _cluster_points(model, group)
-        degree = len(group.daughters)
+        cluster = _cluster_points(new, group)
+        degree, merged_kr = _cluster_shape(new, cluster)
         members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
-        fitted = {v: model.vessels[v] for v in members}  # carrying the merged build's cuts
+        fitted = {v: new.vessels[v] for v in members}  # carrying the merged build's cuts
 
         def thin(factor):
             for v in members:
-                model.vessels[v] = copy.copy(fitted[v]) if factor is not None else fitted[v]
-            thinned = thin_group(model.vessels, group, factor) if factor is not None else None
-            _rebuild_groups(model, topo, mark)
-            return _cluster_degree(model, points), thinned
+                new.vessels[v] = copy.copy(fitted[v]) if factor is not None else fitted[v]
+            thinned = thin_group(new.vessels, group, factor) if factor is not None else None
+            _rebuild_groups(new, topo, model.warnings)
+            return _cluster_shape(new, cluster), thinned
 
-        best = (degree, None, None)
+        # separated, preferably with no tube bending tighter than the merged block's (or
+        # than a swept tube folds at): BraVa BG15 at 0.85 splits its 4-furcation into
+        # bifurcations, one with a daughter at 98 degrees whose tube bends to 1.93 (342
+        # inverted cells), at 0.7 to 0.97; BG17 bends to 2.1-4.7 at every factor, and its
+        # bifurcations still mesh where the merged block did not
+        separated = {}
+        chosen = None
         for factor in CLUSTER_FACTORS:
-            got, thinned = thin(factor)
-            if got < best[0]:
-                best = (got, factor, thinned)
+            (got, kr), thinned = thin(factor)
             if got <= MAX_MERGED_DAUGHTERS:
-                break
-        got, chosen, thinned = best
-        if chosen != factor:  # the state is the last factor tried
+                separated[factor] = thinned
+                if kr <= max(merged_kr, 1.0):
+                    chosen = factor
+                    break
+        if chosen is None and separated:
+            chosen = next(iter(separated))
             thin(chosen)
         if chosen is None:
+            thin(None)
             continue
-        worst_mm, ranges = thinned
-        touched = _points_in_ranges(model, topo, ranges) if network is not None else np.zeros(0, dtype=np.int64)
-        where = network.describe_points(sorted(points)) if network is not None else f"points {sorted(points)}"
-        degrees = sorted((len(g.daughters) for g in model.groups if _cluster_points(model, g) & points), reverse=True)
-        model.corrections.append(Correction(
-            kind="cluster_thinned", stage="model",
-            point_ids=point_ids_of(network, touched) if network is not None else tuple(sorted(points)),
+        worst_mm, ranges = separated[chosen]
+        touched = _points_in_ranges(new, topo, ranges)
+        where = network.describe_points(sorted(cluster))
+        degrees = sorted((len(g.daughters) for g in new.groups if _cluster_points(new, g) & cluster), reverse=True)
+        made.append((Correction(
+            kind="cluster_thinned", stage="model", point_ids=point_ids_of(network, touched),
             deviation_mm=worst_mm, deviation_radii=1.0 - chosen,
             length_mm=float(sum(hi - lo for lo, hi in ranges.values())),
-            location=tuple(model.vessels[group.parent].evaluate(1.0)[0, :3].tolist()),
+            location=tuple(new.vessels[group.parent].evaluate(1.0)[0, :3].tolist()),
             message=(f"furcations at {where} lie too close for their radii to be cut apart (one {degree}-furcation, "
                      f"which does not mesh well): their lumen is thinned to {chosen:g} x there, back to the data's "
                      f"radius over {THIN_TAPER_RADII:g} radii, so they mesh as "
                      f"{' + '.join(f'{n}-furcation' if n > 2 else 'bifurcation' for n in degrees)} "
-                     "(edit the radii there, or --max-correction R to refuse)")))
-        thinned_apart.append(model.corrections[-1].message)
-    model.warnings.extend(thinned_apart)  # after every rebuild (each drops the warnings past ``mark``)
+                     "(edit the radii there, or --max-correction R to refuse)")), cluster))
+    new.warnings.extend(c.message for c, _ in made)
+    return new, made
+
+
+def holding(model: NetworkModel, cluster) -> list[int]:
+    """The ids of ``model``'s furcations that hold one of the network furcation points
+    ``cluster`` (as :func:`thin_clusters` returns them)."""
+    cluster = set(int(p) for p in cluster)
+    return [fid for fid, g in enumerate(model.groups) if _cluster_points(model, g) & cluster]
 
 
 def own_vessels(model: NetworkModel, vessel_ids) -> None:
