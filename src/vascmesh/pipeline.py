@@ -221,7 +221,7 @@ def mesh(model, nodes: int = 48, density: float = 0.25, layers=(0.2, 0.4, 0.4), 
         corrected = correct(model, options, progress=progress, workers=workers)
     seconds["corrections"] = cpu_seconds() - t0
     corrections: list[Correction] = list(model.network.corrections) if model.network is not None else []
-    corrections += list(model.corrections) + corrected.corrections  # the fit's, then the mesher's
+    corrections += corrected.corrections
     enforce(corrections, strict=strict, max_correction=max_correction)
     meshed = corrected.model
     if extensions:

@@ -5,6 +5,8 @@ than the lumen, a daughter leaving backwards, two daughters that stay fused for 
 radii, a thin parent feeding thick daughters.  :func:`correct` finds them part by part
 and changes the model there only, least first:
 
+0. a merged furcation of four daughters or more whose block meshes worse than its
+   furcations apart: its lumen thinned until they separate (:func:`_thin_apart`);
 1. the data the fit had to leave (the hairpins of :attr:`NetworkModel.hairpins`): reported;
 2. a vessel whose centerline bends tighter than its lumen (curvature x radius over
    :data:`VESSEL_MAX_KR`): its radius lowered there (:func:`vascmesh.model.adjust.bound_vessel_radius`);
