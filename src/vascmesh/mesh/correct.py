@@ -483,7 +483,7 @@ def _thin_apart(model, template, density) -> tuple[object, list[Correction]]:
     ``cluster_thinned`` corrections."""
     if model.network is None or not clusters(model):
         return model, []
-    keep = []
+    keep = {}
     for point in clusters(model):
         trial, made = thin_clusters(model, [point])
         if not made:
@@ -493,10 +493,13 @@ def _thin_apart(model, template, density) -> tuple[object, list[Correction]]:
             continue
         apart = [build_furcation(k, trial.furcations[k], template, density) for k in holding(trial, made[0][1])]
         if max(part.rank() for part in apart) < max(part.rank() for part in merged):
-            keep.append(point)
-    if not keep:
+            keep[point] = (trial, made)
+    if len(keep) > 1:
+        thinned, made = thin_clusters(model, sorted(keep))
+    elif keep:
+        (thinned, made), = keep.values()
+    else:
         return model, []
-    thinned, made = thin_clusters(model, keep)
     return thinned, [c for c, _ in made]
 
 
