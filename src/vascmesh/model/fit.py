@@ -478,7 +478,7 @@ def thin_clusters(model: NetworkModel, points) -> tuple[NetworkModel, list]:
         where = network.describe_points(sorted(cluster))
         degrees = sorted((len(g.daughters) for g in new.groups if _cluster_points(new, g) & cluster), reverse=True)
         made.append((Correction(
-            kind="cluster_thinned", stage="model", point_ids=point_ids_of(network, touched),
+            kind="cluster_thinned", stage="model", point_ids=point_ids_of(network, touched, limit=touched.size),
             deviation_mm=worst_mm, deviation_radii=1.0 - chosen,
             length_mm=float(sum(hi - lo for lo, hi in ranges.values())),
             location=tuple(new.vessels[group.parent].evaluate(1.0)[0, :3].tolist()),
