@@ -57,6 +57,10 @@ FURCATION_LADDER = (
     ("junction_regularized", {"spread_deg": 25.0, "max_turn_deg": 30.0, "reach_radii": 4.0,
                               "outlet_cut_radii": 3.0}),
     ("outlets_recut", {"outlet_cut_radii": 5.0}),
+    # wider Ys: BraVa BG11 furcation 59 passes at 35 deg (0.342, skewness 3.79) where 25-30
+    # reach 0.31-0.33 at skewness 4.4-4.7; BG0002records 17: 0.168 at 30, 0.252 at 40
+    ("junction_regularized", {"spread_deg": 35.0, "max_turn_deg": 40.0, "reach_radii": 3.0}),
+    ("junction_regularized", {"spread_deg": 40.0, "max_turn_deg": 40.0, "reach_radii": 3.0}),
     ("radius_scaled", {"factor": 0.85}),
     ("radius_scaled", {"factor": 0.7, "outlet_cut_radii": 4.0}),
 )
