@@ -135,10 +135,10 @@ def test_a_trial_that_breaks_a_furcation_later_in_the_loop_is_harm(before, after
 
 
 def test_of_trials_that_pass_but_harm_a_neighbour_the_least_harmful_is_kept():
-    """BraVa BG10records at the defaults: furcation 74's first passing rung took 76 (not
-    corrected yet, 0.304) to 4 174 inverted cells, a later one to 0.28; keeping the first
-    left 76's own ladder at 0.002.  Of passing trials that all harm, the one whose worst
-    harmed block ranks best is kept; a trial harming none is kept before any of them."""
+    """Of passing trials that all harm a neighbour not corrected yet, the one whose worst
+    harmed block ranks best is kept (it was the first: on BraVa BG06records at the
+    defaults the least harmful one raised the lowest block from 0.055 to 0.152); a trial
+    harming none is kept before any of them, one that passes before one that does not."""
     from vascmesh.mesh.correct import _choose, _harm, _Trial
 
     current = {76: _Block(76, True, 0)}

@@ -465,9 +465,8 @@ def _harm(trial, fid, target, current) -> Harm:
     ladder then stopped at 0.136 (refusing such trials outright left a block of
     BG0002records at 24/0.5 with 3601 inverted cells); on BG0002records furcation 94's
     recut took furcation 98 from 0.065 (valid, under the target) to 16 868 inverted cells,
-    and 98's ladder then stopped at 75; on BG10records furcation 74's first passing rung
-    took 76 from 0.304 to 4 174 inverted cells, another to 0.28, and 76's ladder, started
-    from the first, stopped at 0.002."""
+    and 98's ladder then stopped at 75.  Keeping the least harmful passing trial rather
+    than the first raised BG06records' lowest block from 0.055 to 0.152."""
 
     def breaks(k, p):
         before = current(k)
@@ -481,10 +480,12 @@ def _thin_apart(model, template, density) -> tuple[object, list[Correction]]:
     """Thin apart the merged furcations of more than 3 daughters whose blocks mesh worse
     merged (:func:`vascmesh.model.fit.thin_clusters`): each cluster is thinned alone, and
     kept thinned when the worst of its new blocks ranks better than the merged block (all
-    built without correction).  On BraVa the merged 4-furcations of BG09, BG17 and BG18
-    are inverted and mesh apart; those of BG0002.CNG (0.302) and BG15 (0.037) are valid
-    merged and worse apart (0.031; 37 inverted cells).  Returns the model and the
-    ``cluster_thinned`` corrections."""
+    built without correction).  On BraVa the merged 4-furcations of BG05, BG09, BG17 and
+    BG18 have 908-2 703 inverted cells merged and 0-971 in their worst block apart, and
+    the ladder then makes them all valid; those of BG0002.CNG and BG15 have 344 and 243
+    merged, 431 and 357 apart, and the ladder makes them valid merged (0.302, 0.037)
+    where apart it left them worse (0.031 with face tets; 37 inverted cells).  Returns
+    the model and the ``cluster_thinned`` corrections."""
     if model.network is None or not clusters(model):
         return model, []
     keep = {}

@@ -6,7 +6,9 @@ centerline connected.  C1 continuity of the lumen is made at the cuts, where the
 meet the furcation tubes (see :mod:`vascmesh.model.furcation`): each tube is a Hermite
 curve carrying the vessels' tangents, so the daughter's own tangent at the furcation
 point stays free to follow its data.  Then each furcation is modelled upstream first
-(:mod:`vascmesh.model.furcation`); furcations too close to be cut apart are merged.
+(:mod:`vascmesh.model.furcation`); furcations too close to be cut apart are merged, and
+:func:`thin_clusters` thins a merged group of four daughters or more apart (the mesher
+decides where, :mod:`vascmesh.mesh.correct`).
 """
 
 from __future__ import annotations
@@ -433,6 +435,8 @@ def thin_clusters(model: NetworkModel, points) -> tuple[NetworkModel, list]:
     from vascmesh.corrections import Correction, point_ids_of
 
     network = model.network
+    if network is None:
+        raise ModelError("thin_clusters needs the network the model was fitted to (model.network is None)")
     topo = network.topology()
     new = model.copy()
     new.vessels = [copy.copy(v) for v in model.vessels]
