@@ -369,19 +369,23 @@ def test_the_mesher_thins_a_cluster_apart_only_where_its_blocks_mesh_better(shar
 
     options = MeshOptions(16, 0.5)
     merged = fit(cluster_network(2.0))
-    kept, made = _thin_apart(merged, options.template, options.density)
+    kept, made, built = _thin_apart(merged, options.template, options.density)
     assert kept is merged and made == []
+    assert list(built) == [0] and built[0][0] is merged.furcations[0]  # the merged block, for correct to reuse
     loop = fit(vio.read(data_file(shared_data, "centerlines/graphs/one_loop.vtk")))
     (point,) = clusters(loop)
-    thinned, made = _thin_apart(loop, options.template, options.density)
+    thinned, made, built = _thin_apart(loop, options.template, options.density)
     assert [c.kind for c in made] == ["cluster_thinned"] and clusters(thinned) == []
     assert max(len(f.daughters) for f in thinned.furcations) == 3 and max(len(f.daughters) for f in loop.furcations) == 8
-
-    def worst(model, fids):
-        return max(build_furcation(k, model.furcations[k], options.template, options.density).n_bad for k in fids)
-
     cluster = {point, *(int(loop.vessels[v].end_point) for v in loop.groups[holding(loop, {point})[0]].internal)}
-    assert worst(thinned, holding(thinned, cluster)) < worst(loop, holding(loop, cluster))
+    # the blocks returned are those of the thinned model's cluster, as a build gives them
+    assert sorted(built) == holding(thinned, cluster)
+    assert all(furcation is thinned.furcations[k] for k, (furcation, _) in built.items())
+    k = holding(thinned, cluster)[0]
+    assert built[k][1].n_bad == build_furcation(k, thinned.furcations[k], options.template, options.density).n_bad
+    merged_worst = max(build_furcation(j, loop.furcations[j], options.template, options.density).n_bad
+                       for j in holding(loop, cluster))
+    assert max(part.n_bad for _, part in built.values()) < merged_worst
     with pytest.raises(CorrectionRefused) as refused:
         enforce(made, strict=True)
     assert refused.value.corrections == made

@@ -476,7 +476,7 @@ def _harm(trial, fid, target, current) -> Harm:
     return Harm(max(broken, default=()), len(broken))
 
 
-def _thin_apart(model, template, density) -> tuple[object, list[Correction]]:
+def _thin_apart(model, template, density) -> tuple[object, list[Correction], dict]:
     """Thin apart the merged furcations of more than 3 daughters whose blocks mesh worse
     merged (:func:`vascmesh.model.fit.thin_clusters`): each cluster is thinned alone, and
     kept thinned when the worst of its new blocks ranks better than the merged block (all
@@ -485,27 +485,33 @@ def _thin_apart(model, template, density) -> tuple[object, list[Correction]]:
     the ladder then makes them all valid; those of BG0002.CNG and BG15 have 344 and 243
     merged, 431 and 357 apart, and the ladder makes them valid merged (0.302, 0.037)
     where apart it left them worse (0.031 with face tets; 37 inverted cells).  Returns
-    the model and the ``cluster_thinned`` corrections."""
+    the model, the ``cluster_thinned`` corrections and the blocks built on the way
+    (furcation id -> (the FurcationModel built, its block)) for :func:`correct` to reuse."""
     if model.network is None or not clusters(model):
-        return model, []
-    keep = {}
+        return model, [], {}
+
+    def build(of, fids):
+        return {k: (of.furcations[k], build_furcation(k, of.furcations[k], template, density)) for k in fids}
+
+    keep, built = {}, {}
     for point in clusters(model):
+        merged = build(model, holding(model, [point]))
+        built.update(merged)
+        if all(part.passes(TARGET) for _, part in merged.values()):
+            continue
         trial, made = thin_clusters(model, [point])
         if not made:
             continue
-        merged = [build_furcation(k, model.furcations[k], template, density) for k in holding(model, made[0][1])]
-        if all(part.passes(TARGET) for part in merged):
-            continue
-        apart = [build_furcation(k, trial.furcations[k], template, density) for k in holding(trial, made[0][1])]
-        if max(part.rank() for part in apart) < max(part.rank() for part in merged):
-            keep[point] = (trial, made)
+        apart = build(trial, holding(trial, made[0][1]))
+        if max(part.rank() for _, part in apart.values()) < max(part.rank() for _, part in merged.values()):
+            keep[point] = (trial, made, apart)
     if len(keep) > 1:
         thinned, made = thin_clusters(model, sorted(keep))
     elif keep:
-        (thinned, made), = keep.values()
+        (thinned, made, built), = keep.values()
     else:
-        return model, []
-    return thinned, [c for c, _ in made]
+        return model, [], built
+    return thinned, [c for c, _ in made], built
 
 
 def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None,
@@ -530,7 +536,8 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
     report = progress or (lambda stage, fraction: None)
     start = time.process_time()
     template = options.template
-    model, corrections = _thin_apart(model, template, options.density)
+    # (the blocks the cluster decision built are taken while their furcation stands)
+    model, corrections, prebuilt = _thin_apart(model, template, options.density)
     corrections += _hairpins(model)
     model = _bound_vessels(model, corrections, report)
     parts: dict = {}
@@ -538,12 +545,11 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
     # --- workers (issue 15): with several workers the blocks of the model as it stands are
     # built in parallel first, and the loop takes each one while its furcation is the same
     # object (a correction replaces the furcations it changes); built lazily otherwise.
-    prebuilt = {}
     if resolve_workers(workers) > 1:
-        furcations = list(model.furcations)
-        built = build_furcations(furcations, template, options.density, workers,
-                                 progress=lambda done, total: report("furcation blocks", done / total))
-        prebuilt = {fid: (furcations[fid], built[fid]) for fid in range(n)}
+        missing = [fid for fid in range(n) if prebuilt.get(fid, (None,))[0] is not model.furcations[fid]]
+        built = build_furcations([model.furcations[fid] for fid in missing], template, options.density, workers,
+                                 fids=missing, progress=lambda done, total: report("furcation blocks", done / total))
+        prebuilt.update({fid: (model.furcations[fid], part) for fid, part in zip(missing, built)})
     # --- end workers
 
     def current(k):

@@ -120,7 +120,7 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
     new = model.copy()
     members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
     own_vessels(new, members)
-    worst = thin_group(new.vessels, group, factor, taper_radii)
+    worst, _ = thin_group(new.vessels, group, factor, taper_radii)
     # fresh cuts for this furcation (the warm start would keep the thick tubes' cuts)
     _rebuild_afresh(new, furcation, members)
     return edit_record(model, new, f"furcation {furcation}: radius x {factor:g} near the junction"), worst

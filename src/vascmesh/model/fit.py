@@ -23,7 +23,7 @@ from vascmesh.errors import EditError, ModelError
 from vascmesh.model import spline
 from vascmesh.model.base import ModelEdit, NetworkModel, VesselModel
 from vascmesh.model.furcation import CutConflict, Group, build_group, furcation_angles
-from vascmesh.model.geometry import Polyline, arc_at_t, greville, sample_polyline, vessel_arc
+from vascmesh.model.geometry import Polyline, arc_at_t, curvature, greville, sample_polyline, vessel_arc
 
 DEFAULTS = {
     "penalty_order": 2,
@@ -217,7 +217,6 @@ def check_model(model: NetworkModel, max_curvature_radius: float = 0.9, n: int =
     list of str, empty when the model can be meshed.
     """
     from vascmesh.model.furcation import check_furcation
-    from vascmesh.model.geometry import curvature
 
     problems = [f"vessel {h['vessel']}: hairpin, the data bend tighter than the lumen radius "
                 f"(model curvature x radius {h['curvature_radius']:.2f}, {h['departure_radii']:.2f} radii away from "
@@ -385,14 +384,11 @@ def _cluster_points(model: NetworkModel, group: Group) -> set[int]:
 def _cluster_shape(model: NetworkModel, points: set[int]) -> tuple[int, float]:
     """The most daughters of a group holding one of ``points``, and the largest curvature x
     radius of those groups' tubes."""
-    from vascmesh.model.geometry import curvature
-
     t = np.linspace(0.0, 1.0, 200)
-    degree, kr = 0, 0.0
-    for g, f in zip(model.groups, model.furcations):
-        if _cluster_points(model, g) & points:
-            degree = max(degree, len(g.daughters))
-            kr = max([kr] + [float((curvature(tube, t) * tube.evaluate(t)[:, 3]).max()) for tube in f.tubes])
+    held = holding(model, points)
+    degree = max((len(model.groups[k].daughters) for k in held), default=0)
+    kr = max((float((curvature(tube, t) * tube.evaluate(t)[:, 3]).max())
+              for k in held for tube in model.furcations[k].tubes), default=0.0)
     return degree, kr
 
 
@@ -480,7 +476,7 @@ def thin_clusters(model: NetworkModel, points) -> tuple[NetworkModel, list]:
         worst_mm, ranges = separated[chosen]
         touched = _points_in_ranges(new, topo, ranges)
         where = network.describe_points(sorted(cluster))
-        degrees = sorted((len(g.daughters) for g in new.groups if _cluster_points(new, g) & cluster), reverse=True)
+        degrees = sorted((len(new.groups[k].daughters) for k in holding(new, cluster)), reverse=True)
         made.append((Correction(
             kind="cluster_thinned", stage="model", point_ids=point_ids_of(network, touched, limit=touched.size),
             deviation_mm=worst_mm, deviation_radii=1.0 - chosen,
