@@ -355,6 +355,19 @@ def test_a_merged_4_furcation_is_thinned_apart_and_reported():
     assert [len(f.daughters) for f in same.furcations] == [4] and made == []
 
 
+def test_scale_furcation_radius_reports_its_largest_drop():
+    """The ladder's ``radius_scaled`` rung thins with the same taper as the clusters
+    (:func:`vascmesh.model.fit.thin_group`) and reports the largest drop in mm: 0.3 mm on
+    a 1 mm lumen at 0.7."""
+    from vascmesh.model.adjust import scale_furcation_radius
+
+    model = fit(cluster_network(2.0))
+    edit, worst = scale_furcation_radius(model, 0, 0.7)
+    assert isinstance(worst, float) and worst == pytest.approx(0.3, abs=0.02)
+    parent = edit.model.vessels[model.groups[0].parent]
+    assert parent.evaluate(1.0)[0, 3] == pytest.approx(0.7, abs=0.02)
+
+
 def test_the_mesher_thins_a_cluster_apart_only_where_its_blocks_mesh_better(shared_data):
     """``correct`` keeps a merged 4-furcation whose block is valid and better than its
     furcations apart (the synthetic cluster: 0.27 merged, 13 inverted cells apart at 16
