@@ -11,7 +11,7 @@ from vascmesh.errors import EditError
 from vascmesh.mesh.correct import LAST_RESORT, correct
 from vascmesh.mesh.parts import MeshOptions, build_furcation
 from vascmesh.model import fit
-from vascmesh.model.adjust import turn_daughters
+from vascmesh.model.adjust import regularize_furcation, turn_daughters
 from vascmesh.model.geometry import t_at_arc
 
 # ideal-network file: id length radius n_points angle_deg parent_id; a trifurcation whose two
@@ -71,7 +71,8 @@ def test_a_merged_trifurcation_left_inverted_by_the_ladder_is_untangled_by_turni
     """BraVa BG08records furcation 48 (daughters: branches 216, 213 and 99 once conditioned): a merged
     trifurcation whose two side daughters leave at 101-106 degrees.  Cropped to those
     branches it is one 3-furcation; no rung of the ladder untangles it (36 inverted cells
-    at 16 nodes), turning its backward daughters does (0, min 0.37)."""
+    at 16 nodes), longer cuts make it valid far under the target (0.05), turning its
+    backward daughters takes it to the target (0, min 0.37)."""
     from vascmesh import edit, pipeline
     from vascmesh.mesh import correct as correct_module
 
@@ -86,6 +87,9 @@ def test_a_merged_trifurcation_left_inverted_by_the_ladder_is_untangled_by_turni
     assert len(turned) == 1 and turned[0].furcation == 0 and 1.0 < turned[0].deviation_radii < 4.0
     assert "turned to" in turned[0].message and turned[0].point_ids  # the file's ids of the furcation point
     monkeypatch.setattr(correct_module, "LAST_RESORT", ())
+    longer_cuts = correct(model, options).furcation_parts[0]
+    assert longer_cuts.n_bad == 0 and longer_cuts.min_quality < 0.1  # valid, far under the target
+    monkeypatch.setattr(correct_module, "LONGER_CUTS", ())
     ladder = correct(model, options).furcation_parts[0]
     assert ladder.n_bad > 10  # the ladder alone leaves it inverted
 
@@ -157,6 +161,33 @@ def test_of_trials_that_pass_but_harm_a_neighbour_the_least_harmful_is_kept():
     assert _choose([fourth, first], 74, 0.3) is first  # one that passes before one that does not
     assert _choose([fourth], 74, 0.3) is fourth
     assert _choose([], 74, 0.3) is None
+
+
+@pytest.mark.slow
+def test_a_regular_y_rejoining_its_data_over_5_radii_passes_where_3_radii_inverts(shared_data):
+    """BraVa BG18records furcation 33 (branches 64-66): a plain bifurcation left at -0.02
+    (31 inverted cells) by the data.  Made a regular Y (40 deg either side) that rejoins
+    its data over 3 radii it folds (thousands of inverted cells); over 5 radii it passes
+    (~0.42), and the ladder keeps that rung."""
+    from vascmesh import edit, pipeline
+    from vascmesh.mesh import correct as correct_module
+
+    net = pipeline.load(data_file(shared_data, "centerlines/brava/BG18records.swc"))
+    model = pipeline.fit(edit.crop(net, [64, 65, 66]).network)
+    assert [f.degree for f in model.furcations] == [2]
+    options = MeshOptions()
+    plain = build_furcation(0, model.furcations[0], options.template, options.density)
+    assert plain.n_bad > 0
+    result = correct(model, options)
+    block = result.furcation_parts[0]
+    assert block.n_bad == 0 and block.min_quality >= 0.3
+    kept = [c for c in result.corrections if c.furcation == 0 and c.stage == "mesh"]
+    assert [c.kind for c in kept] == ["junction_regularized"]
+    assert "rejoining their data 5 radii on" in kept[0].message and 1.0 < kept[0].deviation_radii < 5.0
+    assert ("junction_regularized", {"spread_deg": 40.0, "max_turn_deg": 40.0, "reach_radii": 5.0}) \
+        in correct_module.FURCATION_LADDER
+    over_3, _, _ = regularize_furcation(model, 0, spread_deg=40.0, max_turn_deg=40.0, reach_radii=3.0)
+    assert build_furcation(0, over_3.model.furcations[0], options.template, options.density).n_bad > 100
 
 
 @pytest.mark.slow

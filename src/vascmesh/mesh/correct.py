@@ -13,8 +13,9 @@ and changes the model there only, least first:
 3. a furcation whose block does not reach :data:`TARGET` (minimum scaled Jacobian): the
    ladder :data:`FURCATION_LADDER` -- longer outlet cuts, a longer inlet cut, both, then a
    thinner junction -- each tried on that furcation (and the ones it moves), the first
-   that reaches the target kept, else the best; when the best still has inverted cells,
-   the daughters that leave backwards are turned forwards (:data:`LAST_RESORT`).  A trial
+   that reaches the target kept, else the best; when none reaches it, longer cuts
+   (:data:`LONGER_CUTS`), and when the ladder's best still has inverted cells, the
+   daughters that leave backwards are turned forwards (:data:`LAST_RESORT`).  A trial
    that takes another furcation's block under the target, where it was above, or inverts
    cells of a valid one, is kept only when no rung passes without doing so.  Blocks whose
    tubes cut across their data are listed (``bend_cut``, :data:`CUT_ACROSS_RADII`).
@@ -61,8 +62,22 @@ FURCATION_LADDER = (
     # reach 0.31-0.33 at skewness 4.4-4.7; BG0002records 17: 0.168 at 30, 0.252 at 40
     ("junction_regularized", {"spread_deg": 35.0, "max_turn_deg": 40.0, "reach_radii": 3.0}),
     ("junction_regularized", {"spread_deg": 40.0, "max_turn_deg": 40.0, "reach_radii": 3.0}),
+    # a longer rejoin: on the plain bifurcations still under the target on BraVa (11 of 13
+    # tried) it passes at 0.31-0.50, where the rejoin over 3 radii bends the daughters too
+    # sharply back onto their data (BG18 furcation 33: inverted -> 0.434)
+    ("junction_regularized", {"spread_deg": 40.0, "max_turn_deg": 40.0, "reach_radii": 5.0}),
     ("radius_scaled", {"factor": 0.85}),
     ("radius_scaled", {"factor": 0.7, "outlet_cut_radii": 4.0}),
+)
+#: tried, each built in full, on a furcation no rung of the ladder took to the target:
+#: longer cuts, alone or with a thinner lumen, for the n-furcations (there is no regular Y
+#: for them).  On BraVa they take BG13 furcation 97, BG11 3, BG17 104 (merged
+#: trifurcations, inverted after the ladder) to 0.30-0.44
+LONGER_CUTS = (
+    ("outlets_recut", {"outlet_cut_radii": 6.0}),
+    ("radius_scaled", {"factor": 0.85, "outlet_cut_radii": 5.0}),
+    ("outlets_recut", {"outlet_cut_radii": 7.0}),
+    ("radius_scaled", {"factor": 0.6}),
 )
 #: tried, each built in full, on a furcation the ladder left with inverted cells (or face
 #: pyramids the solver refuses), kept when it ranks better than the ladder's best.  Only
@@ -367,19 +382,24 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
         tried = {id(item.edit) for item in full}
         order = sorted((j for j in range(len(rough_trials)) if id(rough_trials[j][3]) not in tried),
                        key=lambda j: rough_trials[j][0])
-        for i in order[:max(FULL_TRIALS - len(full), 2)]:
+        for i in order[:max(FULL_TRIALS - len(full), 3)]:
             _, kind, options, edit = rough_trials[i]
             if build_in_full(kind, options, edit, departures[i]):
                 break
     best_left = min([part.rank()] + [item.rank for item in full])
-    if best_left[0] > 0 or best_left[1] > 0:  # inverted cells or face pyramids left
-        for kind, options in LAST_RESORT:
+    # the daughters are turned only where the ladder left inverted cells or face pyramids,
+    # even when a longer cut then makes the block valid under the target (BraVa BG08's
+    # merged trifurcation 48 cropped: thinned to 0.6 it is valid at 0.05, turned 0.37)
+    stages = [LONGER_CUTS] + ([LAST_RESORT] if best_left[0] > 0 or best_left[1] > 0 else [])
+    for stage in stages:
+        for kind, options in stage:
+            if any(item.clean_pass(fid, target) for item in full):
+                break
             try:
                 edit, own = _apply(model, fid, kind, options)
             except (EditError, ModelError, MeshError):
                 continue
-            if build_in_full(kind, options, edit, own):
-                break
+            build_in_full(kind, options, edit, own)
     chosen = _choose(full, fid, target)
     if chosen is None or chosen.rank >= part.rank():
         return model, part, None
