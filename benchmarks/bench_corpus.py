@@ -3,7 +3,7 @@
 Run by hand::
 
     .venv/bin/python benchmarks/bench_corpus.py [--nodes 48] [--density 0.25] [--extensions R]
-        [--checkmesh | --parts] [--only SUBSTRING] [--exclude SUBSTRING[,...]] [--timeout S] [--json OUT]
+        [--checkmesh | --parts] [--only SUBSTRING[,...]] [--exclude SUBSTRING[,...]] [--timeout S] [--json OUT]
 
 Each network runs in its own subprocess (a crash or a timeout is a result, not the end of
 the benchmark) through :mod:`vascmesh.pipeline` -- load (with input conditioning), fit,
@@ -188,7 +188,8 @@ def main() -> None:
     parser.add_argument("--density", type=float, default=0.25)
     parser.add_argument("--extensions", type=float, default=None)
     parser.add_argument("--checkmesh", action="store_true")
-    parser.add_argument("--only", default=None, help="run the files whose path contains this")
+    parser.add_argument("--only", default=None, help="run the files whose path contains this (or one of these, "
+                        "comma-separated)")
     parser.add_argument("--exclude", default=None, help="skip the files whose path contains this (or one of "
                         "these, comma-separated)")
     parser.add_argument("--timeout", type=float, default=1800.0)
@@ -209,7 +210,7 @@ def main() -> None:
         return
     rows = []
     for path in corpus():
-        if (args.only and args.only not in str(path)) or (args.exclude and any(
+        if (args.only and not any(part in str(path) for part in args.only.split(","))) or (args.exclude and any(
                 part in str(path) for part in args.exclude.split(","))):
             continue
         cmd = [sys.executable, __file__, "--one", str(path), "--nodes", str(args.nodes), "--density", str(args.density)]
