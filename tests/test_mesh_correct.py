@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import vascmesh.io as vio
+from vascmesh import geometry
 from conftest import data_file
 from vascmesh.errors import EditError
 from vascmesh.mesh.correct import LAST_RESORT, correct
@@ -13,6 +14,7 @@ from vascmesh.mesh.parts import MeshOptions, build_furcation
 from vascmesh.model import fit
 from vascmesh.model.adjust import regularize_furcation, turn_daughters
 from vascmesh.model.geometry import t_at_arc
+from vascmesh.network import Network
 
 # ideal-network file: id length radius n_points angle_deg parent_id; a trifurcation whose two
 # side daughters leave backwards (110 and -105 degrees from the trunk), the middle one forwards
@@ -238,3 +240,61 @@ def test_a_block_cutting_across_a_u_turn_is_listed_as_a_correction(tmp_path, ang
         assert c.point_ids and all(40 <= i <= 71 for i in c.point_ids)
         assert "--max-correction" in c.message and "vessel(s) 1" in c.message
     assert result.furcation_parts[0].n_bad == 0
+
+
+def _rolled_pair(gap_mm: float, roll_deg: float, step: float = 0.5) -> Network:
+    """A bifurcation (trunk r 1 along z, daughters 30 deg either side in the xz plane) whose
+    first daughter bifurcates again ``gap_mm`` on, its daughters in that plane rolled by
+    ``roll_deg`` about the daughter: the two blocks' frames differ by the roll."""
+    positions, radii, edges = [np.zeros(3)], [1.0], []
+
+    def line(start, direction, length, radius):
+        prev, origin = start, positions[start]
+        for k in range(1, int(round(length / step)) + 1):
+            positions.append(origin + direction * step * k)
+            radii.append(radius)
+            edges.append((prev, len(positions) - 1))
+            prev = len(positions) - 1
+        return prev
+
+    trunk = line(0, np.array([0.0, 0.0, 1.0]), 20.0, 1.0)
+    half = np.radians(30.0)
+    first = np.array([np.sin(half), 0.0, np.cos(half)])
+    split = line(trunk, first, gap_mm, 0.8)
+    line(trunk, np.array([-np.sin(half), 0.0, np.cos(half)]), 20.0, 0.8)
+    side = geometry.rotation_matrix(first, roll_deg) @ geometry.unit(np.cross(first, [0.0, 1.0, 0.0]))
+    for sign in (1.0, -1.0):
+        line(split, geometry.unit(np.cos(half) * first + sign * np.sin(half) * side), 15.0, 0.65)
+    return Network(np.array(positions), np.array(radii), np.array(edges))
+
+
+def test_the_twist_of_a_short_vessel_between_two_blocks_is_taken_by_the_upstream_block():
+    """Two bifurcations 3.7 mm apart whose planes differ by 44 degrees: the vessel between
+    their blocks is swept over 0.25 radii and takes the whole 44-degree twist (min ~0.31).
+    Under a target of 0.35 the upstream block's outlet is turned: all of the twist leaves
+    the block at ~0.26, so half of it is taken (the block ~0.36, the vessel's sweep twisted
+    22 degrees, ~0.54); the model is unchanged."""
+    from vascmesh import pipeline
+    from vascmesh.mesh.parts import sweep_vessel
+    from vascmesh.model.geometry import arc_at_t
+
+    model = pipeline.fit(_rolled_pair(3.7, 44.0))
+    assert [(f.degree, f.parent) for f in model.furcations] == [(2, 0), (2, 1)]
+    vessel = model.vessels[1]
+    assert arc_at_t(vessel, vessel.t_end) - arc_at_t(vessel, vessel.t_start) < 0.3 * 0.8
+    options = MeshOptions()
+
+    def sweep(result):
+        parts = result.furcation_parts
+        return sweep_vessel(result.model.vessels[1], options.template, options.density,
+                            upstream=(parts[0], 0), downstream=parts[1])
+
+    plain = correct(model, options)
+    assert abs(sweep(plain).twist_deg - 44.0) < 1.0 and 0.3 <= np.min(sweep(plain).quality) < 0.35
+    assert "turned" not in (plain.furcation_parts[0].repair or "")
+    strict = correct(model, options, target=0.35)
+    untwisted = sweep(strict)
+    assert abs(untwisted.twist_deg - 22.0) < 1.0 and np.min(untwisted.quality) > 0.5
+    assert "outlet 0 turned 22.0 deg to take the twist of vessel 1" in strict.furcation_parts[0].repair
+    assert strict.furcation_parts[0].passes(0.35) and not strict.corrections
+    assert strict.model.vessels[1] is model.vessels[1]

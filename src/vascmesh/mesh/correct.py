@@ -18,7 +18,10 @@ and changes the model there only, least first:
    daughters that leave backwards are turned forwards (:data:`LAST_RESORT`).  A trial
    that takes another furcation's block under the target, where it was above, or inverts
    cells of a valid one, is kept only when no rung passes without doing so.  Blocks whose
-   tubes cut across their data are listed (``bend_cut``, :data:`CUT_ACROSS_RADII`).
+   tubes cut across their data are listed (``bend_cut``, :data:`CUT_ACROSS_RADII`);
+4. a vessel swept over less than :data:`SHORT_SWEEP_RADII` between two blocks, under the
+   target: the upstream bifurcation block's outlet turned to take the twist between the
+   blocks' frames (:func:`_untwist_short_vessels`; a block repair, the model unchanged).
 
 Every change is a :class:`vascmesh.corrections.Correction` with the file's point ids and
 its largest departure from the data in mm and in radii.  The blocks built on the way are
@@ -35,7 +38,7 @@ import numpy as np
 
 from vascmesh.corrections import Correction, point_ids_of
 from vascmesh.errors import EditError, MeshError, ModelError
-from vascmesh.mesh.parts import TARGET_QUALITY, MeshOptions, build_furcation, is_swept
+from vascmesh.mesh.parts import TARGET_QUALITY, MeshOptions, build_furcation, is_swept, sweep_vessel
 from vascmesh.model.adjust import bound_vessel_radius, regularize_furcation, scale_furcation_radius, turn_daughters
 from vascmesh.model.fit import adjust_cuts, clusters, holding, thin_clusters
 from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline
@@ -534,6 +537,91 @@ def _thin_apart(model, template, density) -> tuple[object, list[Correction], dic
     return thinned, [c for c, _ in made], built
 
 
+#: a swept vessel between two blocks shorter than this (in its radii) takes the twist
+#: between their frames (up to 45 degrees) in a few layers: its cells shear by
+#: atan(twist x radius / length).  BraVa BG05 vessels 93 and 115: 0.24 and 0.23 radii,
+#: twists of -32.5 and 43.9 deg, min 0.218 and 0.246
+SHORT_SWEEP_RADII = 1.0
+#: the shares of that twist the upstream block is asked to take, the best kept: all of it
+#: (BG05: both vessels 0.86 after, their blocks 0.459 and 0.314), or half where the
+#: block's own daughter sweep is short too
+UNTWIST_SHARES = (1.0, 0.5)
+
+
+def _sibling_harmed(model, parts, furcation, j, before, after, template, density, target) -> bool:
+    """Whether the other daughter of ``furcation`` (its block rebuilt from ``before`` to
+    ``after`` with daughter ``j``'s outlet turned) would sweep worse, and under ``target``."""
+    downstream = {int(f.parent): fid for fid, f in enumerate(model.furcations)}
+    for k, d in enumerate(furcation.daughters):
+        v = model.vessels[d]
+        if k == j or not is_swept(v):
+            continue
+        down = parts.get(downstream.get(int(d), -1))
+        try:
+            old = float(np.min(sweep_vessel(v, template, density, upstream=(before, k), downstream=down).quality))
+            new = float(np.min(sweep_vessel(v, template, density, upstream=(after, k), downstream=down).quality))
+        except MeshError:
+            return True
+        if new < min(old, target):
+            return True
+    return False
+
+
+def _untwist_short_vessels(model, parts, template, density, target) -> None:
+    """Turn the outlet section of a bifurcation block feeding a short vessel (under
+    :data:`SHORT_SWEEP_RADII`) that ends in another block and sweeps under ``target``, so
+    that the twist between the two blocks' frames is spread along the daughter's sweep
+    inside the upstream block instead; kept (in ``parts``) when the block still ranks no
+    worse than before or passes, and the vessel's sweep improves."""
+    from vascmesh.geometry import rotate_about
+
+    upstream_of = {}
+    for fid, f in enumerate(model.furcations):
+        for j, d in enumerate(f.daughters):
+            upstream_of[int(d)] = (fid, j)
+    for fid_down, f_down in enumerate(model.furcations):
+        v = model.vessels[f_down.parent]
+        if not is_swept(v) or int(v.id) not in upstream_of:
+            continue
+        fid_up, j = upstream_of[int(v.id)]
+        f_up = model.furcations[fid_up]
+        if f_up.degree != 2 or f_up.internal or fid_up not in parts or fid_down not in parts:
+            continue
+        r = float(np.mean(v.evaluate(np.linspace(v.t_start, v.t_end, 5))[:, 3]))
+        if arc_at_t(v, v.t_end) - arc_at_t(v, v.t_start) >= SHORT_SWEEP_RADII * r:
+            continue
+        up, down = parts[fid_up], parts[fid_down]
+        try:
+            before = sweep_vessel(v, template, density, upstream=(up, j), downstream=down)
+        except MeshError:
+            continue
+        if float(np.min(before.quality)) >= target or abs(before.twist_deg) < 1.0:
+            continue
+        out = up.block.top_daughters[j]
+        worst = min(float(np.min(before.quality)), up.min_quality)
+        kept = None
+        for share in UNTWIST_SHARES:
+            e1 = [None, None]
+            e1[j] = rotate_about(np.asarray(out.outlet_e1, dtype=float)[None], np.zeros(3),
+                                 np.asarray(out.outlet_normal, dtype=float), share * before.twist_deg)[0]
+            try:
+                turned = build_furcation(fid_up, f_up, template, density, outlet_e1=e1)
+                after = sweep_vessel(v, template, density, upstream=(turned, j), downstream=down)
+            except MeshError:
+                continue
+            got = min(float(np.min(after.quality)), turned.min_quality)
+            if got > worst and (turned.passes(target) or turned.rank() <= up.rank()) and not _sibling_harmed(
+                    model, parts, f_up, j, up, turned, template, density, target):
+                worst, kept = got, (share, turned, after)
+        if kept is not None:
+            share, turned, after = kept
+            turned.repair = ((f"{turned.repair}; " if turned.repair else "")
+                             + f"outlet {j} turned {share * before.twist_deg:.1f} deg to take the twist of vessel "
+                             f"{v.id} (its sweep {float(np.min(before.quality)):.3f} -> "
+                             f"{float(np.min(after.quality)):.3f})")
+            parts[fid_up] = turned
+
+
 def correct(model, options: MeshOptions | None = None, target: float = TARGET, progress=None,
             workers: int | None = 1) -> Corrected:
     """Correct a fitted model where it cannot be meshed as it is.
@@ -593,6 +681,7 @@ def correct(model, options: MeshOptions | None = None, target: float = TARGET, p
                                             current)
         parts[fid] = part
     # (a correction that rebuilt other furcations put their new blocks into ``parts``)
+    _untwist_short_vessels(model, parts, template, options.density, target)
     # blocks whose tubes cut across their data, where no ladder rung (which reports its
     # own departure) was taken
     laddered = {c.furcation for c in corrections if c.stage == "mesh"}

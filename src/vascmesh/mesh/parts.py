@@ -311,9 +311,14 @@ def is_swept(vessel) -> bool:
     return bool(vessel.t_end > vessel.t_start)
 
 
-def build_furcation(fid: int, furcation, template, density: float, measure_tets: bool = True) -> FurcationPart:
+def build_furcation(fid: int, furcation, template, density: float, measure_tets: bool = True,
+                    outlet_e1=None) -> FurcationPart:
     """Furcation ``fid``'s block; if cells invert, :data:`FURCATION_REPAIRS` tried on this
     block alone and the best kept.
+
+    ``outlet_e1`` (a bifurcation's only): one reference vector or None per daughter, the
+    frame its outlet section is turned to (the turn spread along the daughter's sweep
+    inside the block, :func:`vascmesh.mesh.bifurcation.bifurcation_block`).
 
     ``measure_tets=False`` leaves checkMesh's face tets unmeasured until the part's
     :attr:`FurcationPart.solver` is asked for (a remesh for a viewer never asks: a third of
@@ -329,9 +334,11 @@ def build_furcation(fid: int, furcation, template, density: float, measure_tets:
     t0 = time.process_time()
     apex = furcation.apex[0] if furcation.apex is not None and len(furcation.apex) else None
 
+    turned = {} if outlet_e1 is None else {"outlet_e1": outlet_e1}
+
     def construct(params):
         return furcation_block(furcation.inlet, furcation.outlets, furcation.tubes, furcation.daughters,
-                               template, density, apex=apex, optimise=False, **params)
+                               template, density, apex=apex, optimise=False, **turned, **params)
 
     variants = [(FurcationPart.of(fid, construct({}), template), None, {})]
     if variants[0][0].n_bad:
