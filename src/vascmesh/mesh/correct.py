@@ -542,21 +542,21 @@ def _thin_apart(model, template, density) -> tuple[object, list[Correction], dic
 #: atan(twist x radius / length).  BraVa BG05 vessels 93 and 115: 0.24 and 0.23 radii,
 #: twists of -32.5 and 43.9 deg, min 0.218 and 0.246
 SHORT_SWEEP_RADII = 1.0
-#: the shares of that twist the upstream block is asked to take, the best kept: all of it
-#: (BG05: both vessels 0.86 after, their blocks 0.459 and 0.314), or half where the
-#: block's own daughter sweep is short too
+#: the shares of that twist the upstream block is asked to take, the best kept (by the
+#: worse of block and vessel): BG05 vessel 93 takes all of it (0.218 -> 0.860, its block
+#: 0.459), vessel 115 half (0.246 -> 0.453, its block 0.401, where all of it leaves the
+#: block at 0.314)
 UNTWIST_SHARES = (1.0, 0.5)
 
 
 def _sibling_harmed(model, parts, furcation, j, before, after, template, density, target) -> bool:
     """Whether the other daughter of ``furcation`` (its block rebuilt from ``before`` to
     ``after`` with daughter ``j``'s outlet turned) would sweep worse, and under ``target``."""
-    downstream = {int(f.parent): fid for fid, f in enumerate(model.furcations)}
     for k, d in enumerate(furcation.daughters):
         v = model.vessels[d]
         if k == j or not is_swept(v):
             continue
-        down = parts.get(downstream.get(int(d), -1))
+        down = parts.get(v.downstream_furcation)
         try:
             old = float(np.min(sweep_vessel(v, template, density, upstream=(before, k), downstream=down).quality))
             new = float(np.min(sweep_vessel(v, template, density, upstream=(after, k), downstream=down).quality))
@@ -575,18 +575,15 @@ def _untwist_short_vessels(model, parts, template, density, target) -> None:
     worse than before or passes, and the vessel's sweep improves."""
     from vascmesh.geometry import rotate_about
 
-    upstream_of = {}
-    for fid, f in enumerate(model.furcations):
-        for j, d in enumerate(f.daughters):
-            upstream_of[int(d)] = (fid, j)
     for fid_down, f_down in enumerate(model.furcations):
         v = model.vessels[f_down.parent]
-        if not is_swept(v) or int(v.id) not in upstream_of:
+        fid_up = v.upstream_furcation
+        if not is_swept(v) or fid_up < 0 or fid_up not in parts or fid_down not in parts:
             continue
-        fid_up, j = upstream_of[int(v.id)]
         f_up = model.furcations[fid_up]
-        if f_up.degree != 2 or f_up.internal or fid_up not in parts or fid_down not in parts:
+        if f_up.degree != 2 or f_up.internal:
             continue
+        j = list(f_up.daughters).index(v.id)
         r = float(np.mean(v.evaluate(np.linspace(v.t_start, v.t_end, 5))[:, 3]))
         if arc_at_t(v, v.t_end) - arc_at_t(v, v.t_start) >= SHORT_SWEEP_RADII * r:
             continue
