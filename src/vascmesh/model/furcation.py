@@ -338,15 +338,19 @@ def build_group(vessels, group: Group, fid: int, options: dict, warnings: list,
     #    until its tube bends no tighter than curvature x radius = max_kr (a swept tube
     #    folds at 1): a daughter leaving at a wide angle needs a longer tube to turn.
     #    When an outlet cannot move further, the inlet cut moves upstream instead.
+    # the inlet cut moves at most 8 radii upstream of where a fresh build starts it, warm
+    # or not: bounded from the last build's cut instead, every rebuild of an unchanged
+    # furcation moved it 8 radii further (centerlinesCEREBRAL furcation 0, corrected to
+    # 0.425, rebuilt as its neighbour's ladder tried a rung: inlet 12 mm upstream, inverted)
+    s_in_lo = max(s_lo, s_in - 8.0 * r_f)
     if warm_start and group.cuts is not None:
         s_in_prev, s_out_prev = group.cuts
-        s_in = float(np.clip(min(s_in, s_in_prev), s_lo, s_in))
+        s_in = float(np.clip(min(s_in, s_in_prev), s_in_lo, s_in))
         t_in = float(t_at_arc(pv, s_in))
         inlet = _section(pv, t_in)
         s_out = np.maximum(s_out, [s_out_prev.get(d, 0.0) for d, _ in daughters])
     max_kr = 0.96 * options.get("max_curvature_radius", 0.5)
     blend = BLEND_RADII if group.blend_radii is None else tuple(group.blend_radii)
-    s_in_lo = max(s_lo, s_in - 8.0 * r_f)
     _tube_cache: dict = {}
     # a daughter that feeds a furcation keeps room for that one's inlet cut (no merging
     # caused by a longer tube)
