@@ -94,6 +94,16 @@ def test_a_merged_trifurcation_left_inverted_by_the_ladder_is_untangled_by_turni
     monkeypatch.setattr(correct_module, "LONGER_CUTS", ())
     ladder = correct(model, options).furcation_parts[0]
     assert ladder.n_bad > 10  # the ladder alone leaves it inverted
+    # a ladder that leaves it valid far under the target (thinned to 0.6: 0.05) gets the
+    # last resort too (under FAR_UNDER x the target), its turned daughters sweeping no worse
+    monkeypatch.setattr(correct_module, "LAST_RESORT", LAST_RESORT)
+    monkeypatch.setattr(correct_module, "FURCATION_LADDER", (("radius_scaled", {"factor": 0.6}),))
+    far = correct(model, options)
+    assert far.furcation_parts[0].min_quality > 0.3 and [c.kind for c in far.corrections] == ["daughters_turned"]
+    monkeypatch.setattr(correct_module, "FAR_UNDER", 0.0)
+    kept = correct(model, options)
+    assert kept.furcation_parts[0].n_bad == 0 and kept.furcation_parts[0].min_quality < 0.1
+    assert [c.kind for c in kept.corrections] == ["radius_scaled"]
 
 
 def test_a_valid_block_under_the_target_is_not_traded_for_turned_daughters(backward_model):

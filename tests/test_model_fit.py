@@ -289,10 +289,9 @@ def test_recut_outlets_longer_cuts_local_and_continuous(ica):
         recut_outlets(model, 0, 0.0)
 
 
-def cluster_network(step: float, radius: float = 1.0, spacing: float = 0.4) -> Network:
-    """A parent along +x feeding three furcations ``step`` mm apart along its axis, one
-    daughter leaving sideways at each (+y, -y, +z) and the last going on: one
-    4-furcation when merged."""
+def _polylines(spacing: float):
+    """Point and edge lists, and ``line(a, b, start=None)`` appending a straight run of points
+    ``spacing`` mm apart from ``a`` (joined to point ``start``) to ``b``; returns its last id."""
     pos, edges = [], []
 
     def line(a, b, start=None):
@@ -304,6 +303,14 @@ def cluster_network(step: float, radius: float = 1.0, spacing: float = 0.4) -> N
         edges.extend(zip(idx[:-1], idx[1:]))
         return idx[-1]
 
+    return pos, edges, line
+
+
+def cluster_network(step: float, radius: float = 1.0, spacing: float = 0.4) -> Network:
+    """A parent along +x feeding three furcations ``step`` mm apart along its axis, one
+    daughter leaving sideways at each (+y, -y, +z) and the last going on: one
+    4-furcation when merged."""
+    pos, edges, line = _polylines(spacing)
     j0 = line((-20, 0, 0), (0, 0, 0))
     line((0, 0, 0), (0, 15, 0), start=j0)
     j1 = line((0, 0, 0), (step, 0, 0), start=j0)
@@ -368,6 +375,44 @@ def test_scale_furcation_radius_reports_its_largest_drop():
     assert parent.evaluate(1.0)[0, 3] == pytest.approx(0.7, abs=0.02)
 
 
+def pair_network(step: float, radius: float = 1.0, spacing: float = 0.4) -> Network:
+    """A parent along +x, a bifurcation at the origin (a daughter to +y, the trunk going
+    on) and a second one ``step`` mm further (a daughter to -y, the trunk going on)."""
+    pos, edges, line = _polylines(spacing)
+    j0 = line((-20, 0, 0), (0, 0, 0))
+    line((0, 0, 0), (0, 15, 0), start=j0)
+    j1 = line((0, 0, 0), (step, 0, 0), start=j0)
+    line((step, 0, 0), (step, -15, 0), start=j1)
+    line((step, 0, 0), (step + 15, 0, 0), start=j1)
+    return Network(np.array(pos), np.full(len(pos), radius), np.array(edges))
+
+
+def test_a_thinned_furcation_tapers_within_the_vessel_to_a_protected_neighbour():
+    """Two bifurcations 7 radii apart, the second thinned to 0.7: the vessel between them is
+    swept over 2 mm only.  With the first furcation protected (the correction ladder
+    protects the blocks it corrected before) the taper back to the data's radius (3 radii)
+    stays within that sweep and the first block's outlet keeps its lumen (1.0 -> 0.99);
+    unprotected, the taper takes its full length, into the first block (-> 0.90: a block
+    corrected before could invert, centerlinesCEREBRAL furcation 0).  With 10 radii
+    between them the first block is untouched either way."""
+    from vascmesh.model.adjust import scale_furcation_radius
+    from vascmesh.model.geometry import arc_at_t
+
+    for step, protect, low, high in ((7.0, {0}, 0.98, 1.0), (7.0, (), 0.85, 0.95), (10.0, (), 1.0 - 1e-6, 1.0)):
+        model = fit(pair_network(step))
+        assert [f.parent for f in model.furcations] == [0, 2]
+        link = model.vessels[2]
+        swept = arc_at_t(link, link.t_end) - arc_at_t(link, link.t_start)
+        assert swept < 3.0 or step == 10.0
+        edit, _ = scale_furcation_radius(model, 1, 0.7, protect=protect)
+        j = list(model.furcations[0].daughters).index(2)
+        assert edit.model.furcations[1].inlet.radius == pytest.approx(0.7, abs=0.01)
+        assert model.furcations[0].outlets[j].radius == pytest.approx(1.0, abs=1e-3)
+        assert low < edit.model.furcations[0].outlets[j].radius <= high + 1e-9
+        r = edit.model.vessels[2].evaluate(np.linspace(0.0, 1.0, 41))[:, 3]
+        assert np.all(np.diff(r) <= 1e-9)  # down from the first block's outlet to the second's inlet
+
+
 def test_the_mesher_thins_a_cluster_apart_only_where_its_blocks_mesh_better(shared_data):
     """``correct`` keeps a merged 4-furcation whose block is valid and better than its
     furcations apart (the synthetic cluster: 0.27 merged, 13 inverted cells apart at 16
@@ -403,3 +448,22 @@ def test_the_mesher_thins_a_cluster_apart_only_where_its_blocks_mesh_better(shar
         enforce(made, strict=True)
     assert refused.value.corrections == made
     enforce(made, max_correction=0.35)
+
+
+def test_rebuilding_an_unchanged_furcation_leaves_it_as_it_was(shared_data):
+    """centerlinesCEREBRAL furcation 0 (a daughter in a U-turn): its fresh build pulls the
+    inlet cut upstream as far as it may (8 radii).  A warm rebuild (as every edit and every
+    ladder trial of a neighbour does) bounded that pull from the last cut, so it moved the
+    inlet 12 mm further each time and the block inverted; bounded from the fresh start it
+    rebuilds the same furcation."""
+    from vascmesh import pipeline
+    from vascmesh.model.fit import rebuild_furcation_ids
+
+    model = pipeline.fit(pipeline.load(data_file(shared_data, "centerlines/gmsh/centerlinesCEREBRAL.vtk")))
+    before = model.furcations[0]
+    again = model.copy()
+    rebuild_furcation_ids(again, [0])
+    after = again.furcations[0]
+    np.testing.assert_allclose(after.inlet.center, before.inlet.center, atol=1e-9)
+    for a, b in zip(after.outlets, before.outlets):
+        np.testing.assert_allclose(a.center, b.center, atol=1e-9)

@@ -39,9 +39,10 @@ import numpy as np
 from vascmesh.corrections import Correction, point_ids_of
 from vascmesh.errors import EditError, MeshError, ModelError
 from vascmesh.mesh.parts import TARGET_QUALITY, MeshOptions, build_furcation, is_swept, sweep_vessel
-from vascmesh.model.adjust import bound_vessel_radius, regularize_furcation, scale_furcation_radius, turn_daughters
+from vascmesh.model.adjust import (REPLACED_REACH, bound_vessel_radius, regularize_furcation, scale_furcation_radius,
+                                   turn_daughters)
 from vascmesh.model.fit import adjust_cuts, clusters, holding, thin_clusters
-from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline
+from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline, t_at_arc
 from vascmesh.parallel import build_furcations, resolve_workers
 
 #: the minimum scaled Jacobian every block should reach (the solver's checks pass there)
@@ -83,14 +84,18 @@ LONGER_CUTS = (
     ("radius_scaled", {"factor": 0.6}),
 )
 #: tried, each built in full, on a furcation the ladder left with inverted cells (or face
-#: pyramids the solver refuses), kept when it ranks better than the ladder's best.  Only
-#: then: the daughters move by 1-3 radii, and on a block that is valid but under the
-#: target the trade is not worth it (on random trees it lowered the network's minimum
-#: through the vessels and furcations next to the turned daughters: 0.387 -> 0.158)
+#: pyramids the solver refuses), kept when it ranks better than the ladder's best.  The
+#: daughters move by 1-3 radii, and on a block that is valid but just under the target the
+#: trade is not worth it (on random trees it lowered the network's minimum through the
+#: vessels and furcations next to the turned daughters: 0.387 -> 0.158); on one far under
+#: it (:data:`FAR_UNDER`) it is tried when the turned daughters sweep no worse
 LAST_RESORT = (
     ("daughters_turned", {"max_angle_deg": 60.0, "reach_radii": 3.0}),
     ("daughters_turned", {"max_angle_deg": 45.0, "reach_radii": 4.0}),
 )
+#: a block the ladder leaves valid but under this share of the target also gets the last
+#: resort (its turned daughters must then sweep no worse than that block)
+FAR_UNDER = 0.5
 
 
 @dataclass
@@ -271,7 +276,8 @@ def _apply(model, fid, kind, options):
             edit = _merge(edit, adjust_cuts(edit.model, fid, **cuts))
         return edit, (dev_mm, dev_r)
     if kind == "radius_scaled":
-        edit, _ = scale_furcation_radius(model, fid, options["factor"])
+        # (the blocks corrected before this one keep their lumen)
+        edit, _ = scale_furcation_radius(model, fid, options["factor"], protect=range(fid))
         cuts = {k: v for k, v in options.items() if k != "factor"}
         if cuts:
             edit = _merge(edit, adjust_cuts(edit.model, fid, **cuts))
@@ -390,11 +396,20 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             if build_in_full(kind, options, edit, departures[i]):
                 break
     best_left = min([part.rank()] + [item.rank for item in full])
-    # the daughters are turned only where the ladder left inverted cells or face pyramids,
-    # even when a longer cut then makes the block valid under the target (BraVa BG08's
-    # merged trifurcation 48 cropped: thinned to 0.6 it is valid at 0.05, turned 0.37)
-    stages = [LONGER_CUTS] + ([LAST_RESORT] if best_left[0] > 0 or best_left[1] > 0 else [])
-    for stage in stages:
+    # the daughters are turned where the ladder left inverted cells or face pyramids, even
+    # when a longer cut then makes the block valid under the target (BraVa BG08's merged
+    # trifurcation 48 cropped: thinned to 0.6 it is valid at 0.05, turned 0.37); and where
+    # the ladder and the longer cuts leave it valid but under FAR_UNDER x the target, when
+    # the turned daughters then sweep no worse than that block (BG18 furcation 99: thinned
+    # to 0.6 it is valid at 0.10, turned 0.50)
+    inverted = best_left[0] > 0 or best_left[1] > 0
+    floor = None  # set for a valid block far under the target: its turned daughters' bar
+    for stage in (LONGER_CUTS, LAST_RESORT):
+        if stage is LAST_RESORT and not inverted:
+            best = min([part] + [item.parts[fid] for item in full], key=lambda p: p.rank())
+            if best.rank()[:3] != (0, 0, 0) or best.min_quality >= FAR_UNDER * target:
+                break
+            floor = best.min_quality
         for kind, options in stage:
             if any(item.clean_pass(fid, target) for item in full):
                 break
@@ -403,6 +418,9 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
             except (EditError, ModelError, MeshError):
                 continue
             build_in_full(kind, options, edit, own)
+            if floor is not None and full and full[-1].edit is edit and _sweeps_under(
+                    edit.model, fid, full[-1].parts, template, density, current, floor):
+                full.pop()
     chosen = _choose(full, fid, target)
     if chosen is None or chosen.rank >= part.rank():
         return model, part, None
@@ -419,14 +437,50 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     length = _block_length(new_model, fid)
     network = new_model.network
     where = network.describe_points([f.point]) if network is not None else f"point {f.point}"
+    touched = _touched_points(model, new_model, fid, kind, options) if network is not None else None
     correction = Correction(
         kind=kind, stage="mesh", furcation=int(fid),
-        point_ids=point_ids_of(network, [f.point]) if network is not None else (),
+        point_ids=point_ids_of(network, touched, limit=touched.size) if network is not None else (),
         deviation_mm=dev_mm, deviation_radii=dev_r, length_mm=length, location=tuple(f.inlet.center.tolist()),
         message=f"furcation {fid} at {where}: {_describe(kind, options, before, after)}")
     corrections.append(correction)
     parts.update(trial)
     return new_model, trial[fid], correction
+
+
+def _touched_points(old_model, new_model, fid, kind, options) -> np.ndarray:
+    """The network points a ladder correction of furcation ``fid`` touches, the furcation
+    point first: the data inside its new block and, where the daughters were reshaped
+    (``junction_regularized``, ``daughters_turned``), the data their straight starts
+    replaced (:data:`vascmesh.model.adjust.REPLACED_REACH` x the reach from the junction)."""
+    f = new_model.furcations[fid]
+    found = [_block_data(new_model, fid)]
+    if kind in ("junction_regularized", "daughters_turned"):
+        for d in f.daughters:
+            v = old_model.vessels[d]
+            reach = REPLACED_REACH * options["reach_radii"] * float(v.evaluate(0.0)[0, 3])
+            found.append(_points_between(old_model, d, 0.0, float(t_at_arc(v, min(reach, v.length_mm)))))
+    rest = np.setdiff1d(np.concatenate(found), [f.point])
+    return np.concatenate([[f.point], rest]).astype(np.int64)
+
+
+def _sweeps_under(model, fid, trial, template, density, current, floor: float) -> bool:
+    """Whether a daughter of furcation ``fid`` swept between ``trial``'s blocks (the others
+    as they stand, ``current``) falls under ``floor``."""
+    f = model.furcations[fid]
+    for k, d in enumerate(f.daughters):
+        v = model.vessels[d]
+        if not is_swept(v):
+            continue
+        down = v.downstream_furcation
+        downstream = None if down < 0 else trial.get(down) or current(down)
+        try:
+            swept = sweep_vessel(v, template, density, upstream=(trial[fid], k), downstream=downstream)
+        except MeshError:
+            return True
+        if swept.min_quality < floor:
+            return True
+    return False
 
 
 def _choose(full, fid, target):
@@ -558,8 +612,8 @@ def _sibling_harmed(model, parts, furcation, j, before, after, template, density
             continue
         down = parts.get(v.downstream_furcation)
         try:
-            old = float(np.min(sweep_vessel(v, template, density, upstream=(before, k), downstream=down).quality))
-            new = float(np.min(sweep_vessel(v, template, density, upstream=(after, k), downstream=down).quality))
+            old = sweep_vessel(v, template, density, upstream=(before, k), downstream=down).min_quality
+            new = sweep_vessel(v, template, density, upstream=(after, k), downstream=down).min_quality
         except MeshError:
             return True
         if new < min(old, target):
@@ -592,10 +646,10 @@ def _untwist_short_vessels(model, parts, template, density, target) -> None:
             before = sweep_vessel(v, template, density, upstream=(up, j), downstream=down)
         except MeshError:
             continue
-        if float(np.min(before.quality)) >= target or abs(before.twist_deg) < 1.0:
+        if before.min_quality >= target or abs(before.twist_deg) < 1.0:
             continue
         out = up.block.top_daughters[j]
-        worst = min(float(np.min(before.quality)), up.min_quality)
+        worst = min(before.min_quality, up.min_quality)
         kept = None
         for share in UNTWIST_SHARES:
             e1 = [None, None]
@@ -606,7 +660,7 @@ def _untwist_short_vessels(model, parts, template, density, target) -> None:
                 after = sweep_vessel(v, template, density, upstream=(turned, j), downstream=down)
             except MeshError:
                 continue
-            got = min(float(np.min(after.quality)), turned.min_quality)
+            got = min(after.min_quality, turned.min_quality)
             if got > worst and (turned.passes(target) or turned.rank() <= up.rank()) and not _sibling_harmed(
                     model, parts, f_up, j, up, turned, template, density, target):
                 worst, kept = got, (share, turned, after)
@@ -614,8 +668,8 @@ def _untwist_short_vessels(model, parts, template, density, target) -> None:
             share, turned, after = kept
             turned.repair = ((f"{turned.repair}; " if turned.repair else "")
                              + f"outlet {j} turned {share * before.twist_deg:.1f} deg to take the twist of vessel "
-                             f"{v.id} (its sweep {float(np.min(before.quality)):.3f} -> "
-                             f"{float(np.min(after.quality)):.3f})")
+                             f"{v.id} (its sweep {before.min_quality:.3f} -> "
+                             f"{after.min_quality:.3f})")
             parts[fid_up] = turned
 
 

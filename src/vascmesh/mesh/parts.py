@@ -236,6 +236,10 @@ class VesselPart:
     def n_sections(self) -> int:
         return int(self.points.shape[0])
 
+    @property
+    def min_quality(self) -> float:
+        return float(np.min(self.quality)) if self.quality.size else 1.0
+
 
 @dataclass(eq=False)
 class MeshParts:

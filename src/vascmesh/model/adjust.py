@@ -93,7 +93,8 @@ def bound_vessel_radius(model: NetworkModel, vessel: int, max_curvature_radius: 
     return edit, (t_lo, t_hi), float(drop[worst]), float(drop[worst] / max(radius[worst], 1e-300))
 
 
-def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, taper_radii: float = 3.0):
+def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, taper_radii: float = 3.0,
+                           protect=()):
     """Thin a furcation and the vessel ends that meet it by ``factor``.
 
     The parent from its inlet cut to its end, the internal vessels of a merged furcation,
@@ -101,7 +102,9 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
     factor tapers linearly back to 1 over ``taper_radii`` radii beyond the cuts, on the
     radius control points (a convex combination: the radius stays positive and smooth).
     The furcation is then built again (its cuts found afresh for the thinner tubes), with
-    the furcations at the changed vessels' other ends where the taper reaches them.
+    the furcations at the changed vessels' other ends where the taper reaches them; the
+    taper stays within the swept range of a vessel ending in a furcation of ``protect``
+    (ids: :func:`vascmesh.model.fit.thin_group`).
 
     Returns
     -------
@@ -120,7 +123,7 @@ def scale_furcation_radius(model: NetworkModel, furcation: int, factor: float, t
     new = model.copy()
     members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
     own_vessels(new, members)
-    worst, _ = thin_group(new.vessels, group, factor, taper_radii)
+    worst, _ = thin_group(new.vessels, group, factor, taper_radii, protect=frozenset(protect))
     # fresh cuts for this furcation (the warm start would keep the thick tubes' cuts)
     _rebuild_afresh(new, furcation, members)
     return edit_record(model, new, f"furcation {furcation}: radius x {factor:g} near the junction"), worst
@@ -207,6 +210,11 @@ def _rebuild_afresh(new: NetworkModel, furcation: int, vessels) -> None:
     find_hairpins(new)
 
 
+#: a reshaped daughter's data are replaced over this many times its straight start's length
+#: (:func:`_straight_start`)
+REPLACED_REACH = 1.5
+
+
 def _straight_start(new: NetworkModel, old, upstream, origin, direction, reach: float) -> tuple[float, float]:
     """Refit daughter ``old.id`` in ``new`` (its entry owned) with the data of its first
     ``1.5 x reach`` mm replaced by a straight start from ``origin`` along ``direction``
@@ -222,7 +230,7 @@ def _straight_start(new: NetworkModel, old, upstream, origin, direction, reach: 
     data = problem.data
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(data[:, :3], axis=0), axis=1))])
     radius = float(old.evaluate(0.0)[0, 3])
-    near = (arc > 0) & (arc < 1.5 * reach)
+    near = (arc > 0) & (arc < REPLACED_REACH * reach)
     # sampled every quarter radius (sparse files have no point there to move)
     n_new = max(2, int(np.ceil(reach / (0.25 * radius))))
     s_new = reach * np.arange(1, n_new + 1) / n_new
@@ -237,7 +245,7 @@ def _straight_start(new: NetworkModel, old, upstream, origin, direction, reach: 
     dv.problem = problem
     dv.fixed_start = pinned
     fit_vessel(dv, problem, None, None, new.options)
-    t_old = np.linspace(0.0, float(t_at_arc(old, 1.5 * reach)), 64)
+    t_old = np.linspace(0.0, float(t_at_arc(old, REPLACED_REACH * reach)), 64)
     probes = old.evaluate(t_old)[:, :3]
     if near.any():
         probes = np.vstack([probes, data[near, :3]])

@@ -322,37 +322,55 @@ MAX_MERGED_DAUGHTERS = 3
 CLUSTER_FACTORS = (0.85, 0.7, 0.6)
 #: over how many radii past a thinned furcation's cuts the lumen returns to the data
 THIN_TAPER_RADII = 3.0
+#: the share of a thinned member's swept range its taper may take when that member ends in
+#: a protected furcation (see :func:`thin_group`)
+TAPER_ROOM = 0.9
 
 
-def thin_group(vessels, group: Group, factor: float, taper_radii: float = THIN_TAPER_RADII) -> tuple[float, dict]:
+def thin_group(vessels, group: Group, factor: float, taper_radii: float = THIN_TAPER_RADII,
+               protect=()) -> tuple[float, dict]:
     """Thin a furcation group's lumen by ``factor``, in place on ``vessels`` (the caller's
     own copies of the group's members): the parent from its inlet cut to its end, the
     internal vessels, each daughter from its start to its outlet cut; the factor tapers
     linearly back to 1 over ``taper_radii`` radii beyond the cuts, on the radius control
     points (a convex combination: the radius stays positive and smooth, and the pinned
     start of a daughter keeps its parent's end radius).  Returns the largest radius
-    reduction (mm) and, per vessel, the arc range thinned ``(from, to)`` (mm)."""
+    reduction (mm) and, per vessel, the arc range thinned ``(from, to)`` (mm).
+
+    A member that ends in a furcation of ``protect`` (ids) tapers within
+    :data:`TAPER_ROOM` of its swept range, so that that neighbour's block keeps its lumen:
+    the ladder of :mod:`vascmesh.mesh.correct` protects the blocks it corrected before
+    (centerlinesCEREBRAL, measured while warm rebuilds still drifted: furcation 1 thinned
+    to 0.6 took furcation 0, corrected to 0.425, to 10 053 inverted cells, protected to
+    0.288; with the drift fixed the protection changes CEREBRAL's blocks by 0.001).
+    Elsewhere the taper takes its full length: restricted everywhere, BraVa BG0002.CNG's
+    merged 4-furcation 0 thinned to 0.7 was inverted."""
     worst, ranges = 0.0, {}
     for vid in [group.parent, *group.internal, *(d for d, _ in group.daughters)]:
         v = vessels[vid]
         s = arc_at_t(v, greville(v))  # arc length of each control point, mm
         L = v.length_mm
         r = v.control_points[:, 3]
-        taper = taper_radii * float(np.median(r))
+        swept = float(arc_at_t(v, v.t_end) - arc_at_t(v, v.t_start))
         if vid == group.parent:
             full = L - float(arc_at_t(v, v.t_end))  # from the inlet cut to the end
             dist = np.maximum(L - s - full, 0.0)
+            neighbour = v.upstream_furcation in protect
         elif vid in group.internal:
             full = L
             dist = np.zeros_like(s)
+            neighbour = False
         else:
             full = float(arc_at_t(v, v.t_start))  # from the start to the outlet cut
             dist = np.maximum(s - full, 0.0)
-        ramp = np.clip(1.0 - dist / np.maximum(taper_radii * r, 1e-12), 0.0, 1.0)
+            neighbour = v.downstream_furcation in protect
+        room = TAPER_ROOM * max(swept, 0.0) if neighbour else np.inf
+        span = np.maximum(np.minimum(taper_radii * r, room), 1e-12)
+        ramp = np.clip(1.0 - dist / span, 0.0, 1.0)
         P = v.control_points.copy()
         P[:, 3] = r * (1.0 - (1.0 - factor) * ramp)
         worst = max(worst, float(np.max(r - P[:, 3])))
-        reach = min(L, full + (taper if vid not in group.internal else 0.0))
+        reach = min(L, full + (min(taper_radii * float(np.median(r)), room) if vid not in group.internal else 0.0))
         ranges[vid] = (L - reach, L) if vid == group.parent else (0.0, reach)
         v.control_points = P
         v.length_mm = float(vessel_arc(v)[1][-1])
