@@ -321,6 +321,56 @@ def cluster_network(step: float, radius: float = 1.0, spacing: float = 0.4) -> N
     return Network(np.array(pos), np.full(len(pos), radius), np.array(edges))
 
 
+def two_clusters_network(step_a: float, step_b: float, spacing: float = 0.4) -> Network:
+    """Two clusters like :func:`cluster_network` 40 mm apart on one axis: three furcations
+    ``step_a`` mm apart, then three ``step_b`` mm apart, one daughter leaving sideways at
+    each."""
+    pos, edges, line = _polylines(spacing)
+    j = line((-20, 0, 0), (0, 0, 0))
+    x = 0.0
+    for step, far in ((step_a, 40.0), (step_b, 15.0)):
+        for k, side in enumerate(((0, 15, 0), (0, -15, 0), (0, 0, 15))):
+            line((x, 0, 0), (x + side[0], side[1], side[2]), start=j)
+            nxt = x + (step if k < 2 else far)
+            j = line((x, 0, 0), (nxt, 0, 0), start=j)
+            x = nxt
+    return Network(np.array(pos), np.ones(len(pos)), np.array(edges))
+
+
+def test_clusters_are_thinned_together_as_each_alone_in_one_build_per_factor(monkeypatch):
+    """Two merged 4-furcations far apart are thinned in one pass, one build of the whole
+    model per factor (each alone took a build per factor: the VesselGraph sample's 13
+    clusters x 3 factors x 23 s), with the factor, the radii and the correction each one
+    gets when thinned alone."""
+    import importlib
+
+    fit_module = importlib.import_module("vascmesh.model.fit")
+    merged = fit(two_clusters_network(2.0, 1.7))
+    points = fit_module.clusters(merged)
+    assert len(points) == 2
+    builds = []
+    rebuild = fit_module._rebuild_groups
+    monkeypatch.setattr(fit_module, "_rebuild_groups", lambda *a: builds.append(1) or rebuild(*a))
+    together, made = fit_module.thin_clusters(merged, points)
+    assert 1 <= len(builds) <= len(fit_module.CLUSTER_FACTORS) + 1
+    assert len(made) == 2 and sorted(len(f.daughters) for f in together.furcations) == [2, 2, 3, 3]
+    assert [round(1.0 - c.deviation_radii, 2) for c, _ in made] == [0.7, 0.6]  # the closer one thinner
+    members = {}
+    for point in points:
+        group = next(g for g in merged.groups if g.point == point)
+        members[point] = {group.parent, *group.internal, *(d for d, _ in group.daughters)}
+    shared = members[points[0]] & members[points[1]]  # the vessel from one cluster to the other
+    assert len(shared) == 1
+    for (correction, cluster), point in zip(made, points):
+        alone, ((own, own_cluster),) = fit_module.thin_clusters(merged, [point])
+        assert own_cluster == cluster and own.point_ids == correction.point_ids
+        assert own.deviation_radii == correction.deviation_radii and own.deviation_mm == correction.deviation_mm
+        for v in members[point] - shared:
+            assert np.array_equal(alone.vessels[v].control_points, together.vessels[v].control_points)
+        for v in shared:  # thinned at both ends, each end as its cluster alone
+            assert np.all(together.vessels[v].control_points[:, 3] <= alone.vessels[v].control_points[:, 3] + 1e-12)
+
+
 def test_a_merged_4_furcation_is_thinned_apart_and_reported():
     """Three furcations 2 radii apart merge into one 4-furcation (most merged 4-furcations
     of the BraVa corpus mesh inverted).  ``thin_clusters`` thins the cluster's lumen,

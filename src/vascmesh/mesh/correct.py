@@ -555,9 +555,9 @@ def _harm(trial, fid, target, current) -> Harm:
 
 def _thin_apart(model, template, density) -> tuple[object, list[Correction], dict]:
     """Thin apart the merged furcations of more than 3 daughters whose blocks mesh worse
-    merged (:func:`vascmesh.model.fit.thin_clusters`): each cluster is thinned alone, and
-    kept thinned when the worst of its new blocks ranks better than the merged block (all
-    built without correction).  On BraVa the merged 4-furcations of BG05, BG09, BG17 and
+    merged (:func:`vascmesh.model.fit.thin_clusters`): the poor clusters are thinned in
+    one trial, and each kept thinned when the worst of its new blocks ranks better than
+    its merged block (all built without correction).  On BraVa the merged 4-furcations of BG05, BG09, BG17 and
     BG18 have 908-2 703 inverted cells merged and 0-971 in their worst block apart, and
     the ladder then makes them all valid; those of BG0002.CNG and BG15 have 344 and 243
     merged, 431 and 357 apart, and the ladder makes them valid merged (0.302, 0.037)
@@ -570,24 +570,30 @@ def _thin_apart(model, template, density) -> tuple[object, list[Correction], dic
     def build(of, fids):
         return {k: (of.furcations[k], build_furcation(k, of.furcations[k], template, density)) for k in fids}
 
-    keep, built = {}, {}
+    built, merged_of = {}, {}
     for point in clusters(model):
         merged = build(model, holding(model, [point]))
         built.update(merged)
-        if all(part.passes(TARGET) for _, part in merged.values()):
-            continue
-        trial, made = thin_clusters(model, [point])
-        if not made:
-            continue
-        apart = build(trial, holding(trial, made[0][1]))
-        if max(part.rank() for _, part in apart.values()) < max(part.rank() for _, part in merged.values()):
-            keep[point] = (trial, made, apart)
-    if len(keep) > 1:
-        thinned, made = thin_clusters(model, sorted(keep))
-    elif keep:
-        (thinned, made, built), = keep.values()
-    else:
+        if not all(part.passes(TARGET) for _, part in merged.values()):
+            merged_of[point] = merged
+    if not merged_of:
         return model, [], built
+    # one trial thins every poor cluster (thin_clusters builds the model once per factor)
+    trial, made = thin_clusters(model, sorted(merged_of))
+    keep, trial_built = [], {}
+    for correction, cluster in made:
+        point = next(p for p in merged_of if p in cluster)
+        apart = build(trial, holding(trial, cluster))
+        trial_built.update(apart)
+        if max(part.rank() for _, part in apart.values()) < max(part.rank() for _, part in merged_of[point].values()):
+            keep.append(point)
+    if not keep:
+        return model, [], built
+    if len(keep) == len(made):
+        thinned = trial
+        built.update(trial_built)
+    else:
+        thinned, made = thin_clusters(model, keep)
     return thinned, [c for c, _ in made], built
 
 

@@ -438,7 +438,8 @@ def thin_clusters(model: NetworkModel, points) -> tuple[NetworkModel, list]:
     first, until its furcations separate into groups of at most
     :data:`MAX_MERGED_DAUGHTERS` daughters whose tubes bend no tighter than the merged
     block's (or than curvature x radius 1), else at the first factor that separates
-    them; a cluster no factor separates is left as it was.
+    them; a cluster no factor separates is left as it was.  The clusters are thinned
+    together, factor by factor (one build of the model per factor, whatever their number).
 
     Returns
     -------
@@ -454,55 +455,69 @@ def thin_clusters(model: NetworkModel, points) -> tuple[NetworkModel, list]:
     topo = network.topology()
     new = model.copy()
     new.vessels = [copy.copy(v) for v in model.vessels]
-    made = []
-    for point in sorted(int(p) for p in points):
-        group = next((g for g in new.groups if g.point == point and len(g.daughters) > MAX_MERGED_DAUGHTERS), None)
-        if group is None:  # an earlier cluster's thinning separated it, or no such cluster
-            continue
-        cluster = _cluster_points(new, group)
-        degree, merged_kr = _cluster_shape(new, cluster)
-        members = [group.parent, *group.internal, *(d for d, _ in group.daughters)]
-        fitted = {v: new.vessels[v] for v in members}  # carrying the merged build's cuts
+    pending = {}  # point -> (group, cluster points, degree, merged kr)
+    for point in sorted({int(p) for p in points}):
+        group = next((g for g in model.groups if g.point == point and len(g.daughters) > MAX_MERGED_DAUGHTERS),
+                     None)
+        if group is not None:
+            cluster = _cluster_points(model, group)
+            pending[point] = (group, cluster, *_cluster_shape(model, cluster))
+    members = sorted({v for group, *_ in pending.values()
+                      for v in (group.parent, *group.internal, *(d for d, _ in group.daughters))})
 
-        def thin(factor):
-            for v in members:
-                new.vessels[v] = copy.copy(fitted[v]) if factor is not None else fitted[v]
-            thinned = thin_group(new.vessels, group, factor) if factor is not None else None
-            _rebuild_groups(new, topo, model.warnings)
-            return _cluster_shape(new, cluster), thinned
+    def thin(factors: dict) -> dict:
+        """Every cluster thinned by its factor (None: as fitted) and the whole model grouped
+        and built once: {point: thin_group's (worst, ranges)} of the thinned ones."""
+        for v in members:
+            new.vessels[v] = copy.copy(model.vessels[v])  # carrying the merged build's cuts
+        thinned = {p: thin_group(new.vessels, pending[p][0], f) for p, f in factors.items() if f is not None}
+        _rebuild_groups(new, topo, model.warnings)
+        return thinned
 
-        # separated, preferably with no tube bending tighter than the merged block's (or
-        # than a swept tube folds at): BraVa BG15 at 0.85 splits its 4-furcation into
-        # bifurcations, one with a daughter at 98 degrees whose tube bends to 1.93 (342
-        # inverted cells), at 0.7 to 0.97; BG17 bends to 2.1-4.7 at every factor, and its
-        # bifurcations still mesh where the merged block did not
-        separated = {}
-        chosen = None
-        for factor in CLUSTER_FACTORS:
-            (got, kr), thinned = thin(factor)
+    # All clusters are thinned together, the mildest factor first, one build of the model
+    # per factor: each thinned alone took a build per factor, 13 clusters x 3 factors x
+    # 23 s on the VesselGraph sample of 1 466 furcations.  Separated, preferably with no
+    # tube bending tighter than the merged block's (or than a swept tube folds at): BraVa
+    # BG15 at 0.85 splits its 4-furcation into bifurcations, one with a daughter at 98
+    # degrees whose tube bends to 1.93 (342 inverted cells), at 0.7 to 0.97; BG17 bends to
+    # 2.1-4.7 at every factor, and its bifurcations still mesh where the merged block did not
+    chosen: dict = {}
+    separated: dict = {p: {} for p in pending}
+    state: dict = {}
+    for factor in CLUSTER_FACTORS:
+        open_points = [p for p in pending if p not in chosen]
+        if not open_points:
+            break
+        state = {p: chosen.get(p, factor) for p in pending}
+        thinned = thin(state)
+        for p in open_points:
+            got, kr = _cluster_shape(new, pending[p][1])
             if got <= MAX_MERGED_DAUGHTERS:
-                separated[factor] = thinned
-                if kr <= max(merged_kr, 1.0):
-                    chosen = factor
-                    break
-        if chosen is None and separated:
-            chosen = next(iter(separated))
-            thin(chosen)
-        if chosen is None:
-            thin(None)
+                separated[p][factor] = thinned[p]
+                if kr <= max(pending[p][3], 1.0):
+                    chosen[p] = factor
+    for p in pending:
+        if p not in chosen:
+            chosen[p] = next(iter(separated[p]), None)
+    final = {p: chosen[p] for p in pending}
+    if final != state:
+        thin(final)
+    made = []
+    for point, (group, cluster, degree, _) in pending.items():
+        if chosen[point] is None:
             continue
-        worst_mm, ranges = separated[chosen]
+        worst_mm, ranges = separated[point][chosen[point]]
         touched = _points_in_ranges(new, topo, ranges)
         where = network.describe_points(sorted(cluster))
         degrees = sorted((len(new.groups[k].daughters) for k in holding(new, cluster)), reverse=True)
         made.append((Correction(
             kind="cluster_thinned", stage="model", point_ids=point_ids_of(network, touched, limit=touched.size),
-            deviation_mm=worst_mm, deviation_radii=1.0 - chosen,
+            deviation_mm=worst_mm, deviation_radii=1.0 - chosen[point],
             length_mm=float(sum(hi - lo for lo, hi in ranges.values())),
             location=tuple(new.vessels[group.parent].evaluate(1.0)[0, :3].tolist()),
             message=(f"furcations at {where} lie too close for their radii to be cut apart (one {degree}-furcation, "
-                     f"which does not mesh well): their lumen is thinned to {chosen:g} x there, back to the data's "
-                     f"radius over {THIN_TAPER_RADII:g} radii, so they mesh as "
+                     f"which does not mesh well): their lumen is thinned to {chosen[point]:g} x there, back to the "
+                     f"data's radius over {THIN_TAPER_RADII:g} radii, so they mesh as "
                      f"{' + '.join(f'{n}-furcation' if n > 2 else 'bifurcation' for n in degrees)} "
                      "(edit the radii there, or --max-correction R to refuse)")), cluster))
     new.warnings.extend(c.message for c, _ in made)
