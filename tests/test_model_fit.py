@@ -339,8 +339,8 @@ def two_clusters_network(step_a: float, step_b: float, spacing: float = 0.4) -> 
 
 def test_clusters_are_thinned_together_as_each_alone_in_one_build_per_factor(monkeypatch):
     """Two merged 4-furcations far apart are thinned in one pass, one build of the whole
-    model per factor (each alone took a build per factor: the VesselGraph sample's 13
-    clusters x 3 factors x 23 s), with the factor, the radii and the correction each one
+    model per factor (each alone took a build per factor and cluster: 23 s a build on the
+    VesselGraph sample of 1 466 furcations), with the factor, the radii and the correction each one
     gets when thinned alone."""
     import importlib
 

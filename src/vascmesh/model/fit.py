@@ -475,8 +475,9 @@ def thin_clusters(model: NetworkModel, points) -> tuple[NetworkModel, list]:
         return thinned
 
     # All clusters are thinned together, the mildest factor first, one build of the model
-    # per factor: each thinned alone took a build per factor, 13 clusters x 3 factors x
-    # 23 s on the VesselGraph sample of 1 466 furcations.  Separated, preferably with no
+    # per factor: each thinned alone took a build per factor and cluster (23 s a build on
+    # the VesselGraph sample of 1 466 furcations: correct's cluster step 775-857 s CPU,
+    # together 238-242 s).  Separated, preferably with no
     # tube bending tighter than the merged block's (or than a swept tube folds at): BraVa
     # BG15 at 0.85 splits its 4-furcation into bifurcations, one with a daughter at 98
     # degrees whose tube bends to 1.93 (342 inverted cells), at 0.7 to 0.97; BG17 bends to
@@ -491,17 +492,17 @@ def thin_clusters(model: NetworkModel, points) -> tuple[NetworkModel, list]:
         state = {p: chosen.get(p, factor) for p in pending}
         thinned = thin(state)
         for p in open_points:
-            got, kr = _cluster_shape(new, pending[p][1])
+            _, cluster, _, merged_kr = pending[p]
+            got, kr = _cluster_shape(new, cluster)
             if got <= MAX_MERGED_DAUGHTERS:
                 separated[p][factor] = thinned[p]
-                if kr <= max(pending[p][3], 1.0):
+                if kr <= max(merged_kr, 1.0):
                     chosen[p] = factor
     for p in pending:
         if p not in chosen:
             chosen[p] = next(iter(separated[p]), None)
-    final = {p: chosen[p] for p in pending}
-    if final != state:
-        thin(final)
+    if chosen != state:  # the last round built the model in another state
+        thin(chosen)
     made = []
     for point, (group, cluster, degree, _) in pending.items():
         if chosen[point] is None:
