@@ -308,3 +308,29 @@ def test_the_twist_of_a_short_vessel_between_two_blocks_is_taken_by_the_upstream
     assert "outlet 0 turned 22.0 deg to take the twist of vessel 1" in strict.furcation_parts[0].repair
     assert strict.furcation_parts[0].passes(0.35) and not strict.corrections
     assert strict.model.vessels[1] is model.vessels[1]
+
+
+@pytest.mark.slow
+def test_a_block_one_pass_leaves_inverted_goes_through_the_ladder_again(shared_data):
+    """vascpy's one_loop, thinned apart (16 nodes, density 0.5): its merged trifurcation 4
+    (an internal vessel of 1.2 mm, a daughter leaving at 103 deg) keeps inverted cells after
+    the whole ladder (thinned to 0.6 x: 168 inverted cells, min -0.97).  The ladder runs
+    again from that block and thins it once more: every block is then valid, and the
+    second correction reports the lumen thinned 0.36 x in all."""
+    import re
+
+    from vascmesh import pipeline
+
+    model = pipeline.fit(pipeline.load(data_file(shared_data, "centerlines/graphs/one_loop.vtk")))
+    done = correct(model, MeshOptions(16, 0.5))
+    assert all(part.n_bad == 0 and part.solver.pyramid_errors == 0 for part in done.furcation_parts.values())
+    at4 = [c for c in done.corrections if c.furcation == 4]
+    assert [c.kind for c in at4] == ["radius_scaled", "radius_scaled"]
+    first, second = at4
+    # the first pass kept its best trial, still inverted; the second starts from it
+    kept_first = float(re.search(r"-> min scaled Jacobian (-?[0-9.]+)", first.message).group(1))
+    assert kept_first < 0
+    assert " again: " in second.message and "0.36 x in all" in second.message
+    assert float(re.search(r"\(block min scaled Jacobian (-?[0-9.]+)", second.message).group(1)) == kept_first
+    assert second.deviation_radii >= 1 - 0.6 * 0.6 - 1e-9 > first.deviation_radii - 0.4
+    assert done.furcation_parts[4].min_quality > 0.1

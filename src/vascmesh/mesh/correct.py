@@ -96,6 +96,10 @@ LAST_RESORT = (
 #: a block the ladder leaves valid but under this share of the target also gets the last
 #: resort (its turned daughters must then sweep no worse than that block)
 FAR_UNDER = 0.5
+#: passes of the ladder over a block it leaves with inverted cells or face pyramids, each
+#: from the block the pass before kept (vascpy's one_loop, merged trifurcation 4: thinned to
+#: 0.6 x it keeps 647 inverted cells; thinned again it is valid at 0.13)
+LADDER_PASSES = 2
 
 
 @dataclass
@@ -345,9 +349,12 @@ class _Trial(NamedTuple):
         return self.parts[fid].passes(target) and not self.harm.count
 
 
-def _correct_furcation(model, fid, part, template, density, parts, corrections, target, current):
+def _correct_furcation(model, fid, part, template, density, parts, corrections, target, current,
+                       passes: int = LADDER_PASSES, thinned: float = 1.0):
     """Try :data:`FURCATION_LADDER` on furcation ``fid``, least correction first; returns the
-    model (corrected or not) and the block kept, and records the correction kept.
+    model (corrected or not), the block kept and the last correction recorded (None: none).
+    A block kept with inverted cells or face pyramids goes through the ladder again, from
+    itself (``passes`` in all; ``thinned``: the factor earlier passes thinned its lumen by).
 
     Each rung's block is first built without the node optimisation (~0.05 s); a rung whose
     rough block is near the target is built in full, and the first full build reaching
@@ -431,9 +438,11 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     dev_mm, dev_r = _departure(new_model, fid)
     if own is not None:
         dev_mm, dev_r = max(dev_mm, own[0]), max(dev_r, own[1])
+    again = passes < LADDER_PASSES
     if kind == "radius_scaled":
-        dev_r = max(dev_r, 1.0 - options["factor"])
-        dev_mm = max(dev_mm, (1.0 - options["factor"]) * float(f.inlet.radius))
+        thinned *= options["factor"]
+        dev_r = max(dev_r, 1.0 - thinned)
+        dev_mm = max(dev_mm, (1.0 - thinned) * float(f.inlet.radius))
     length = _block_length(new_model, fid)
     network = new_model.network
     where = network.describe_points([f.point]) if network is not None else f"point {f.point}"
@@ -442,10 +451,15 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
         kind=kind, stage="mesh", furcation=int(fid),
         point_ids=point_ids_of(network, touched, limit=touched.size) if network is not None else (),
         deviation_mm=dev_mm, deviation_radii=dev_r, length_mm=length, location=tuple(f.inlet.center.tolist()),
-        message=f"furcation {fid} at {where}: {_describe(kind, options, before, after)}")
+        message=(f"furcation {fid} at {where}{' again' if again else ''}: {_describe(kind, options, before, after)}"
+                 + (f" ({thinned:.2g} x in all)" if kind == "radius_scaled" and again else "")))
     corrections.append(correction)
     parts.update(trial)
-    return new_model, trial[fid], correction
+    if passes > 1 and after.rank()[:2] != (0, 0):
+        new_model, after, later = _correct_furcation(new_model, fid, after, template, density, parts, corrections,
+                                                     target, current, passes - 1, thinned)
+        correction = later or correction
+    return new_model, after, correction
 
 
 def _touched_points(old_model, new_model, fid, kind, options) -> np.ndarray:
