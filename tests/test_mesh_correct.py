@@ -92,8 +92,11 @@ def test_a_merged_trifurcation_left_inverted_by_the_ladder_is_untangled_by_turni
     longer_cuts = correct(model, options).furcation_parts[0]
     assert longer_cuts.n_bad == 0 and longer_cuts.min_quality < 0.1  # valid, far under the target
     monkeypatch.setattr(correct_module, "LONGER_CUTS", ())
+    twice = correct(model, options).furcation_parts[0]
+    assert twice.n_bad == 0  # a second pass of the ladder, from the first's block, untangles it
+    monkeypatch.setattr(correct_module, "LADDER_PASSES", 1)
     ladder = correct(model, options).furcation_parts[0]
-    assert ladder.n_bad > 10  # the ladder alone leaves it inverted
+    assert ladder.n_bad > 10  # one pass of the ladder alone leaves it inverted
     # a ladder that leaves it valid far under the target (thinned to 0.6: 0.05) gets the
     # last resort too (under FAR_UNDER x the target), its turned daughters sweeping no worse
     monkeypatch.setattr(correct_module, "LAST_RESORT", LAST_RESORT)

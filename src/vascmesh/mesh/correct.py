@@ -350,11 +350,12 @@ class _Trial(NamedTuple):
 
 
 def _correct_furcation(model, fid, part, template, density, parts, corrections, target, current,
-                       passes: int = LADDER_PASSES, thinned: float = 1.0):
+                       pass_no: int = 1, thinned: float = 1.0):
     """Try :data:`FURCATION_LADDER` on furcation ``fid``, least correction first; returns the
     model (corrected or not), the block kept and the last correction recorded (None: none).
     A block kept with inverted cells or face pyramids goes through the ladder again, from
-    itself (``passes`` in all; ``thinned``: the factor earlier passes thinned its lumen by).
+    itself (:data:`LADDER_PASSES` in all; ``pass_no`` counts them, ``thinned`` is the
+    factor the passes before thinned its lumen by).
 
     Each rung's block is first built without the node optimisation (~0.05 s); a rung whose
     rough block is near the target is built in full, and the first full build reaching
@@ -438,7 +439,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
     dev_mm, dev_r = _departure(new_model, fid)
     if own is not None:
         dev_mm, dev_r = max(dev_mm, own[0]), max(dev_r, own[1])
-    again = passes < LADDER_PASSES
+    again = pass_no > 1
     if kind == "radius_scaled":
         thinned *= options["factor"]
         dev_r = max(dev_r, 1.0 - thinned)
@@ -455,9 +456,9 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                  + (f" ({thinned:.2g} x in all)" if kind == "radius_scaled" and again else "")))
     corrections.append(correction)
     parts.update(trial)
-    if passes > 1 and after.rank()[:2] != (0, 0):
+    if pass_no < LADDER_PASSES and after.rank()[:2] != (0, 0):
         new_model, after, later = _correct_furcation(new_model, fid, after, template, density, parts, corrections,
-                                                     target, current, passes - 1, thinned)
+                                                     target, current, pass_no + 1, thinned)
         correction = later or correction
     return new_model, after, correction
 
@@ -478,23 +479,27 @@ def _touched_points(old_model, new_model, fid, kind, options) -> np.ndarray:
     return np.concatenate([[f.point], rest]).astype(np.int64)
 
 
+def _daughter_sweeps(model, furcation, block, downstream_of, template, density, skip: int = -1):
+    """The minimum scaled Jacobian of each swept daughter of ``furcation`` (but daughter
+    ``skip``) swept from ``block`` into ``downstream_of(furcation id)``; None for one whose
+    sweep cannot be made."""
+    for k, d in enumerate(furcation.daughters):
+        v = model.vessels[d]
+        if k == skip or not is_swept(v):
+            continue
+        down = v.downstream_furcation
+        try:
+            yield sweep_vessel(v, template, density, upstream=(block, k),
+                               downstream=None if down < 0 else downstream_of(down)).min_quality
+        except MeshError:
+            yield None
+
+
 def _sweeps_under(model, fid, trial, template, density, current, floor: float) -> bool:
     """Whether a daughter of furcation ``fid`` swept between ``trial``'s blocks (the others
     as they stand, ``current``) falls under ``floor``."""
-    f = model.furcations[fid]
-    for k, d in enumerate(f.daughters):
-        v = model.vessels[d]
-        if not is_swept(v):
-            continue
-        down = v.downstream_furcation
-        downstream = None if down < 0 else trial.get(down) or current(down)
-        try:
-            swept = sweep_vessel(v, template, density, upstream=(trial[fid], k), downstream=downstream)
-        except MeshError:
-            return True
-        if swept.min_quality < floor:
-            return True
-    return False
+    return any(q is None or q < floor for q in _daughter_sweeps(
+        model, model.furcations[fid], trial[fid], lambda down: trial.get(down) or current(down), template, density))
 
 
 def _choose(full, fid, target):
@@ -626,19 +631,9 @@ UNTWIST_SHARES = (1.0, 0.5)
 def _sibling_harmed(model, parts, furcation, j, before, after, template, density, target) -> bool:
     """Whether the other daughter of ``furcation`` (its block rebuilt from ``before`` to
     ``after`` with daughter ``j``'s outlet turned) would sweep worse, and under ``target``."""
-    for k, d in enumerate(furcation.daughters):
-        v = model.vessels[d]
-        if k == j or not is_swept(v):
-            continue
-        down = parts.get(v.downstream_furcation)
-        try:
-            old = sweep_vessel(v, template, density, upstream=(before, k), downstream=down).min_quality
-            new = sweep_vessel(v, template, density, upstream=(after, k), downstream=down).min_quality
-        except MeshError:
-            return True
-        if new < min(old, target):
-            return True
-    return False
+    sweeps = [_daughter_sweeps(model, furcation, block, parts.get, template, density, skip=j)
+              for block in (before, after)]
+    return any(old is None or new is None or new < min(old, target) for old, new in zip(*sweeps))
 
 
 def _untwist_short_vessels(model, parts, template, density, target) -> None:
