@@ -337,3 +337,37 @@ def test_a_block_one_pass_leaves_inverted_goes_through_the_ladder_again(shared_d
     assert float(re.search(r"\(block min scaled Jacobian (-?[0-9.]+)", second.message).group(1)) == kept_first
     assert second.deviation_radii >= 1 - 0.6 * 0.6 - 1e-9 > first.deviation_radii - 0.4
     assert done.furcation_parts[4].min_quality > 0.1
+
+
+def test_a_trial_leaving_a_furcation_off_its_reshaped_vessel_is_refused():
+    """A furcation kept as it was beside a vessel that was reshaped (a rebuild that found
+    the vessel too short for its cuts keeps the furcation): its inlet is off the vessel's
+    centerline, so the vessel's sweep ends behind the block and a whole layer inverts
+    (VesselGraph vertices.csv, vessels 1571 and 2318: 528 cells each).  The furcation is
+    named stale, and a ladder trial making it so is refused; rebuilt, it is neither."""
+    from pathlib import Path
+
+    from vascmesh.mesh.correct import _full_trial
+    from vascmesh.model.fit import edit_record, own_vessels, rebuild_furcations, stale_furcations
+
+    model = fit(vio.read(Path(__file__).resolve().parents[1] / "examples" / "ideal_bifurcation.txt"))
+    f = model.furcations[0]
+    assert stale_furcations(model, range(len(model.vessels))) == []
+    shifted = model.copy()
+    own_vessels(shifted, [f.parent])
+    pv = shifted.vessels[f.parent]
+    r = float(f.inlet.radius)
+    offset = np.linspace(0.0, 1.0, pv.control_points.shape[0])[:, None] * np.array([0.0, 1.5 * r, 0.0, 0.0])
+    pv.control_points = pv.control_points + offset  # its end moved 1.5 radii sideways
+    assert stale_furcations(shifted, [f.parent]) == [0]
+    options = MeshOptions(16, 0.5)
+    edit = edit_record(model, shifted, "parent moved, furcation kept")
+    assert _full_trial(edit, 0, options.template, options.density, {}, 0.3, model) is None
+    rebuilt = shifted.copy()
+    rebuild_furcations(rebuilt, [f.parent])
+    assert stale_furcations(rebuilt, [f.parent]) == []
+    moved = rebuilt.vessels[f.parent]
+    np.testing.assert_allclose(rebuilt.furcations[0].inlet.center, moved.evaluate(moved.t_end)[0, :3], atol=1e-9)
+    trial = _full_trial(edit_record(model, rebuilt, "parent moved, furcation rebuilt"), 0, options.template,
+                        options.density, {}, 0.3, model)
+    assert trial is not None and trial[0].n_bad == 0

@@ -41,7 +41,7 @@ from vascmesh.errors import EditError, MeshError, ModelError
 from vascmesh.mesh.parts import TARGET_QUALITY, MeshOptions, build_furcation, is_swept, sweep_vessel
 from vascmesh.model.adjust import (REPLACED_REACH, bound_vessel_radius, regularize_furcation, scale_furcation_radius,
                                    turn_daughters)
-from vascmesh.model.fit import adjust_cuts, clusters, holding, thin_clusters
+from vascmesh.model.fit import adjust_cuts, clusters, holding, stale_furcations, thin_clusters
 from vascmesh.model.geometry import arc_at_t, curvature, sample_polyline, t_at_arc
 from vascmesh.parallel import build_furcations, resolve_workers
 
@@ -353,7 +353,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                        pass_no: int = 1, thinned: float = 1.0):
     """Try :data:`FURCATION_LADDER` on furcation ``fid``, least correction first; returns the
     model (corrected or not), the block kept and the last correction recorded (None: none).
-    A block kept with inverted cells or face pyramids goes through the ladder again, from
+    A block kept that does not pass (``target``, the solver's checks) goes through the ladder again, from
     itself (:data:`LADDER_PASSES` in all; ``pass_no`` counts them, ``thinned`` is the
     factor the passes before thinned its lumen by).
 
@@ -456,7 +456,7 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                  + (f" ({thinned:.2g} x in all)" if kind == "radius_scaled" and again else "")))
     corrections.append(correction)
     parts.update(trial)
-    if pass_no < LADDER_PASSES and after.rank()[:2] != (0, 0):
+    if pass_no < LADDER_PASSES and not after.passes(target):
         new_model, after, later = _correct_furcation(new_model, fid, after, template, density, parts, corrections,
                                                      target, current, pass_no + 1, thinned)
         correction = later or correction
@@ -525,8 +525,12 @@ def _full_trial(edit, fid, template, density, parts, target, model):
     whose cuts leave no swept range to a vessel that ``model`` sweeps (between two blocks)
     is refused too: the two blocks would not be joined (``edit.vessels`` names every member
     of a rebuilt furcation: one rebuilt downstream of the edit moves cuts on vessels the
-    edit itself never touched; BraVa BG0002.CNG at ``--nodes 16 --density 1``)."""
+    edit itself never touched; BraVa BG0002.CNG at ``--nodes 16 --density 1``), and so is
+    one leaving a furcation off the vessels it joins (:func:`stale_furcations`: kept as it was
+    beside a reshaped vessel now too short for both cuts)."""
     if any(is_swept(model.vessels[v]) and not is_swept(edit.model.vessels[v]) for v in edit.vessels):
+        return None
+    if set(stale_furcations(edit.model, edit.vessels)) - set(stale_furcations(model, edit.vessels)):
         return None
     trial = {}
     try:

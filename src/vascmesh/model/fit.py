@@ -851,6 +851,24 @@ def rebuild_furcation_ids(model: NetworkModel, furcation_ids) -> None:
             model.warnings.append(f"furcation {fid}: parent vessel now too short for its cuts; cuts kept")
 
 
+def stale_furcations(model: NetworkModel, vessel_ids) -> list[int]:
+    """The furcations at either end of ``vessel_ids`` whose inlet or outlets no longer sit on
+    their vessels at the cuts (more than 0.1 % of the section's radius off): a rebuild that
+    kept a furcation as it was (:func:`rebuild_furcation_ids`, its parent now too short for
+    its cuts) after that parent was reshaped -- its block and the vessel's sweep would then
+    not meet (VesselGraph vertices.csv: a daughter regularised 3 radii on, its downstream
+    furcation 4 mm off it, one whole layer of the sweep between them inverted)."""
+    stale = []
+    for fid in sorted({f for v in vessel_ids for f in (model.vessels[v].upstream_furcation,
+                                                         model.vessels[v].downstream_furcation) if f >= 0}):
+        f = model.furcations[fid]
+        ends = [(model.vessels[f.parent], model.vessels[f.parent].t_end, f.inlet)]
+        ends += [(model.vessels[d], model.vessels[d].t_start, o) for d, o in zip(f.daughters, f.outlets)]
+        if any(np.linalg.norm(v.evaluate(t)[0, :3] - s.center) > 1e-3 * s.radius for v, t, s in ends):
+            stale.append(fid)
+    return stale
+
+
 def sample_model(model: NetworkModel, spacing_mm: float):
     """See :meth:`NetworkModel.sample`."""
     from vascmesh.network import Network
