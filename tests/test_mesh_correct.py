@@ -89,12 +89,12 @@ def test_a_merged_trifurcation_left_inverted_by_the_ladder_is_untangled_by_turni
     assert len(turned) == 1 and turned[0].furcation == 0 and 1.0 < turned[0].deviation_radii < 4.0
     assert "turned to" in turned[0].message and turned[0].point_ids  # the file's ids of the furcation point
     monkeypatch.setattr(correct_module, "LAST_RESORT", ())
+    twice = correct(model, options).furcation_parts[0]
+    assert twice.n_bad == 0 and twice.min_quality > 0.3  # the ladder twice, the second from the first's block
+    monkeypatch.setattr(correct_module, "LADDER_PASSES", 1)  # the stages of one pass
     longer_cuts = correct(model, options).furcation_parts[0]
     assert longer_cuts.n_bad == 0 and longer_cuts.min_quality < 0.1  # valid, far under the target
     monkeypatch.setattr(correct_module, "LONGER_CUTS", ())
-    twice = correct(model, options).furcation_parts[0]
-    assert twice.n_bad == 0  # a second pass of the ladder, from the first's block, untangles it
-    monkeypatch.setattr(correct_module, "LADDER_PASSES", 1)
     ladder = correct(model, options).furcation_parts[0]
     assert ladder.n_bad > 10  # one pass of the ladder alone leaves it inverted
     # a ladder that leaves it valid far under the target (thinned to 0.6: 0.05) gets the
