@@ -98,8 +98,8 @@ LAST_RESORT = (
 FAR_UNDER = 0.5
 #: passes of the ladder over a block it leaves under the target, each from the block the
 #: pass before kept (vascpy's one_loop, merged trifurcation 4: thinned to 0.6 x it keeps 647
-#: inverted cells, thinned again it is valid at 0.13; BraVa BG10 furcation 2 0.102 -> 0.330,
-#: BG06 furcation 61 0.239 -> 0.301, BG0021 furcation 19 0.256 -> 0.292)
+#: inverted cells, thinned again it is valid at 0.13; BraVa BG10 furcation 2 0.102 -> passes,
+#: BG06 furcation 61 0.239 -> passes, BG0021 furcation 19 0.256 -> 0.292)
 LADDER_PASSES = 2
 
 
