@@ -159,3 +159,24 @@ def test_brava_records_files_get_one_inlet_and_no_zero_length_trunk(shared_data)
             assert any(c.kind == "reoriented" for c in network.corrections), f
             reoriented += 1
     assert reoriented >= len(files) // 2
+
+
+def test_the_corrected_share_counts_a_block_corrected_twice_once():
+    """``corrections_within``: the length of the geometric corrections over the network's;
+    a furcation block the ladder corrected in two passes counts once (its longer), a
+    re-orientation not at all."""
+    from pathlib import Path
+
+    from vascmesh.corrections import Correction
+
+    network = vio.read(Path(__file__).resolve().parents[1] / "examples" / "ideal_bifurcation.txt")
+    total = float(network.length_mm)
+    assert total == pytest.approx(50.0, rel=1e-6)  # 20 + 15 + 15 mm
+    made = [Correction("reoriented", "input", "flow re-oriented", length_mm=total),
+            Correction("end_extended", "input", "prolonged", length_mm=2.0),
+            Correction("radius_scaled", "mesh", "thinned", furcation=0, length_mm=6.0),
+            Correction("radius_scaled", "mesh", "thinned again", furcation=0, length_mm=7.0),
+            Correction("outlets_recut", "mesh", "recut", furcation=1, length_mm=3.0)]
+    share = pipeline.corrections_within(made, network)
+    assert share["length_mm"] == pytest.approx(2.0 + 7.0 + 3.0)
+    assert share["fraction"] == pytest.approx(12.0 / total)

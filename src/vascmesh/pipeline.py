@@ -271,9 +271,19 @@ def remesh(previous: MeshResult, edit) -> MeshResult:
 
 
 def corrections_within(corrections, network) -> dict:
-    """Share of the network's centerline length the corrections touch (the geometric ones)."""
+    """Share of the network's centerline length the corrections touch (the geometric ones;
+    a furcation block the mesh stage corrected more than once counts once, its longest)."""
     total = float(network.length_mm) if network is not None else 0.0
-    touched = float(sum(c.length_mm for c in corrections if c.kind != "reoriented"))
+    per_block: dict = {}
+    loose = 0.0
+    for c in corrections:
+        if c.kind == "reoriented":
+            continue
+        if c.stage == "mesh" and c.furcation is not None:
+            per_block[c.furcation] = max(per_block.get(c.furcation, 0.0), float(c.length_mm))
+        else:
+            loose += float(c.length_mm)
+    touched = loose + sum(per_block.values())
     return {"length_mm": touched, "fraction": touched / total if total > 0 else 0.0}
 
 
