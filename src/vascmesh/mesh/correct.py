@@ -354,9 +354,9 @@ def _correct_furcation(model, fid, part, template, density, parts, corrections, 
                        pass_no: int = 1, thinned: float = 1.0):
     """Try :data:`FURCATION_LADDER` on furcation ``fid``, least correction first; returns the
     model (corrected or not), the block kept and the last correction recorded (None: none).
-    A block kept that does not pass (``target``, the solver's checks) goes through the ladder again, from
-    itself (:data:`LADDER_PASSES` in all; ``pass_no`` counts them, ``thinned`` is the
-    factor the passes before thinned its lumen by).
+    A block kept that still does not pass (``target``, the solver's checks) goes through the
+    ladder again, from itself (:data:`LADDER_PASSES` in all; ``pass_no`` counts them,
+    ``thinned`` is the factor the passes before thinned its lumen by).
 
     Each rung's block is first built without the node optimisation (~0.05 s); a rung whose
     rough block is near the target is built in full, and the first full build reaching
