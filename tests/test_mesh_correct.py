@@ -335,7 +335,8 @@ def test_a_block_one_pass_leaves_inverted_goes_through_the_ladder_again(shared_d
     assert kept_first < 0
     assert " again: " in second.message and "0.36 x in all" in second.message
     assert float(re.search(r"\(block min scaled Jacobian (-?[0-9.]+)", second.message).group(1)) == kept_first
-    assert second.deviation_radii >= 1 - 0.6 * 0.6 - 1e-9 > first.deviation_radii - 0.4
+    assert second.deviation_radii >= 1 - 0.6 * 0.6 - 1e-9  # thinned 0.36 x in all
+    assert 1 - 0.6 - 1e-9 <= first.deviation_radii < 1 - 0.6 * 0.6 + 0.4  # the first pass's own 0.6 x
     assert done.furcation_parts[4].min_quality > 0.1
 
 
